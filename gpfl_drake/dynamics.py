@@ -1,0 +1,106 @@
+"""Inverse-dynamics models and the estimation of their dynamics components (paper eq. 8-10).
+
+No pydrake here. Glossary: ``q`` positions, ``v`` velocities (q̇), ``vdot`` accelerations (q̈),
+``tau`` joint torques, all of length ``n``; batches carry a leading axis ``[B, n]``.
+
+The dynamics are ``B(q) q̈ + n(q, q̇) = τ`` with ``n = c + g + F`` (paper eq. 1); ``M`` is used for
+``B`` in code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+def check_vector(x, size: int, name: str) -> np.ndarray:
+    """``x`` as a float64 vector of ``size`` finite entries, or a ValueError naming ``name``."""
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} has non-finite entries: {arr}")
+    return arr
+
+
+@dataclass(frozen=True)
+class DynamicsComponents:
+    """Components of ``B(q) q̈ + n(q, q̇) = τ`` at one state.
+
+    Attributes
+    ----------
+    M : ndarray [n, n]
+        Inertia matrix ``B(q)`` (an estimate need not be symmetric or positive definite).
+    n : ndarray [n]
+        Everything independent of q̈: ``c(q, q̇) + g(q) + F(q̇)``.
+    g : ndarray [n]
+        Gravity torque ``g(q)`` (the torque that holds the robot still).
+    """
+
+    M: np.ndarray
+    n: np.ndarray
+    g: np.ndarray
+
+    @property
+    def c(self) -> np.ndarray:
+        """Velocity-dependent part ``n − g`` (Coriolis, centrifugal and friction terms)."""
+        return self.n - self.g
+
+    def torque(self, vdot) -> np.ndarray:
+        """``M vdot + n``: the feedback-linearization torque for the acceleration ``vdot``."""
+        return self.M @ vdot + self.n
+
+
+@runtime_checkable
+class InverseDynamicsModel(Protocol):
+    """What a controller needs of a model: ``f(q, q̇, q̈) → τ`` and its components.
+
+    Implemented by :class:`gpfl_drake.gp.GPInverseDynamics` (a fitted GP) and by
+    :class:`gpfl_drake.plant.ExactInverseDynamics` (Drake's rigid-body dynamics).
+    """
+
+    joint_names: tuple[str, ...]
+    num_joints: int
+
+    def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
+        ...
+
+    def components(self, q, v) -> DynamicsComponents:
+        ...
+
+
+def component_queries(q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``n + 2`` query points of eq. 8-10, as batches ``(Q, V, A)`` of shape [n + 2, n].
+
+    Rows: ``0`` → (q, 0, 0) for ĝ; ``1..n`` → (q, 0, 1_j) for B̂'s columns; ``n + 1`` → (q, q̇, 0) for n̂.
+    """
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(v, dtype=float)
+    n = q.shape[0]
+    Q = np.tile(q, (n + 2, 1))
+    V = np.zeros((n + 2, n))
+    V[n + 1] = v
+    A = np.zeros((n + 2, n))
+    A[1 : n + 1] = np.eye(n)
+    return Q, V, A
+
+
+def estimate_components(inverse_dynamics, q, v) -> DynamicsComponents:
+    """Dynamics components of any inverse-dynamics function (paper eq. 8-10).
+
+    ``ĝ(q) = f(q, 0, 0)``; ``B̂_ij(q) = f_i(q, 0, 1_j) − ĝ_i(q)``; ``n̂(q, q̇) = f(q, q̇, 0)``.
+
+    Parameters
+    ----------
+    inverse_dynamics : callable
+        ``f(Q, V, A) → tau`` on batches ``[B, n]`` (for example a model's ``inverse_dynamics``).
+    q, v : array_like [n]
+    """
+    Q, V, A = component_queries(q, v)
+    tau = np.asarray(inverse_dynamics(Q, V, A), dtype=float)
+    n = Q.shape[1]
+    g = tau[0]
+    M = (tau[1 : n + 1] - g).T  # column j is f(q, 0, 1_j) − ĝ
+    return DynamicsComponents(M=M, n=tau[n + 1], g=g)

@@ -1,0 +1,158 @@
+"""Tracking experiments (paper Section V-B/C): build the diagram, simulate, return plain results."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from gpfl_drake.plant import NOMINAL_Q0, ExactInverseDynamics, PlantOptions, add_iiwa, joint_limits, joint_names, make_controller_plant
+from gpfl_drake.systems import ModelBasedController, ReferenceSource, pd_gains
+from gpfl_drake.trajectories import PaperReference
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Settings of one tracking experiment; defaults are the paper's.
+
+    Attributes
+    ----------
+    duration : float
+        Horizon [s] (5 s in the paper).
+    initial_error : float or array_like [n]
+        ``e(0) = r(0) − q(0)`` [rad]; 0 for experiment 1, 0.1 (5.73°) on every joint for experiment 2.
+        The robot starts at rest (``q̇(0) = ṙ(0) = 0``).
+    seed : int
+        Seed of the reference frequencies ``F_j ~ N(0.5, 1)``.
+    omega, zeta : float
+        ``Kp = ω² I``, ``Kd = 2 ζ ω I`` (100 and 2 in the paper).
+    q0 : ndarray [n]
+        Reference start configuration.
+    plant : PlantOptions
+        Modelling options of the simulated plant (the true model uses the same).
+    """
+
+    duration: float = 5.0
+    initial_error: float | np.ndarray = 0.0
+    seed: int = 0
+    omega: float = 100.0
+    zeta: float = 2.0
+    q0: np.ndarray = field(default_factory=lambda: NOMINAL_Q0.copy())
+    plant: PlantOptions = PlantOptions()
+
+    def reference(self) -> PaperReference:
+        return PaperReference.from_seed(self.q0, self.seed)
+
+    def gains(self):
+        return pd_gains(self.omega, self.zeta, len(self.q0))
+
+
+@dataclass
+class TrackingResult:
+    """What one simulation produced. Arrays are sampled every plant step, ``t[k] = k dt``.
+
+    ``q, v, r, rd, rdd, tau`` are [T, n]; ``tau[k]`` is the torque applied from ``t[k]`` to ``t[k+1]``.
+    """
+
+    name: str
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    r: np.ndarray
+    rd: np.ndarray
+    rdd: np.ndarray
+    tau: np.ndarray
+    joint_names: tuple[str, ...]
+    wall_time: float
+
+    @property
+    def error(self) -> np.ndarray:
+        """Tracking error ``e = r − q`` [T, n]."""
+        return self.r - self.q
+
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated seconds per wall-clock second (> 1 is faster than real time)."""
+        return float(self.t[-1] / self.wall_time) if self.wall_time > 0 else float("inf")
+
+
+def exact_model_controller(config: TrackingConfig = TrackingConfig(), law: str = "fl") -> ModelBasedController:
+    """The true-model feedback-linearization baseline (Drake's exact inverse dynamics)."""
+    plant = make_controller_plant(config.plant)
+    kp, kd = config.gains()
+    return ModelBasedController(ExactInverseDynamics(plant), law, kp, kd, joint_names=joint_names(plant), name="exact FL controller")
+
+
+def run_tracking(
+    controller: ModelBasedController | Callable,
+    config: TrackingConfig = TrackingConfig(),
+    name: str | None = None,
+    meshcat=None,
+) -> TrackingResult:
+    """Simulate reference → controller → iiwa for ``config.duration`` seconds.
+
+    Parameters
+    ----------
+    controller : System or callable
+        A not-yet-used system with the ``ModelBasedController`` ports, or ``f(plant) -> system``.
+    meshcat : pydrake.geometry.Meshcat, optional
+        Visualize live (never needed headless).
+    """
+    builder = DiagramBuilder()
+    plant, scene_graph, _ = add_iiwa(builder, config.plant)
+    reference = config.reference()
+    lower, upper = joint_limits(plant)
+    reference.check_limits(lower, upper, config.duration)
+    system = controller(plant) if callable(controller) and not hasattr(controller, "get_input_port") else controller
+    builder.AddSystem(system)
+    source = builder.AddSystem(ReferenceSource(reference))
+    builder.Connect(plant.get_state_output_port(), system.GetInputPort("estimated_state"))
+    builder.Connect(source.GetOutputPort("desired_state"), system.GetInputPort("desired_state"))
+    builder.Connect(source.GetOutputPort("desired_acceleration"), system.GetInputPort("desired_acceleration"))
+    builder.Connect(system.GetOutputPort("generalized_force"), plant.get_actuation_input_port())
+    dt = config.plant.time_step
+    x_log = LogVectorOutput(plant.get_state_output_port(), builder, dt)
+    u_log = LogVectorOutput(system.GetOutputPort("generalized_force"), builder, dt)
+    if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer
+
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
+    diagram = builder.Build()
+    diagram.set_name("tracking")
+
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    n = plant.num_positions()
+    r0, rd0, _ = reference.evaluate(0.0)
+    e0 = np.broadcast_to(np.asarray(config.initial_error, dtype=float), (n,))
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    plant.SetPositions(plant_context, r0 - e0)
+    plant.SetVelocities(plant_context, rd0)
+    if meshcat is not None:
+        simulator.set_target_realtime_rate(1.0)
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(config.duration)
+    wall = time.perf_counter() - start
+
+    x = x_log.FindLog(context)
+    u = u_log.FindLog(context)
+    t = x.sample_times()
+    r, rd, rdd = reference.evaluate(t)
+    return TrackingResult(
+        name=name or system.get_name(),
+        t=t,
+        q=x.data()[:n].T.copy(),
+        v=x.data()[n:].T.copy(),
+        r=r,
+        rd=rd,
+        rdd=rdd,
+        tau=u.data().T.copy(),
+        joint_names=joint_names(plant),
+        wall_time=wall,
+    )

@@ -1,0 +1,216 @@
+"""The simulated KUKA LBR iiwa14 and its "true model" (the Drake edge of the package).
+
+Everything that touches a ``MultibodyPlant`` lives here: loading the project's own offline model
+file, the modelling options, a structural fingerprint of a plant, and :class:`ExactInverseDynamics`,
+the rigid-body oracle that plays the role of the paper's "true model".
+
+Sign convention (used across the package): the paper's dynamics are
+``B(q) q̈ + c(q, q̇) + g(q) + F(q̇) = τ`` with ``n = c + g + F``. Drake's
+``CalcGravityGeneralizedForces`` returns the right-hand-side force ``τ_g``, so ``g = −τ_g``;
+``CalcBiasTerm`` returns ``c = C(q, q̇) q̇``; joint damping ``D q̇`` is the viscous part of ``F``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.tree import MultibodyForces
+from pydrake.multibody.tree import JointActuatorIndex, JointIndex, PrismaticJoint, RevoluteJoint
+from pydrake.systems.framework import DiagramBuilder
+
+from gpfl_drake.dynamics import DynamicsComponents, check_vector
+
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+IIWA14_URDF = MODELS_DIR / "iiwa14" / "iiwa14.urdf"
+
+#: The configuration around which data are collected and the paper's reference starts [rad].
+NOMINAL_Q0 = np.array([0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0])
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """Modelling choices for the iiwa, shared by the simulated plant and the true model.
+
+    Attributes
+    ----------
+    time_step : float
+        Discrete step of the simulated plant [s]; the paper's 1 kHz loop is 1e-3.
+    reflected_inertia : bool
+        Keep the rotor inertias of the model file (gear_ratio² × rotor_inertia is added to the
+        diagonal of the mass matrix by MultibodyPlant: 3.38 kg·m² on joints 1-4). Default True, as
+        in Drake's own iiwa model; without it the wrist inertia is about 1e-3 kg·m².
+    enforce_effort_limits : bool
+        Clamp actuation to the file's effort limits (320/320/176/176/110/40/40 N·m). Default False:
+        the paper's experiment commands thousands of N·m during the initial transient (Kp = 1e4
+        times a 0.1 rad error), which a clamped plant would silently refuse, changing the
+        experiment. Turn it on to study a torque-limited robot.
+    joint_damping : float or None
+        Viscous joint damping [N·m·s/rad] applied to every joint; None keeps the model file's
+        value (0.5 on every joint of the iiwa14 URDF).
+    """
+
+    time_step: float = 1e-3
+    reflected_inertia: bool = True
+    enforce_effort_limits: bool = False
+    joint_damping: float | None = None
+
+    def __post_init__(self):
+        if not (np.isfinite(self.time_step) and self.time_step > 0):
+            raise ValueError(f"PlantOptions.time_step must be a positive finite number, got {self.time_step!r}")
+        for name in ("reflected_inertia", "enforce_effort_limits"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"PlantOptions.{name} must be a bool, got {getattr(self, name)!r}")
+        d = self.joint_damping
+        if d is not None and not (np.isfinite(d) and d >= 0):
+            raise ValueError(f"PlantOptions.joint_damping must be None or a finite number >= 0, got {d!r}")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "PlantOptions":
+        """Build options from a mapping, refusing unknown keys by name."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown plant option(s) {unknown}; valid options are {sorted(known)}")
+        return cls(**values)
+
+
+def _configure(plant: MultibodyPlant, options: PlantOptions) -> None:
+    """Apply ``options`` to a plant that is not finalized yet."""
+    for i in range(plant.num_actuators()):
+        actuator = plant.get_joint_actuator(JointActuatorIndex(i))
+        if not options.reflected_inertia:
+            actuator.set_default_rotor_inertia(0.0)
+        if not options.enforce_effort_limits:
+            actuator.set_effort_limit(np.inf)
+    if options.joint_damping is not None:
+        for i in range(plant.num_joints()):
+            joint = plant.get_joint(JointIndex(i))
+            if joint.num_velocities() == 1:
+                joint.set_default_damping(options.joint_damping)
+
+
+def _load_iiwa(plant: MultibodyPlant, options: PlantOptions, model_file: Path | None):
+    path = Path(model_file) if model_file is not None else IIWA14_URDF
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"robot model file not found: {path}. The iiwa14 model ships in the repository's models/ "
+            "folder; install gpfl_drake from a checkout with `pip install -e .`"
+        )
+    (instance,) = Parser(plant).AddModels(str(path))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", instance))
+    _configure(plant, options)
+    plant.Finalize()
+    return instance
+
+
+def add_iiwa(builder: DiagramBuilder, options: PlantOptions = PlantOptions(), model_file: Path | None = None):
+    """Add the simulated iiwa (base welded, gravity on) and a SceneGraph to ``builder``.
+
+    Returns ``(plant, scene_graph, model_instance)``; the plant is finalized and named "plant".
+    """
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, options.time_step)
+    plant.set_name("plant")
+    instance = _load_iiwa(plant, options, model_file)
+    return plant, scene_graph, instance
+
+
+def make_controller_plant(options: PlantOptions = PlantOptions(), model_file: Path | None = None) -> MultibodyPlant:
+    """A separate, continuous, finalized plant with the same model: the controller's "true model"."""
+    plant = MultibodyPlant(0.0)
+    plant.set_name("controller_plant")
+    _load_iiwa(plant, options, model_file)
+    return plant
+
+
+def joint_types(plant: MultibodyPlant) -> tuple[str, ...]:
+    """Type of every single-DoF joint, in velocity order: "revolute" or "prismatic"."""
+    types = [None] * plant.num_velocities()
+    for i in range(plant.num_joints()):
+        joint = plant.get_joint(JointIndex(i))
+        if joint.num_velocities() == 0:
+            continue
+        if isinstance(joint, RevoluteJoint):
+            kind = "revolute"
+        elif isinstance(joint, PrismaticJoint):
+            kind = "prismatic"
+        else:
+            raise ValueError(f"joint {joint.name()!r} of type {joint.type_name()} is not supported (revolute or prismatic only)")
+        types[joint.velocity_start()] = kind
+    return tuple(types)
+
+
+def joint_names(plant: MultibodyPlant) -> tuple[str, ...]:
+    """Names of the single-DoF joints, in velocity order."""
+    names = [None] * plant.num_velocities()
+    for i in range(plant.num_joints()):
+        joint = plant.get_joint(JointIndex(i))
+        if joint.num_velocities() == 1:
+            names[joint.velocity_start()] = joint.name()
+    return tuple(names)
+
+
+def joint_limits(plant: MultibodyPlant) -> tuple[np.ndarray, np.ndarray]:
+    """Position lower and upper limits [rad or m], in position order."""
+    return plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+
+
+def effort_limits(plant: MultibodyPlant) -> np.ndarray:
+    """The effort limits of the model file (also when the plant does not enforce them)."""
+    return plant.GetEffortUpperLimits()
+
+
+def plant_fingerprint(plant: MultibodyPlant) -> str:
+    """SHA-256 of the plant's structure (joint names and types, in order).
+
+    A GP model records it; a model whose fingerprint differs was trained on another robot.
+    """
+    blob = json.dumps({"joint_names": joint_names(plant), "joint_types": joint_types(plant)})
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+class ExactInverseDynamics:
+    """Drake's exact rigid-body inverse dynamics, as an :class:`InverseDynamicsModel`.
+
+    ``τ = M(q) q̈ + C(q, q̇) q̇ − τ_g(q) + D q̇`` (damping and gravity from the plant's force
+    elements). Owns its plant reference and one context, reused across calls.
+    """
+
+    def __init__(self, plant: MultibodyPlant):
+        if plant.num_positions() != plant.num_velocities():
+            raise ValueError("ExactInverseDynamics needs a plant with num_positions == num_velocities")
+        self.plant = plant  # keeps the plant alive as long as this model
+        self._context = plant.CreateDefaultContext()
+        self._forces = MultibodyForces(plant)
+        self.joint_names = joint_names(plant)
+        self.num_joints = plant.num_velocities()
+
+    def _set_state(self, q, v):
+        n = self.num_joints
+        self.plant.SetPositions(self._context, check_vector(q, n, "q"))
+        self.plant.SetVelocities(self._context, check_vector(v, n, "v"))
+
+    def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
+        """τ for one state ``q, v, vdot`` (each [n]) or a batch (each [B, n])."""
+        q, v, vdot = (np.asarray(x, dtype=float) for x in (q, v, vdot))
+        if q.ndim == 2:
+            return np.stack([self.inverse_dynamics(*row) for row in zip(q, v, vdot)])
+        self._set_state(q, v)
+        vdot = check_vector(vdot, self.num_joints, "vdot")
+        self.plant.CalcForceElementsContribution(self._context, self._forces)
+        return self.plant.CalcInverseDynamics(self._context, vdot, self._forces)
+
+    def components(self, q, v) -> DynamicsComponents:
+        """Exact ``M(q)``, ``n(q, q̇) = C q̇ − τ_g + D q̇`` and ``g(q) = −τ_g``."""
+        self._set_state(q, v)
+        M = self.plant.CalcMassMatrix(self._context)
+        g = -self.plant.CalcGravityGeneralizedForces(self._context)
+        n = self.inverse_dynamics(q, v, np.zeros(self.num_joints))
+        return DynamicsComponents(M=M, n=n, g=g)

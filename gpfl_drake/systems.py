@@ -1,0 +1,181 @@
+"""Drake systems: the reference source and the model-based controllers.
+
+One controller family, :class:`ModelBasedController`, takes any :class:`InverseDynamicsModel`
+and a control law; GP-FL, GP-FL-DCE, the feed-forward + PD comparison and the exact-model baseline
+differ only in the model and the law. Ports follow Drake's ``InverseDynamicsController``:
+``estimated_state`` [q, v], ``desired_state`` [r, ṙ], ``desired_acceleration`` r̈ in,
+``generalized_force`` τ out. The output is direct feedthrough: with a discrete plant the torque
+applied over step n is computed from the state at step n (no added delay).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from gpfl_drake.dynamics import InverseDynamicsModel
+
+
+def pd_gains(omega: float = 100.0, zeta: float = 2.0, num_joints: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """``Kp = ω² I`` and ``Kd = 2 ζ ω I`` as diagonal vectors (paper Section II-A)."""
+    if not (np.isfinite(omega) and omega > 0 and np.isfinite(zeta) and zeta > 0):
+        raise ValueError(f"omega and zeta must be positive and finite, got omega={omega!r}, zeta={zeta!r}")
+    return np.full(num_joints, omega**2), np.full(num_joints, 2.0 * zeta * omega)
+
+
+def _check_gains(kp, kd, n: int) -> tuple[np.ndarray, np.ndarray]:
+    out = []
+    for name, k in (("kp", kp), ("kd", kd)):
+        k = np.broadcast_to(np.asarray(k, dtype=float), (n,)).copy() if np.ndim(k) == 0 else np.asarray(k, dtype=float)
+        if k.shape != (n,):
+            raise ValueError(f"{name} must be a scalar or have shape ({n},), got {k.shape}")
+        if not np.all(np.isfinite(k) & (k > 0)):
+            raise ValueError(f"{name} must be positive and finite, got {k}")
+        out.append(k)
+    return out[0], out[1]
+
+
+# ----------------------------------------------------------------------------------------------
+# Control laws: small strategies, each one formula.
+
+
+class FeedbackLinearization:
+    """GP-FL (paper eq. 11): ``τ = f̂(q, q̇, a)``, ``a = r̈ + Kp e + Kd ė``, ``e = r − q``.
+
+    With Drake's exact model this is the true-model feedback linearization of eq. 2.
+    """
+
+    name = "FL"
+
+    def torque(self, model, q, v, r, rd, rdd, kp, kd):
+        a = rdd + kp * (r - q) + kd * (rd - v)
+        return model.inverse_dynamics(q, v, a)
+
+
+class FeedbackLinearizationDCE:
+    """GP-FL-DCE (paper eq. 12): ``τ = B̂(q) a + n̂(q, q̇)`` with the estimated components."""
+
+    name = "FL-DCE"
+
+    def torque(self, model, q, v, r, rd, rdd, kp, kd):
+        a = rdd + kp * (r - q) + kd * (rd - v)
+        return model.components(q, v).torque(a)
+
+
+class FeedforwardPD:
+    """The scheme the paper argues against: ``τ = f̂(r, ṙ, r̈) + Kp e + Kd ė`` (decentralized PD).
+
+    Its ``kp``, ``kd`` are joint-space stiffness [N·m/rad] and damping [N·m·s/rad], not the
+    acceleration-level gains of the FL laws.
+    """
+
+    name = "FF-PD"
+
+    def torque(self, model, q, v, r, rd, rdd, kp, kd):
+        return model.inverse_dynamics(r, rd, rdd) + kp * (r - q) + kd * (rd - v)
+
+
+LAWS = {"fl": FeedbackLinearization, "fl_dce": FeedbackLinearizationDCE, "ff_pd": FeedforwardPD}
+
+
+def make_law(name: str):
+    """A control law by name: one of ``"fl"``, ``"fl_dce"``, ``"ff_pd"``."""
+    try:
+        return LAWS[name]()
+    except KeyError:
+        raise ValueError(f"unknown control law {name!r}; choose one of {sorted(LAWS)}") from None
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+class ModelBasedController(LeafSystem):
+    """Torque controller ``τ = law(model, q, q̇, r, ṙ, r̈)`` as a Drake LeafSystem.
+
+    Parameters
+    ----------
+    model : InverseDynamicsModel
+        A fitted GP, Drake's exact dynamics, or anything with ``inverse_dynamics`` and ``components``.
+    law : str or law object
+        ``"fl"`` (GP-FL / exact FL), ``"fl_dce"`` (GP-FL-DCE) or ``"ff_pd"``.
+    kp, kd : float or array_like [n]
+        Positive gains; for the FL laws use :func:`pd_gains` (ω = 100, ζ = 2 by default).
+    joint_names : sequence of str, optional
+        The plant's joints (``gpfl_drake.plant.joint_names(plant)``); a model for other joints is
+        refused here, when the system is built.
+
+    Raises RuntimeError during simulation if the state or the computed torque is not finite.
+    """
+
+    def __init__(self, model: InverseDynamicsModel, law="fl", kp=None, kd=None, joint_names=None, name=None):
+        super().__init__()
+        if not isinstance(model, InverseDynamicsModel):
+            raise TypeError(f"model must provide inverse_dynamics() and components(); got {type(model).__name__}")
+        n = model.num_joints
+        if joint_names is not None and tuple(joint_names) != tuple(model.joint_names):
+            raise ValueError(
+                f"the model's joints {tuple(model.joint_names)} do not match the plant's joints {tuple(joint_names)}"
+            )
+        self._law = make_law(law) if isinstance(law, str) else law
+        if kp is None and kd is None:
+            kp, kd = pd_gains(num_joints=n)
+        elif kp is None or kd is None:
+            raise ValueError("give both kp and kd, or neither (then ω = 100, ζ = 2)")
+        self._kp, self._kd = _check_gains(kp, kd, n)
+        self._model = model
+        self._n = n
+        self.set_name(name or f"{self._law.name} controller")
+        self._x = self.DeclareVectorInputPort("estimated_state", 2 * n)
+        self._xd = self.DeclareVectorInputPort("desired_state", 2 * n)
+        self._ad = self.DeclareVectorInputPort("desired_acceleration", n)
+        self.DeclareVectorOutputPort("generalized_force", n, self._CalcTorque)
+
+    @property
+    def model(self):
+        return self._model
+
+    @property
+    def law(self):
+        return self._law
+
+    def _CalcTorque(self, context, output: BasicVector):
+        n = self._n
+        x = self._x.Eval(context)
+        xd = self._xd.Eval(context)
+        rdd = self._ad.Eval(context)
+        for port, value in (("estimated_state", x), ("desired_state", xd), ("desired_acceleration", rdd)):
+            if not np.all(np.isfinite(value)):
+                raise RuntimeError(f"{self.get_name()}: input port {port} is not finite at t = {context.get_time()}: {value}")
+        tau = self._law.torque(self._model, x[:n], x[n:], xd[:n], xd[n:], rdd, self._kp, self._kd)
+        if not np.all(np.isfinite(tau)):
+            raise RuntimeError(f"{self.get_name()}: computed torque is not finite at t = {context.get_time()}: {tau}")
+        output.SetFromVector(tau)
+
+
+class ReferenceSource(LeafSystem):
+    """A trajectory as a Drake source: ``desired_state`` = [r, ṙ], ``desired_acceleration`` = r̈.
+
+    ``trajectory`` is any object with ``evaluate(t) -> (r, rd, rdd)`` and ``num_joints``
+    (see :mod:`gpfl_drake.trajectories`).
+    """
+
+    def __init__(self, trajectory, name: str = "reference"):
+        super().__init__()
+        self._trajectory = trajectory
+        n = trajectory.num_joints
+        self.set_name(name)
+        self.DeclareVectorOutputPort("desired_state", 2 * n, self._CalcState, {self.time_ticket()})
+        self.DeclareVectorOutputPort("desired_acceleration", n, self._CalcAcceleration, {self.time_ticket()})
+
+    @property
+    def trajectory(self):
+        return self._trajectory
+
+    def _CalcState(self, context, output):
+        r, rd, _ = self._trajectory.evaluate(context.get_time())
+        output.SetFromVector(np.concatenate([r, rd]))
+
+    def _CalcAcceleration(self, context, output):
+        output.SetFromVector(self._trajectory.evaluate(context.get_time())[2])

@@ -1,0 +1,141 @@
+"""Reference trajectories (no pydrake): the paper's tracking reference and the random
+excitation used to collect training data.
+
+A trajectory is anything with ``evaluate(t) -> (r, rdot, rddot)`` (each [n]) and a ``num_joints``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+
+@dataclass(frozen=True)
+class PaperReference:
+    """``r_j(t) = q0_j + A t sin(2π F_j t)`` with exact derivatives (paper Section V-B).
+
+    Attributes
+    ----------
+    q0 : ndarray [n]
+        Start configuration (the paper's formula is the special case q0 = 0).
+    frequencies : ndarray [n]
+        ``F_j`` [Hz]; :meth:`from_seed` draws them from N(0.5, 1) as the paper does.
+    amplitude_rate : float
+        ``A`` [rad/s], 0.165 in the paper.
+    """
+
+    q0: np.ndarray
+    frequencies: np.ndarray
+    amplitude_rate: float = 0.165
+
+    def __post_init__(self):
+        q0 = np.asarray(self.q0, dtype=float)
+        F = np.asarray(self.frequencies, dtype=float)
+        if q0.ndim != 1 or F.shape != q0.shape:
+            raise ValueError(f"q0 {q0.shape} and frequencies {F.shape} must be vectors of one length")
+        if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(F)) and np.isfinite(self.amplitude_rate)):
+            raise ValueError("reference parameters must be finite")
+        object.__setattr__(self, "q0", q0)
+        object.__setattr__(self, "frequencies", F)
+
+    @classmethod
+    def from_seed(cls, q0, seed: int, mean: float = 0.5, std: float = 1.0, amplitude_rate: float = 0.165):
+        """Draw ``F_j ~ N(mean, std²)`` with ``numpy.random.default_rng(seed)``."""
+        q0 = np.asarray(q0, dtype=float)
+        F = np.random.default_rng(seed).normal(mean, std, size=q0.shape[0])
+        return cls(q0=q0, frequencies=F, amplitude_rate=amplitude_rate)
+
+    @property
+    def num_joints(self) -> int:
+        return self.q0.shape[0]
+
+    def evaluate(self, t):
+        """``(r, rdot, rddot)`` at time ``t`` (a scalar → [n] each; an array [T] → [T, n] each)."""
+        t = np.asarray(t, dtype=float)[..., None]
+        A, w = self.amplitude_rate, 2 * np.pi * self.frequencies
+        s, c = np.sin(w * t), np.cos(w * t)
+        r = self.q0 + A * t * s
+        rd = A * s + A * t * w * c
+        rdd = 2 * A * w * c - A * t * w**2 * s
+        return r, rd, rdd
+
+    def check_limits(self, lower, upper, horizon: float, margin: float = 0.0, dt: float = 1e-4) -> None:
+        """Raise ValueError if ``r`` leaves ``[lower + margin, upper − margin]`` within ``horizon``.
+
+        Checked on a grid of step ``dt``; between grid points r moves by at most max|ṙ| dt / 2.
+        """
+        t = np.arange(0.0, horizon + dt / 2, dt)
+        r, _, _ = self.evaluate(t)
+        lo, hi = np.asarray(lower) + margin, np.asarray(upper) - margin
+        bad_lo, bad_hi = r < lo, r > hi
+        bad = np.flatnonzero(np.any(bad_lo | bad_hi, axis=0))
+        if bad.size:
+            j = int(bad[0])
+            k = int(np.argmax(bad_lo[:, j] | bad_hi[:, j]))
+            raise ValueError(
+                f"the reference leaves the joint limits: joint {j + 1} reaches {r[k, j]:.4f} at t = {t[k]:.4f} s, "
+                f"outside [{lo[j]:.4f}, {hi[j]:.4f}] (F = {self.frequencies[j]:.3f} Hz); "
+                "choose another seed, a shorter horizon or a smaller amplitude"
+            )
+
+
+@dataclass(frozen=True)
+class SampledTrajectory:
+    """A trajectory sampled on a uniform grid ``t_k = k dt`` (r, ṙ, r̈ each [T, n]), held between samples."""
+
+    dt: float
+    r: np.ndarray
+    rd: np.ndarray
+    rdd: np.ndarray
+
+    @property
+    def num_joints(self) -> int:
+        return self.r.shape[1]
+
+    @property
+    def duration(self) -> float:
+        return (self.r.shape[0] - 1) * self.dt
+
+    def evaluate(self, t):
+        k = np.clip(np.round(np.asarray(t) / self.dt).astype(int), 0, self.r.shape[0] - 1)
+        return self.r[k], self.rd[k], self.rdd[k]
+
+
+def filtered_noise_reference(
+    center,
+    amplitude,
+    duration: float,
+    dt: float,
+    seed: int,
+    cutoff_hz: float = 1.0,
+) -> SampledTrajectory:
+    """Random excitation of Section V-A: Gaussian noise through a 2nd-order low-pass filter.
+
+    Per joint, white noise is filtered by a 2nd-order Butterworth filter with cut-off
+    ``cutoff_hz``, applied forward and backward (zero phase, so the filter adds no lag and the
+    signal is smooth at both ends), then centred and scaled so that its largest excursion from
+    ``center`` is exactly ``amplitude``. Derivatives by central differences of the smooth signal.
+
+    Parameters
+    ----------
+    center, amplitude : array_like [n]
+        The reference stays in ``[center − amplitude, center + amplitude]``.
+    """
+    center = np.asarray(center, dtype=float)
+    amplitude = np.broadcast_to(np.asarray(amplitude, dtype=float), center.shape)
+    if np.any(amplitude <= 0) or not np.all(np.isfinite(amplitude)):
+        raise ValueError(f"amplitude must be positive and finite, got {amplitude}")
+    steps = int(round(duration / dt))
+    pad = int(round(5.0 / (cutoff_hz * dt)))  # discard filter start-up at both ends
+    rng = np.random.default_rng(seed)
+    noise = rng.standard_normal((steps + 1 + 2 * pad, center.shape[0]))
+    b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt)
+    x = signal.filtfilt(b, a, noise, axis=0)[pad : pad + steps + 1]
+    x = x - x.mean(axis=0)
+    x = x / np.max(np.abs(x), axis=0)
+    r = center + amplitude * x
+    rd = np.gradient(r, dt, axis=0)
+    rdd = np.gradient(rd, dt, axis=0)
+    return SampledTrajectory(dt=dt, r=r, rd=rd, rdd=rdd)
