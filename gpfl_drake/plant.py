@@ -63,6 +63,10 @@ class PlantOptions:
     joint_damping: float | None = None
 
     def __post_init__(self):
+        for name in ("time_step", "joint_damping"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer))):
+                raise TypeError(f"PlantOptions.{name} must be a number, got {value!r}")
         if not (np.isfinite(self.time_step) and self.time_step > 0):
             raise ValueError(f"PlantOptions.time_step must be a positive finite number, got {self.time_step!r}")
         for name in ("reflected_inertia", "enforce_effort_limits"):
@@ -162,8 +166,10 @@ def joint_limits(plant: MultibodyPlant) -> tuple[np.ndarray, np.ndarray]:
     return plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
 
 
-def effort_limits(plant: MultibodyPlant) -> np.ndarray:
-    """The effort limits of the model file (also when the plant does not enforce them)."""
+def effort_limits(model_file: Path | None = None) -> np.ndarray:
+    """The effort limits [N·m] written in the model file (whether or not a plant enforces them)."""
+    plant = MultibodyPlant(0.0)
+    _load_iiwa(plant, PlantOptions(enforce_effort_limits=True), model_file)
     return plant.GetEffortUpperLimits()
 
 
@@ -201,6 +207,8 @@ class ExactInverseDynamics:
         """τ for one state ``q, v, vdot`` (each [n]) or a batch (each [B, n])."""
         q, v, vdot = (np.asarray(x, dtype=float) for x in (q, v, vdot))
         if q.ndim == 2:
+            if not (q.shape == v.shape == vdot.shape and q.shape[1] == self.num_joints):
+                raise ValueError(f"batched q, v, vdot must share shape (B, {self.num_joints}); got {q.shape}, {v.shape}, {vdot.shape}")
             return np.stack([self.inverse_dynamics(*row) for row in zip(q, v, vdot)])
         self._set_state(q, v)
         vdot = check_vector(vdot, self.num_joints, "vdot")

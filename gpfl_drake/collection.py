@@ -1,0 +1,139 @@
+"""Training-data collection on the simulated iiwa (paper Section V-A).
+
+A hand-tuned decentralized PD controller (Drake's ``PidController``, no model) tracks a random
+reference: per joint, Gaussian noise through a 2nd-order 1 Hz low-pass filter, centred on a
+nominal configuration and scaled to stay inside the joint limits with a margin. The state and the
+applied torque are logged at every 1 ms step; accelerations come offline from central differences
+of the velocities; the samples are down-sampled by 10.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.controllers import PidController
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from gpfl_drake.data import InverseDynamicsDataset, central_difference
+from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, add_iiwa, joint_limits, joint_names, plant_fingerprint
+from gpfl_drake.trajectories import filtered_noise_reference
+
+
+@dataclass(frozen=True)
+class CollectionConfig:
+    """Settings of one data-collection run (defaults: the paper's protocol).
+
+    Attributes
+    ----------
+    duration : float
+        Seconds simulated (50 s → 50,000 samples at 1 kHz).
+    seed : int
+        Seed of the reference noise (use different seeds for training and test sets).
+    center : ndarray [n]
+        Centre of the random reference [rad].
+    amplitude : float
+        Largest excursion of the reference from ``center`` [rad], reduced per joint where the joint
+        limits minus ``limit_margin`` are closer.
+    limit_margin : float
+        Distance kept from the joint limits [rad]: the discrete plant's limit constraints would
+        otherwise add forces that the logged torques do not contain.
+    cutoff_hz : float
+        Low-pass cut-off of the reference noise.
+    kp, kd : float
+        PD gains [N·m/rad], [N·m·s/rad].
+    downsample : int
+        Keep every ``downsample``-th sample (10 in the paper).
+    torque_noise_std : float
+        Std of Gaussian noise added to the logged torques [N·m] (0: noise-free), seeded by ``seed``.
+    plant : PlantOptions
+    """
+
+    duration: float = 50.0
+    seed: int = 0
+    center: np.ndarray = field(default_factory=lambda: NOMINAL_Q0.copy())
+    amplitude: float = 0.3
+    limit_margin: float = 0.2
+    cutoff_hz: float = 1.0
+    kp: float = 1500.0
+    kd: float = 80.0
+    downsample: int = 10
+    torque_noise_std: float = 0.0
+    plant: PlantOptions = PlantOptions()
+
+    def to_meta(self) -> dict:
+        d = asdict(self)
+        d["center"] = [float(x) for x in self.center]
+        return d
+
+
+def collect_dataset(config: CollectionConfig = CollectionConfig(), verbose: bool = True) -> InverseDynamicsDataset:
+    """Run the PD data-collection experiment and return the down-sampled data set.
+
+    The torque of each sample is the one applied over the step that starts at that sample's state
+    (the plant does not clamp it unless ``config.plant.enforce_effort_limits``; then the logged
+    value is clipped the same way).
+    """
+    if config.downsample < 1:
+        raise ValueError(f"downsample must be >= 1, got {config.downsample}")
+    dt = config.plant.time_step
+    builder = DiagramBuilder()
+    plant, _, _ = add_iiwa(builder, config.plant)
+    n = plant.num_positions()
+    lower, upper = joint_limits(plant)
+    room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
+    if np.any(room <= 0):
+        raise ValueError(f"center {config.center} is within limit_margin of a joint limit")
+    amplitude = np.minimum(config.amplitude, room)
+    ref = filtered_noise_reference(config.center, amplitude, config.duration, dt, config.seed, config.cutoff_hz)
+    t_grid = np.arange(ref.r.shape[0]) * dt
+    traj = PiecewisePolynomial.FirstOrderHold(t_grid, np.vstack([ref.r.T, ref.rd.T]))
+    source = builder.AddSystem(TrajectorySource(traj))
+    pid = builder.AddSystem(PidController(np.full(n, config.kp), np.zeros(n), np.full(n, config.kd)))
+    pid.set_name("pd")
+    builder.Connect(plant.get_state_output_port(), pid.get_input_port_estimated_state())
+    builder.Connect(source.get_output_port(), pid.get_input_port_desired_state())
+    builder.Connect(pid.get_output_port_control(), plant.get_actuation_input_port())
+    x_log = LogVectorOutput(plant.get_state_output_port(), builder, dt)
+    u_log = LogVectorOutput(pid.get_output_port_control(), builder, dt)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    plant.SetPositions(plant_context, ref.r[0])
+    plant.SetVelocities(plant_context, ref.rd[0])
+    simulator.Initialize()
+    start = time.perf_counter()
+    chunk = max(config.duration / 5, dt)
+    t = 0.0
+    while t < config.duration - 1e-12:
+        t = min(t + chunk, config.duration)
+        simulator.AdvanceTo(t)
+        if verbose:
+            print(f"  collecting (seed {config.seed}): {t:5.1f} / {config.duration:.1f} s simulated, {time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
+    x = x_log.FindLog(context).data().T
+    tau = u_log.FindLog(context).data().T
+    if config.plant.enforce_effort_limits:
+        limit = plant.GetEffortUpperLimits()
+        tau = np.clip(tau, -limit, limit)
+    q, v = x[:, :n], x[:, n:]
+    vdot = central_difference(v, dt)  # aligned with samples 1 .. T-2
+    q, v, tau = q[1:-1], v[1:-1], tau[1:-1]
+    keep = slice(0, None, config.downsample)
+    q, v, vdot, tau = q[keep], v[keep], vdot[keep], tau[keep]
+    if config.torque_noise_std > 0:
+        tau = tau + np.random.default_rng([config.seed, 1]).normal(0.0, config.torque_noise_std, tau.shape)
+    meta = {
+        "source": "gpfl_drake.collection.collect_dataset",
+        "config": config.to_meta(),
+        "acceleration": "central difference of logged velocities",
+        "raw_dt": dt,
+        "plant_fingerprint": plant_fingerprint(plant),
+        "max_abs_tracking_error": float(np.max(np.abs(ref.r[: x.shape[0]] - x[:, :n]))),
+    }
+    return InverseDynamicsDataset(q, v, vdot, tau, dt * config.downsample, joint_names(plant), meta)

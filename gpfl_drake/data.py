@@ -1,0 +1,102 @@
+"""Inverse-dynamics data sets: a plain container, saved as npz with no pickled objects (no pydrake).
+
+Glossary: ``q, v, vdot, tau`` are ``[N, n]``; ``X = [q, v, vdot]`` is the GP input ``[N, 3n]``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "gpfl_drake.dataset"
+FORMAT_VERSION = 1
+
+
+class DataFileError(ValueError):
+    """A data-set file that cannot be read: missing, truncated, corrupt, or of an unknown format."""
+
+
+def central_difference(v: np.ndarray, dt: float) -> np.ndarray:
+    """``q̈_t = (q̇_{t+1} − q̇_{t−1}) / (2 δT)`` for interior samples; ``[T − 2, n]`` (paper Section V)."""
+    return (v[2:] - v[:-2]) / (2.0 * dt)
+
+
+@dataclass
+class InverseDynamicsDataset:
+    """Samples of ``(q, q̇, q̈) → τ`` with their provenance.
+
+    Attributes
+    ----------
+    q, v, vdot, tau : ndarray [N, n]
+    dt : float
+        Time between consecutive samples [s] (after any down-sampling).
+    joint_names : tuple of str
+    meta : dict
+        JSON-able provenance: seeds, options, how accelerations were obtained, plant fingerprint.
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    vdot: np.ndarray
+    tau: np.ndarray
+    dt: float
+    joint_names: tuple[str, ...]
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        arrays = {k: np.ascontiguousarray(getattr(self, k), dtype=float) for k in ("q", "v", "vdot", "tau")}
+        shapes = {k: a.shape for k, a in arrays.items()}
+        if len(set(shapes.values())) != 1 or arrays["q"].ndim != 2:
+            raise ValueError(f"q, v, vdot, tau must share one shape [N, n]; got {shapes}")
+        if arrays["q"].shape[1] != len(self.joint_names):
+            raise ValueError(f"{len(self.joint_names)} joint names for {arrays['q'].shape[1]} columns")
+        for k, a in arrays.items():
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"data set column {k} has non-finite entries")
+            setattr(self, k, a)
+        self.joint_names = tuple(self.joint_names)
+
+    def __len__(self) -> int:
+        return self.q.shape[0]
+
+    @property
+    def num_joints(self) -> int:
+        return self.q.shape[1]
+
+    @property
+    def X(self) -> np.ndarray:
+        """GP inputs ``[q, q̇, q̈]``, ``[N, 3n]``."""
+        return np.hstack([self.q, self.v, self.vdot])
+
+    def subset(self, index) -> "InverseDynamicsDataset":
+        return InverseDynamicsDataset(self.q[index], self.v[index], self.vdot[index], self.tau[index], self.dt, self.joint_names, dict(self.meta))
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        header = {"format": FORMAT, "format_version": FORMAT_VERSION, "dt": self.dt, "joint_names": list(self.joint_names), "meta": self.meta}
+        with open(path, "wb") as f:
+            np.savez(f, header=np.array(json.dumps(header)), q=self.q, v=self.v, vdot=self.vdot, tau=self.tau)
+        return path
+
+    @classmethod
+    def load(cls, path) -> "InverseDynamicsDataset":
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                header = json.loads(str(z["header"]))
+                if header.get("format") != FORMAT:
+                    raise DataFileError(f"{path}: not a gpfl_drake data set (format {header.get('format')!r})")
+                if int(header.get("format_version", -1)) > FORMAT_VERSION:
+                    raise DataFileError(f"{path}: data-set format version {header['format_version']} is newer than this gpfl_drake supports ({FORMAT_VERSION})")
+                arrays = {k: z[k] for k in ("q", "v", "vdot", "tau")}
+        except DataFileError:
+            raise
+        except FileNotFoundError:
+            raise
+        except Exception as exc:  # zipfile.BadZipFile, KeyError, ValueError, EOFError, JSONDecodeError
+            raise DataFileError(f"{path}: cannot read data set ({type(exc).__name__}: {exc})") from exc
+        return cls(dt=float(header["dt"]), joint_names=tuple(header["joint_names"]), meta=header.get("meta", {}), **arrays)

@@ -1,0 +1,291 @@
+"""Exact GP regression for ``J`` independent outputs sharing one input set (torch, float64).
+
+No pydrake. Shapes: inputs ``X [N, D]``, targets ``Y [J, N]`` (one row per output), hyperparameters
+with a leading axis ``J``. Zero prior mean (paper eq. 5):
+
+    f̂_j(x*) = K_j(x*, X) α_j,     α_j = (K_j(X, X) + σ_j² I)⁻¹ y_j
+
+Training maximizes the log marginal likelihood (type-II ML) with L-BFGS on the unconstrained
+hyperparameters, gradients by torch autograd; optionally on a random subset of the data, after
+which the exact posterior is formed on all N points.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+from scipy import optimize
+
+from gpfl_drake.kernels import DTYPE, Kernel
+
+
+class NotPositiveDefiniteError(np.linalg.LinAlgError):
+    """The covariance matrix stayed indefinite after the largest allowed jitter."""
+
+
+def cholesky_with_jitter(K: torch.Tensor, initial: float = 1e-10, max_jitter: float = 1e-4, what: str = "K + σ²I"):
+    """Batched Cholesky ``K = L Lᵀ`` with bounded jitter escalation.
+
+    Where ``K[j]`` is not numerically positive definite, ``ε · mean(diag K[j])`` is added to its
+    diagonal, with ``ε`` growing ×10 from ``initial`` up to ``max_jitter``; beyond that
+    :class:`NotPositiveDefiniteError` names the output. Returns ``(L, jitter [J])`` (absolute jitter
+    added to each output, 0 where none was needed).
+    """
+    L, info = torch.linalg.cholesky_ex(K)
+    jitter = torch.zeros(K.shape[0], dtype=K.dtype)
+    if not torch.any(info > 0):
+        return L, jitter
+    scale = torch.diagonal(K, dim1=-2, dim2=-1).mean(-1).detach().abs().clamp_min(1e-300)
+    eye = torch.eye(K.shape[-1], dtype=K.dtype)
+    eps = initial
+    while eps <= max_jitter * (1 + 1e-12):
+        bad = info > 0
+        jitter = torch.where(bad, eps * scale, jitter)
+        L, info = torch.linalg.cholesky_ex(K + jitter[:, None, None] * eye)
+        if not torch.any(info > 0):
+            return L, jitter
+        eps *= 10.0
+    bad = torch.nonzero(info > 0).flatten().tolist()
+    raise NotPositiveDefiniteError(
+        f"{what} is not positive definite for output(s) {bad} even with jitter {max_jitter:g} × mean diagonal; "
+        "the data may contain duplicate inputs with a noise variance near zero, or non-finite values"
+    )
+
+
+class _GaussianNLL(torch.autograd.Function):
+    """``−log N(y | 0, C)`` per output from the covariance ``C [J, N, N]``, with the analytic gradient
+
+        ∂(−log p)/∂C = ½ (C⁻¹ − α αᵀ),   α = C⁻¹ y
+
+    (Rasmussen & Williams eq. 5.9), so autograd differentiates only the kernel, never the
+    Cholesky factorization: one factorization and one inverse, O(N³) per output.
+    """
+
+    @staticmethod
+    def forward(ctx, C, Y):
+        L, _ = cholesky_with_jitter(C)
+        alpha = torch.cholesky_solve(Y[:, :, None], L)  # [J, N, 1]
+        logdet_half = torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+        N = C.shape[-1]
+        nll = 0.5 * (Y * alpha[:, :, 0]).sum(-1) + logdet_half + 0.5 * N * math.log(2 * math.pi)
+        if ctx.needs_input_grad[0]:
+            ctx.save_for_backward(L, alpha)
+        return nll
+
+    @staticmethod
+    def backward(ctx, grad_nll):
+        L, alpha = ctx.saved_tensors
+        W = torch.cholesky_inverse(L)
+        W.sub_(alpha @ alpha.transpose(1, 2)).mul_(0.5 * grad_nll[:, None, None])
+        return W, None
+
+
+def negative_log_marginal_likelihood(kernel: Kernel, X: torch.Tensor, Y: torch.Tensor, noise_var: torch.Tensor) -> torch.Tensor:
+    """``−log p(y_j | X)`` for every output, ``[J]``:  ½ yᵀ(K + σ²I)⁻¹y + ½ log|K + σ²I| + N/2 log 2π.
+
+    Differentiable in the kernel hyperparameters and ``noise_var``.
+    """
+    N = X.shape[0]
+    C = kernel.forward(X, X) + noise_var[:, None, None] * torch.eye(N, dtype=DTYPE)
+    return _GaussianNLL.apply(C, Y)
+
+
+@dataclass(frozen=True)
+class TrainingOptions:
+    """How hyperparameters are searched.
+
+    Attributes
+    ----------
+    subset_size : int or None
+        Points drawn at random (without replacement) for the hyperparameter search; None or ≥ N
+        uses all. The posterior is always formed on all N points.
+    max_iterations : int
+        L-BFGS iterations.
+    seed : int
+        Seed of the subset draw.
+    noise_floor : float
+        Lower bound of each noise variance, relative to the mean square of that output
+        (σ² = exp(raw) + floor · mean(y²)); keeps noise-free data well conditioned.
+    verbose : bool
+        Print progress to stderr while training.
+    """
+
+    subset_size: int | None = 1000
+    max_iterations: int = 200
+    seed: int = 0
+    noise_floor: float = 1e-8
+    verbose: bool = True
+
+
+class _Objective:
+    """Flattens kernel + noise hyperparameters into one vector for scipy."""
+
+    def __init__(self, kernel: Kernel, X, Y, raw_noise, floor):
+        self.kernel, self.X, self.Y, self.floor = kernel, X, Y, floor
+        self.names = list(kernel.named_parameters())
+        self.shapes = [kernel.named_parameters()[k].shape for k in self.names] + [raw_noise.shape]
+        self.x0 = np.concatenate([kernel.named_parameters()[k].detach().numpy().ravel() for k in self.names] + [raw_noise.numpy()])
+        self.evaluations = 0
+        self.last = None
+
+    def unpack(self, x):
+        out, i = [], 0
+        for shape in self.shapes:
+            size = int(np.prod(shape)) if len(shape) else 1
+            out.append(torch.tensor(x[i : i + size].reshape(shape), dtype=DTYPE, requires_grad=True))
+            i += size
+        return out
+
+    def __call__(self, x):
+        tensors = self.unpack(x)
+        self.kernel.load_parameters(dict(zip(self.names, tensors[:-1])))
+        self.kernel.requires_grad_(True)
+        params = list(self.kernel.named_parameters().values())
+        raw_noise = tensors[-1]
+        noise_var = torch.exp(raw_noise) + self.floor
+        try:
+            nll = negative_log_marginal_likelihood(self.kernel, self.X, self.Y, noise_var)
+        except NotPositiveDefiniteError:
+            return 1e10, np.zeros_like(x)
+        loss = nll.sum() / self.X.shape[0]
+        grads = torch.autograd.grad(loss, params + [raw_noise])
+        self.evaluations += 1
+        self.last = nll.detach().numpy() / self.X.shape[0]
+        g = np.concatenate([gr.numpy().ravel() for gr in grads])
+        if not np.all(np.isfinite(g)) or not np.isfinite(loss.item()):
+            return 1e10, np.zeros_like(x)
+        return loss.item(), g
+
+
+def fit_hyperparameters(
+    kernel: Kernel,
+    X,
+    Y,
+    noise_var_init,
+    options: TrainingOptions = TrainingOptions(),
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Kernel, np.ndarray, dict]:
+    """Maximize the log marginal likelihood over ``kernel``'s hyperparameters and the noise.
+
+    Returns ``(kernel, noise_var [J], info)``; the kernel is updated in place (detached).
+    ``info`` holds the iterations, evaluations, final −log-likelihood per point per output and time.
+    """
+    X = torch.as_tensor(np.asarray(X), dtype=DTYPE)
+    Y = torch.as_tensor(np.asarray(Y), dtype=DTYPE)
+    N = X.shape[0]
+    idx = np.arange(N)
+    if options.subset_size is not None and options.subset_size < N:
+        idx = np.sort(np.random.default_rng(options.seed).choice(N, options.subset_size, replace=False))
+    Xs, Ys = X[idx], Y[:, idx]
+    floor = options.noise_floor * (Y * Y).mean(-1)
+    init = torch.as_tensor(np.asarray(noise_var_init, dtype=float)) - floor
+    raw_noise = torch.log(init.clamp_min(1e-300))
+    objective = _Objective(kernel, Xs, Ys, raw_noise, floor)
+    say = progress or ((lambda msg: print(msg, file=sys.stderr, flush=True)) if options.verbose else (lambda msg: None))
+    start = time.perf_counter()
+    iteration = [0]
+
+    def callback(xk):
+        iteration[0] += 1
+        if iteration[0] % 10 == 0 or iteration[0] == 1:
+            nll = objective.last
+            say(f"  iter {iteration[0]:4d}  -log p(y)/N per joint: {np.array2string(nll, precision=3)}  ({time.perf_counter() - start:.1f} s)")
+
+    say(f"  marginal-likelihood search on {len(idx)} of {N} points, {len(objective.x0)} hyperparameters")
+    result = optimize.minimize(objective, objective.x0, jac=True, method="L-BFGS-B", callback=callback,
+                               options={"maxiter": options.max_iterations})
+    tensors = objective.unpack(result.x)
+    kernel.load_parameters(dict(zip(objective.names, tensors[:-1])))
+    kernel.detach_()
+    noise_var = (torch.exp(tensors[-1].detach()) + floor).numpy()
+    info = {
+        "iterations": int(result.nit),
+        "evaluations": int(objective.evaluations),
+        "subset_size": int(len(idx)),
+        "nll_per_point": [float(v) for v in (objective.last if objective.last is not None else [])],
+        "message": str(result.message),
+        "seconds": time.perf_counter() - start,
+    }
+    say(f"  done: {result.nit} iterations, {objective.evaluations} evaluations, {info['seconds']:.1f} s ({result.message})")
+    return kernel, noise_var, info
+
+
+class GPPosterior:
+    """The exact posterior of ``J`` independent GPs on all training points, cached for prediction.
+
+    Parameters
+    ----------
+    kernel : Kernel
+        With its hyperparameters fixed.
+    X : array [N, D]; Y : array [J, N]; noise_var : array [J]
+    alpha : array [J, N], optional
+        A stored ``(K + σ²I)⁻¹ y`` (for instance from a model file); computed when omitted.
+    """
+
+    def __init__(self, kernel: Kernel, X, Y, noise_var, alpha=None):
+        self.kernel = kernel.detach_()
+        self.X = np.ascontiguousarray(X, dtype=float)
+        self.Y = np.ascontiguousarray(Y, dtype=float)
+        self.noise_var = np.asarray(noise_var, dtype=float)
+        J, N = self.Y.shape
+        if self.X.shape[0] != N or self.noise_var.shape != (J,) or kernel.num_outputs != J:
+            raise ValueError(f"inconsistent sizes: X {self.X.shape}, Y {self.Y.shape}, noise {self.noise_var.shape}, kernel J={kernel.num_outputs}")
+        self._L = None
+        self.jitter = np.zeros(J)
+        if alpha is None:
+            L = self._factor()
+            Yt = torch.from_numpy(self.Y)
+            alpha = torch.cholesky_solve(Yt[:, :, None], L)[:, :, 0].numpy()
+        self.alpha = np.ascontiguousarray(alpha, dtype=float)
+        if self.alpha.shape != (J, N):
+            raise ValueError(f"alpha has shape {self.alpha.shape}, expected {(J, N)}")
+        self._Xt = torch.from_numpy(self.X)
+        self._alpha_t = torch.from_numpy(self.alpha)
+
+    @property
+    def num_outputs(self) -> int:
+        return self.Y.shape[0]
+
+    def _factor(self) -> torch.Tensor:
+        if self._L is None:
+            Xt = torch.from_numpy(self.X)
+            with torch.no_grad():
+                K = self.kernel.forward(Xt, Xt) + torch.from_numpy(self.noise_var)[:, None, None] * torch.eye(self.X.shape[0], dtype=DTYPE)
+                self._L, jitter = cholesky_with_jitter(K)
+            self.jitter = jitter.numpy()
+        return self._L
+
+    def mean(self, Xq) -> np.ndarray:
+        """Posterior mean ``[M, J]`` at query inputs ``Xq [M, D]``."""
+        with torch.no_grad():
+            Ks = self.kernel.forward(torch.as_tensor(np.asarray(Xq, dtype=float)), self._Xt)  # [J, M, N]
+            return torch.einsum("jmn,jn->mj", Ks, self._alpha_t).numpy()
+
+    def mean_and_variance(self, Xq, include_noise: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and variance of ``f`` (``+ σ²`` with ``include_noise``), each ``[M, J]``.
+
+        The first call factors ``K + σ²I`` (O(N³)); the factor is cached.
+        """
+        Xq_t = torch.as_tensor(np.asarray(Xq, dtype=float))
+        L = self._factor()
+        with torch.no_grad():
+            Ks = self.kernel.forward(Xq_t, self._Xt)  # [J, M, N]
+            mean = torch.einsum("jmn,jn->mj", Ks, self._alpha_t)
+            Vs = torch.linalg.solve_triangular(L, Ks.transpose(1, 2), upper=False)  # [J, N, M]
+            var = self.kernel.diag(Xq_t) - (Vs * Vs).sum(1)  # [J, M]
+            var = var.clamp_min(0.0)
+            if include_noise:
+                var = var + torch.from_numpy(self.noise_var)[:, None]
+        return mean.numpy(), var.T.numpy()
+
+    def log_marginal_likelihood(self) -> np.ndarray:
+        """``log p(y_j | X)`` on all training points, per output ``[J]``."""
+        with torch.no_grad():
+            nll = negative_log_marginal_likelihood(self.kernel, self._Xt, torch.from_numpy(self.Y), torch.from_numpy(self.noise_var))
+        return -nll.numpy()

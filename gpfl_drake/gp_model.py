@@ -1,0 +1,259 @@
+"""GP inverse-dynamics models: one GP per joint torque on ``x = (q, q̇, q̈)`` (no pydrake).
+
+:func:`train_inverse_dynamics` fits SE or GIP models by marginal likelihood;
+:class:`GPInverseDynamics` is the fitted model (an :class:`~gpfl_drake.dynamics.InverseDynamicsModel`)
+with safe model files (npz, ``allow_pickle=False``: loading never executes code).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gpfl_drake import __version__
+from gpfl_drake.data import InverseDynamicsDataset
+from gpfl_drake.dynamics import DynamicsComponents, check_vector, estimate_components
+from gpfl_drake.gp import GPPosterior, TrainingOptions, fit_hyperparameters
+from gpfl_drake.kernels import GIP, Kernel, SquaredExponential, kernel_from_spec
+
+INPUT_ORDER = ("q", "v", "vdot")
+FORMAT = "gpfl_drake.gp_model"
+FORMAT_VERSION = 1
+KERNELS = ("se", "gip")
+
+
+class ModelFileError(ValueError):
+    """A model file that cannot be used: corrupt, truncated, of a newer format, or for another robot."""
+
+
+def make_kernel(name: str, joint_types, X: np.ndarray, Y: np.ndarray, friction: bool = True) -> Kernel:
+    """A kernel for ``len(joint_types)`` joints with hyperparameters initialized from the data.
+
+    ``"se"``: lengthscale ``ℓ_d = std(x_d) √D / 2`` (so the typical exponent is O(1), not O(D)),
+    variance ``mean(y²)``. ``"gip"``: weights scaled so each term of ``k(x, x)`` is of the order
+    of ``mean(y²)``, position factors ≈ 1.
+    """
+    n = len(joint_types)
+    J = Y.shape[0]
+    X = np.asarray(X, dtype=float)
+    if X.shape[1] != 3 * n:
+        raise ValueError(f"GP inputs must be [q, v, vdot] with {3 * n} columns, got {X.shape[1]}")
+    y2 = np.mean(Y**2, axis=1)  # [J]
+    if name == "se":
+        std = np.std(X, axis=0)
+        std = np.where(std > 0, std, 1.0)
+        ell = np.tile(std * np.sqrt(X.shape[1]) / 2.0, (J, 1))
+        return SquaredExponential(range(3 * n), J, lengthscale=ell, variance=y2)
+    if name == "gip":
+        k = GIP(joint_types, J, friction=friction)
+        a2 = np.mean(X[:, 2 * n :] ** 2, axis=0) + 1e-12
+        v2 = np.mean(X[:, n : 2 * n] ** 2, axis=0) + 1e-12
+        s = y2[:, None] / 3.0
+        params = {
+            "0.weights": np.log(s / (n * a2)),
+            "0.offset": np.log(y2 / 3.0),
+            "1.w1": np.log(np.sqrt(s) / (n * v2)),
+            "1.w2": np.log(np.sqrt(s) / (n * v2)),
+        }
+        for i in range(n):
+            base = f"{2 + i}."
+            ka = 2 if joint_types[i] == "revolute" else 1
+            params[base + "a"] = np.log(np.full((J, ka + 1), 0.4 if ka == 2 else 0.5))
+            params[base + "b"] = np.log(np.full((J, ka), 0.45))
+            params[base + "d"] = np.log(np.full((J, ka), 0.45))
+        if friction:
+            params[f"{2 + n}.weights"] = np.log(0.1 * y2[:, None] / (n * v2))
+        k.load_parameters({key: torch.as_tensor(val) for key, val in params.items()})
+        return k
+    raise ValueError(f"unknown kernel {name!r}; choose one of {KERNELS}")
+
+
+class GPInverseDynamics:
+    """A fitted GP model of ``τ = f(q, q̇, q̈)``, one GP per joint.
+
+    Attributes
+    ----------
+    posterior : GPPosterior
+    kernel_name : str
+        ``"se"`` or ``"gip"``.
+    joint_names, joint_types : tuple of str
+        Of the robot the data came from; inputs are ordered ``(q, v, vdot)``.
+    fingerprint : str
+        ``gpfl_drake.plant.plant_fingerprint`` of that robot ("" if unknown).
+    info : dict
+        Training record (JSON-able).
+    """
+
+    def __init__(self, posterior: GPPosterior, kernel_name: str, joint_names, joint_types, fingerprint: str = "", info=None):
+        self.posterior = posterior
+        self.kernel_name = kernel_name
+        self.joint_names = tuple(joint_names)
+        self.joint_types = tuple(joint_types)
+        self.num_joints = len(self.joint_names)
+        self.fingerprint = fingerprint
+        self.info = dict(info or {})
+        if posterior.X.shape[1] != 3 * self.num_joints or posterior.num_outputs != self.num_joints:
+            raise ValueError("posterior sizes do not match the number of joints")
+        self._fast = None
+
+    # -- prediction ------------------------------------------------------------------------------
+    def _inputs(self, q, v, vdot) -> tuple[np.ndarray, bool]:
+        q, v, vdot = (np.asarray(x, dtype=float) for x in (q, v, vdot))
+        single = q.ndim == 1
+        q, v, vdot = (np.atleast_2d(x) for x in (q, v, vdot))
+        n = self.num_joints
+        for name, x in (("q", q), ("v", v), ("vdot", vdot)):
+            if x.ndim != 2 or x.shape[1] != n or x.shape[0] != q.shape[0]:
+                raise ValueError(f"{name} must have shape ({n},) or (B, {n}) matching q; got {x.shape}")
+            if not np.all(np.isfinite(x)):
+                raise ValueError(f"{name} has non-finite entries")
+        return np.hstack([q, v, vdot]), single
+
+    def predict(self, q, v, vdot, return_std: bool = False):
+        """Posterior mean torque (and std of f) at one point ``[n]`` or a batch ``[B, n]``.
+
+        Plain batched evaluation through the kernel (the reference the fast path is tested on).
+        """
+        X, single = self._inputs(q, v, vdot)
+        if return_std:
+            mean, var = self.posterior.mean_and_variance(X)
+            std = np.sqrt(var)
+            return (mean[0], std[0]) if single else (mean, std)
+        mean = self.posterior.mean(X)
+        return mean[0] if single else mean
+
+    def fast_evaluator(self):
+        """The structured evaluator for the control loop (built once, on first use)."""
+        if self._fast is None:
+            from gpfl_drake.fastpath import make_fast_evaluator
+
+            self._fast = make_fast_evaluator(self)
+        return self._fast
+
+    def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
+        """Posterior mean ``f̂(q, q̇, q̈)``; one point goes through the fast evaluator."""
+        if np.ndim(q) == 1:
+            n = self.num_joints
+            return self.fast_evaluator().inverse_dynamics(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
+        return self.predict(q, v, vdot)
+
+    def components(self, q, v) -> DynamicsComponents:
+        """ĝ, B̂, n̂ of eq. 8-10 at ``(q, q̇)`` through the fast evaluator."""
+        n = self.num_joints
+        return self.fast_evaluator().components(check_vector(q, n, "q"), check_vector(v, n, "v"))
+
+    def components_plain(self, q, v) -> DynamicsComponents:
+        """ĝ, B̂, n̂ from the n + 2 plain GP queries of eq. 8-10."""
+        return estimate_components(self.predict, q, v)
+
+    # -- files -----------------------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Write an npz model file (arrays + a JSON header; nothing that executes on load)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        kernel = self.posterior.kernel
+        header = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "library_version": __version__,
+            "kernel_name": self.kernel_name,
+            "kernel_spec": kernel.spec(),
+            "joint_names": list(self.joint_names),
+            "joint_types": list(self.joint_types),
+            "fingerprint": self.fingerprint,
+            "input_order": list(INPUT_ORDER),
+            "info": self.info,
+        }
+        arrays = {f"param:{k}": v.detach().numpy() for k, v in kernel.named_parameters().items()}
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as f:
+            np.savez(f, header=np.array(json.dumps(header)), X=self.posterior.X, Y=self.posterior.Y,
+                     alpha=self.posterior.alpha, noise_var=self.posterior.noise_var, **arrays)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path, expected_fingerprint: str | None = None, joint_names=None) -> "GPInverseDynamics":
+        """Read a model file written by :meth:`save`.
+
+        Raises :class:`ModelFileError` for a truncated or corrupt file, a newer format version, or
+        a model for another robot (``expected_fingerprint`` or ``joint_names`` differ).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"model file not found: {path}")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                header = json.loads(str(z["header"]))
+                if header.get("format") != FORMAT:
+                    raise ModelFileError(f"{path}: not a gpfl_drake GP model file (format {header.get('format')!r})")
+                version = int(header.get("format_version", -1))
+                if version > FORMAT_VERSION:
+                    raise ModelFileError(
+                        f"{path}: model format version {version} is newer than this gpfl_drake {__version__} reads "
+                        f"(up to {FORMAT_VERSION}); upgrade gpfl_drake"
+                    )
+                arrays = {k: z[k] for k in z.files if k != "header"}
+        except ModelFileError:
+            raise
+        except Exception as exc:  # BadZipFile, CRC errors, EOFError, KeyError, JSONDecodeError, ValueError
+            raise ModelFileError(f"{path}: corrupt or truncated model file ({type(exc).__name__}: {exc})") from exc
+        try:
+            X, Y, alpha, noise_var = (arrays[k] for k in ("X", "Y", "alpha", "noise_var"))
+            J = Y.shape[0]
+            kernel = kernel_from_spec(header["kernel_spec"], J)
+            kernel.load_parameters({k[len("param:") :]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("param:")})
+            posterior = GPPosterior(kernel, X, Y, noise_var, alpha=alpha)
+            model = cls(posterior, header["kernel_name"], header["joint_names"], header["joint_types"], header.get("fingerprint", ""), header.get("info"))
+        except ModelFileError:
+            raise
+        except Exception as exc:
+            raise ModelFileError(f"{path}: inconsistent model file ({type(exc).__name__}: {exc})") from exc
+        if not all(np.all(np.isfinite(a)) for a in (X, Y, alpha, noise_var)):
+            raise ModelFileError(f"{path}: model file holds non-finite numbers")
+        if expected_fingerprint is not None and model.fingerprint != expected_fingerprint:
+            raise ModelFileError(
+                f"{path}: model was trained on another robot (joints {model.joint_names}, fingerprint "
+                f"{model.fingerprint[:12]}…; expected {expected_fingerprint[:12]}…)"
+            )
+        if joint_names is not None and tuple(joint_names) != model.joint_names:
+            raise ModelFileError(f"{path}: model joints {model.joint_names} differ from the robot's {tuple(joint_names)}")
+        return model
+
+
+def train_inverse_dynamics(
+    dataset: InverseDynamicsDataset,
+    kernel: str = "gip",
+    joint_types=None,
+    options: TrainingOptions = TrainingOptions(),
+    friction: bool = True,
+    progress=None,
+) -> GPInverseDynamics:
+    """Fit one GP per joint on ``dataset`` by marginal likelihood; posterior on all samples.
+
+    Parameters
+    ----------
+    kernel : "se" or "gip"
+    joint_types : sequence of "revolute"/"prismatic"
+        Needed by GIP; default: from the data set's metadata, else all revolute.
+    friction : bool
+        GIP only: add the linear viscous-friction term (see :class:`~gpfl_drake.kernels.GIP`).
+    """
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose one of {KERNELS}")
+    n = dataset.num_joints
+    if joint_types is None:
+        joint_types = dataset.meta.get("joint_types", ("revolute",) * n)
+    joint_types = tuple(joint_types)
+    if len(joint_types) != n:
+        raise ValueError(f"{len(joint_types)} joint types for {n} joints")
+    X, Y = dataset.X, dataset.tau.T
+    k = make_kernel(kernel, joint_types, X, Y, friction=friction)
+    noise0 = 1e-3 * np.mean(Y**2, axis=1)
+    k, noise_var, info = fit_hyperparameters(k, X, Y, noise0, options, progress=progress)
+    posterior = GPPosterior(k, X, Y, noise_var)
+    info.update({"num_points": int(X.shape[0]), "options": {k_: v for k_, v in vars(options).items()}, "dataset_meta": dataset.meta})
+    return GPInverseDynamics(posterior, kernel, dataset.joint_names, joint_types, dataset.meta.get("plant_fingerprint", ""), info)

@@ -1,0 +1,404 @@
+"""Covariance functions for batched, independent GPs (torch, float64, no pydrake).
+
+Every kernel serves ``J`` independent GPs at once (one per joint torque): hyperparameters carry a
+leading axis ``[J, ...]`` and ``kernel(X1, X2)`` returns ``[J, N1, N2]`` for inputs ``X1 [N1, D]``,
+``X2 [N2, D]`` shared by all outputs. Hyperparameters are stored unconstrained (``raw``) and read
+through the positive transform ``exp``; kernels compose with ``+`` and ``*``.
+
+Input layout of the inverse-dynamics GPs: ``x = (q, q̇, q̈)`` ∈ R^{3n}; kernels act on index subsets.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+
+DTYPE = torch.float64
+
+
+def _as_tensor(x) -> torch.Tensor:
+    return torch.as_tensor(x, dtype=DTYPE)
+
+
+class Kernel:
+    """Base class: a covariance function of ``J`` independent GPs.
+
+    Subclasses hold their hyperparameters in ``self.raw`` (name → unconstrained tensor, leading
+    axis J) and implement :meth:`forward`, :meth:`diag`, :meth:`spec` and :meth:`children`.
+    """
+
+    num_outputs: int
+
+    def __init__(self):
+        self.raw: dict[str, torch.Tensor] = {}
+
+    # -- parameters ------------------------------------------------------------------------------
+    def _param(self, name: str, positive_value, shape: tuple[int, ...]) -> None:
+        value = torch.broadcast_to(_as_tensor(positive_value), shape).clone()
+        if not torch.all(torch.isfinite(value) & (value > 0)):
+            raise ValueError(f"{type(self).__name__}.{name} must be positive and finite")
+        self.raw[name] = torch.log(value)
+
+    def value(self, name: str) -> torch.Tensor:
+        """The positive value ``exp(raw)`` of hyperparameter ``name``."""
+        return torch.exp(self.raw[name])
+
+    def children(self) -> Sequence["Kernel"]:
+        return ()
+
+    def named_parameters(self, prefix: str = "") -> dict[str, torch.Tensor]:
+        """All unconstrained hyperparameters of this kernel tree, by dotted name."""
+        out = {f"{prefix}{k}": v for k, v in self.raw.items()}
+        for i, child in enumerate(self.children()):
+            out.update(child.named_parameters(f"{prefix}{i}."))
+        return out
+
+    def load_parameters(self, params: dict[str, torch.Tensor]) -> None:
+        """Set unconstrained hyperparameters by name (the inverse of :meth:`named_parameters`)."""
+        own = self.named_parameters()
+        missing = sorted(set(own) - set(params))
+        if missing:
+            raise KeyError(f"missing kernel hyperparameters {missing}")
+        for name, ref in own.items():
+            new = _as_tensor(params[name])
+            if new.shape != ref.shape:
+                raise ValueError(f"hyperparameter {name}: shape {tuple(new.shape)} != expected {tuple(ref.shape)}")
+            self._set_raw(name, new)
+
+    def _set_raw(self, dotted: str, value: torch.Tensor) -> None:
+        head, _, rest = dotted.partition(".")
+        if rest:
+            self.children()[int(head)]._set_raw(rest, value)
+        else:
+            self.raw[head] = value.clone()
+
+    def requires_grad_(self, flag: bool = True) -> "Kernel":
+        for t in self.named_parameters().values():
+            t.requires_grad_(flag)
+        return self
+
+    def detach_(self) -> "Kernel":
+        for name, t in self.named_parameters().items():
+            self._set_raw(name, t.detach())
+        return self
+
+    # -- evaluation ------------------------------------------------------------------------------
+    def __call__(self, X1, X2=None) -> torch.Tensor:
+        X1 = _as_tensor(X1)
+        X2 = X1 if X2 is None else _as_tensor(X2)
+        return self.forward(X1, X2)
+
+    def forward(self, X1: torch.Tensor, X2: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def diag(self, X) -> torch.Tensor:
+        """``k(x_i, x_i)`` for every row, ``[J, N]``."""
+        raise NotImplementedError
+
+    def spec(self) -> dict:
+        """JSON-able structure (types and input indices; no hyperparameter values)."""
+        raise NotImplementedError
+
+    def __add__(self, other: "Kernel") -> "Kernel":
+        return Sum(self, other)
+
+    def __mul__(self, other: "Kernel") -> "Kernel":
+        return Product(self, other)
+
+
+def _check_outputs(*kernels: Kernel) -> int:
+    js = {k.num_outputs for k in kernels}
+    if len(js) != 1:
+        raise ValueError(f"kernels serve different numbers of outputs: {sorted(js)}")
+    return js.pop()
+
+
+class Sum(Kernel):
+    """``k1 + k2``."""
+
+    def __init__(self, k1: Kernel, k2: Kernel):
+        super().__init__()
+        self.num_outputs = _check_outputs(k1, k2)
+        self.k1, self.k2 = k1, k2
+
+    def children(self):
+        return (self.k1, self.k2)
+
+    def forward(self, X1, X2):
+        return self.k1.forward(X1, X2) + self.k2.forward(X1, X2)
+
+    def diag(self, X):
+        return self.k1.diag(X) + self.k2.diag(X)
+
+    def spec(self):
+        return {"type": "Sum", "children": [self.k1.spec(), self.k2.spec()]}
+
+
+class Product(Kernel):
+    """``k1 · k2``."""
+
+    def __init__(self, k1: Kernel, k2: Kernel):
+        super().__init__()
+        self.num_outputs = _check_outputs(k1, k2)
+        self.k1, self.k2 = k1, k2
+
+    def children(self):
+        return (self.k1, self.k2)
+
+    def forward(self, X1, X2):
+        return self.k1.forward(X1, X2) * self.k2.forward(X1, X2)
+
+    def diag(self, X):
+        return self.k1.diag(X) * self.k2.diag(X)
+
+    def spec(self):
+        return {"type": "Product", "children": [self.k1.spec(), self.k2.spec()]}
+
+
+class SquaredExponential(Kernel):
+    """SE with one lengthscale per input (paper eq. 6), written with the ½:
+
+    ``k(x, x') = λ exp(−½ Σ_d (x_d − x'_d)² / ℓ_d²)``  (the paper's ``Σ = diag(1 / (2 ℓ²))``).
+
+    Hyperparameters: ``variance`` λ [J], ``lengthscale`` ℓ [J, D].
+    """
+
+    def __init__(self, dims: Sequence[int], num_outputs: int, lengthscale=1.0, variance=1.0):
+        super().__init__()
+        self.dims = [int(d) for d in dims]
+        self.num_outputs = int(num_outputs)
+        self._param("lengthscale", lengthscale, (self.num_outputs, len(self.dims)))
+        self._param("variance", variance, (self.num_outputs,))
+
+    def forward(self, X1, X2):
+        ell = self.value("lengthscale")[:, None, :]
+        A = X1[:, self.dims] / ell  # [J, N1, D]
+        B = X2[:, self.dims] / ell
+        d2 = (A * A).sum(-1)[:, :, None] + (B * B).sum(-1)[:, None, :] - 2.0 * A @ B.transpose(1, 2)
+        return self.value("variance")[:, None, None] * torch.exp(-0.5 * d2.clamp_min(0.0))
+
+    def diag(self, X):
+        X = _as_tensor(X)
+        return self.value("variance")[:, None].expand(self.num_outputs, X.shape[0])
+
+    def spec(self):
+        return {"type": "SquaredExponential", "dims": self.dims}
+
+
+class Linear(Kernel):
+    """``k(x, x') = Σ_d w_d x_d x'_d (+ b)``: the linear kernel on ``φ(x) = [x, 1]`` (paper k_P^(1)).
+
+    Hyperparameters: ``weights`` w [J, D] and, with ``offset=True``, ``offset`` b [J].
+    """
+
+    def __init__(self, dims: Sequence[int], num_outputs: int, weights=1.0, offset: bool | float = False):
+        super().__init__()
+        self.dims = [int(d) for d in dims]
+        self.num_outputs = int(num_outputs)
+        self.has_offset = offset is not False
+        self._param("weights", weights, (self.num_outputs, len(self.dims)))
+        if self.has_offset:
+            self._param("offset", 1.0 if offset is True else offset, (self.num_outputs,))
+
+    def forward(self, X1, X2):
+        A = X1[:, self.dims]
+        K = (A[None] * self.value("weights")[:, None, :]) @ X2[:, self.dims].T
+        if self.has_offset:
+            K = K + self.value("offset")[:, None, None]
+        return K
+
+    def diag(self, X):
+        A = _as_tensor(X)[:, self.dims]
+        d = (A * A) @ self.value("weights").T  # [N, J]
+        d = d.T
+        return d + self.value("offset")[:, None] if self.has_offset else d
+
+    def spec(self):
+        return {"type": "Linear", "dims": self.dims, "offset": self.has_offset}
+
+
+class Quadratic(Kernel):
+    """Homogeneous degree-2 multiplicative polynomial kernel (MPK, paper k_P^(2)):
+
+    ``k(x, x') = (xᵀ W1 x') (xᵀ W2 x')`` with ``W1, W2`` diagonal: spans every quadratic form of x.
+    Hyperparameters: ``w1``, ``w2`` [J, D].
+    """
+
+    def __init__(self, dims: Sequence[int], num_outputs: int, w1=1.0, w2=1.0):
+        super().__init__()
+        self.dims = [int(d) for d in dims]
+        self.num_outputs = int(num_outputs)
+        self._param("w1", w1, (self.num_outputs, len(self.dims)))
+        self._param("w2", w2, (self.num_outputs, len(self.dims)))
+
+    def forward(self, X1, X2):
+        A, B = X1[:, self.dims], X2[:, self.dims].T
+        return ((A[None] * self.value("w1")[:, None, :]) @ B) * ((A[None] * self.value("w2")[:, None, :]) @ B)
+
+    def diag(self, X):
+        A2 = _as_tensor(X)[:, self.dims] ** 2
+        return ((A2 @ self.value("w1").T) * (A2 @ self.value("w2").T)).T
+
+    def spec(self):
+        return {"type": "Quadratic", "dims": self.dims}
+
+
+class _FeatureFactor(Kernel):
+    """A one-input factor ``k(x, x') = Σ_f w_f φ_f(x) φ_f(x')`` with weights derived from raw ones."""
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:  # [N] -> [N, F]
+        raise NotImplementedError
+
+    def feature_weights(self) -> torch.Tensor:  # [J, F]
+        raise NotImplementedError
+
+    def forward(self, X1, X2):
+        P1, P2 = self.features(X1[:, self.dim]), self.features(X2[:, self.dim])
+        return (P1[None] * self.feature_weights()[:, None, :]) @ P2.T
+
+    def diag(self, X):
+        P = self.features(_as_tensor(X)[:, self.dim])
+        return ((P * P) @ self.feature_weights().T).T
+
+
+class RevoluteFactor(_FeatureFactor):
+    """GIP position factor of a revolute joint, ``s = sin q``, ``c = cos q``:
+
+    ``(a_s s s' + a_c c c' + a_0) + (b_s s s' + b_c c c')(d_s s s' + d_c c c')`` — every monomial of
+    degree ≤ 2 in (sin q, cos q). Hyperparameters ``a`` [J, 3] (a_s, a_c, a_0), ``b``, ``d`` [J, 2].
+    Feature map ``φ = [s, c, 1, s², s c, c²]`` with weights
+    ``[a_s, a_c, a_0, b_s d_s, b_s d_c + b_c d_s, b_c d_c]``.
+    """
+
+    def __init__(self, dim: int, num_outputs: int, a=1.0, b=1.0, d=1.0):
+        super().__init__()
+        self.dim = int(dim)
+        self.num_outputs = int(num_outputs)
+        self._param("a", a, (self.num_outputs, 3))
+        self._param("b", b, (self.num_outputs, 2))
+        self._param("d", d, (self.num_outputs, 2))
+
+    def features(self, x):
+        s, c = torch.sin(x), torch.cos(x)
+        return torch.stack([s, c, torch.ones_like(x), s * s, s * c, c * c], dim=-1)
+
+    def feature_weights(self):
+        a, b, d = self.value("a"), self.value("b"), self.value("d")
+        return torch.cat(
+            [a, (b[:, 0] * d[:, 0])[:, None], (b[:, 0] * d[:, 1] + b[:, 1] * d[:, 0])[:, None], (b[:, 1] * d[:, 1])[:, None]],
+            dim=1,
+        )
+
+    def spec(self):
+        return {"type": "RevoluteFactor", "dim": self.dim}
+
+
+class PrismaticFactor(_FeatureFactor):
+    """GIP position factor of a prismatic joint: ``(a_q q q' + a_0) + (b q q')(d q q')``.
+
+    Hyperparameters ``a`` [J, 2] (a_q, a_0), ``b``, ``d`` [J, 1]; features ``[q, 1, q²]``.
+    """
+
+    def __init__(self, dim: int, num_outputs: int, a=1.0, b=1.0, d=1.0):
+        super().__init__()
+        self.dim = int(dim)
+        self.num_outputs = int(num_outputs)
+        self._param("a", a, (self.num_outputs, 2))
+        self._param("b", b, (self.num_outputs, 1))
+        self._param("d", d, (self.num_outputs, 1))
+
+    def features(self, x):
+        return torch.stack([x, torch.ones_like(x), x * x], dim=-1)
+
+    def feature_weights(self):
+        return torch.cat([self.value("a"), self.value("b") * self.value("d")], dim=1)
+
+    def spec(self):
+        return {"type": "PrismaticFactor", "dim": self.dim}
+
+
+class GIP(Kernel):
+    """Geometrically Inspired Polynomial kernel (paper eq. 7; Dalla Libera & Carli 2020):
+
+    ``k = (k_acc(q̈, q̈') + k_vel(q̇, q̇')) · Π_i k_pos,i(q_i, q_i') [+ k_fric(q̇, q̇')]``
+
+    - ``k_acc``: :class:`Linear` with offset on q̈ (the offset carries gravity);
+    - ``k_vel``: :class:`Quadratic` on q̇ (Coriolis and centrifugal terms);
+    - ``k_pos,i``: :class:`RevoluteFactor` or :class:`PrismaticFactor` from the joint type;
+    - ``k_fric`` (``friction=True``): :class:`Linear` on q̇, added outside the position product:
+      viscous friction ``D q̇`` is linear in q̇ and independent of q, which the plain GIP kernel
+      (quadratic in q̇) cannot represent. The plant's joint damping (0.5 N·m·s/rad) is such a term.
+
+    The posterior mean is affine in q̈, so B̂, n̂ and ĝ are exact decompositions of it.
+    """
+
+    def __init__(self, joint_types: Sequence[str], num_outputs: int, friction: bool = True):
+        super().__init__()
+        n = len(joint_types)
+        self.joint_types = tuple(joint_types)
+        self.num_outputs = J = int(num_outputs)
+        q, v, a = range(n), range(n, 2 * n), range(2 * n, 3 * n)
+        self.acc = Linear(list(a), J, offset=True)
+        self.vel = Quadratic(list(v), J)
+        factors = []
+        for i, kind in enumerate(self.joint_types):
+            if kind == "revolute":
+                factors.append(RevoluteFactor(q[i], J))
+            elif kind == "prismatic":
+                factors.append(PrismaticFactor(q[i], J))
+            else:
+                raise ValueError(f"joint {i}: unknown joint type {kind!r} (revolute or prismatic)")
+        self.pos = factors
+        self.friction = Linear(list(v), J) if friction else None
+
+    def children(self):
+        return (self.acc, self.vel, *self.pos) + ((self.friction,) if self.friction is not None else ())
+
+    def position_kernel(self, X1, X2):
+        K = self.pos[0].forward(X1, X2)
+        for f in self.pos[1:]:
+            K = K * f.forward(X1, X2)
+        return K
+
+    def forward(self, X1, X2):
+        K = (self.acc.forward(X1, X2) + self.vel.forward(X1, X2)) * self.position_kernel(X1, X2)
+        if self.friction is not None:
+            K = K + self.friction.forward(X1, X2)
+        return K
+
+    def diag(self, X):
+        P = self.pos[0].diag(X)
+        for f in self.pos[1:]:
+            P = P * f.diag(X)
+        d = (self.acc.diag(X) + self.vel.diag(X)) * P
+        return d + self.friction.diag(X) if self.friction is not None else d
+
+    def spec(self):
+        return {"type": "GIP", "joint_types": list(self.joint_types), "friction": self.friction is not None}
+
+
+def kernel_from_spec(spec: dict, num_outputs: int) -> Kernel:
+    """Rebuild a kernel (with default hyperparameters) from :meth:`Kernel.spec`."""
+    kind = spec.get("type")
+    J = num_outputs
+    if kind == "Sum":
+        a, b = (kernel_from_spec(s, J) for s in spec["children"])
+        return Sum(a, b)
+    if kind == "Product":
+        a, b = (kernel_from_spec(s, J) for s in spec["children"])
+        return Product(a, b)
+    if kind == "SquaredExponential":
+        return SquaredExponential(spec["dims"], J)
+    if kind == "Linear":
+        return Linear(spec["dims"], J, offset=bool(spec["offset"]))
+    if kind == "Quadratic":
+        return Quadratic(spec["dims"], J)
+    if kind == "RevoluteFactor":
+        return RevoluteFactor(spec["dim"], J)
+    if kind == "PrismaticFactor":
+        return PrismaticFactor(spec["dim"], J)
+    if kind == "GIP":
+        return GIP(spec["joint_types"], J, friction=bool(spec["friction"]))
+    raise ValueError(f"unknown kernel type {kind!r} in kernel spec")

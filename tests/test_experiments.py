@@ -1,0 +1,197 @@
+"""Closed-loop tests of gpfl_drake.experiments: the exact-model feedback linearization, simulated
+in Drake (discrete plant, 1 ms step), against the paper's error dynamics and against Drake's
+discrete step written out by hand."""
+
+import numpy as np
+import pytest
+
+from gpfl_drake.experiments import TrackingConfig, TrackingResult, exact_model_controller, run_tracking
+from gpfl_drake.plant import ExactInverseDynamics, make_controller_plant
+
+N = 7
+DAMPING = 0.5  # joint damping of the model file [N·m·s/rad]
+
+
+@pytest.fixture(scope="module")
+def step_response() -> tuple[TrackingConfig, TrackingResult]:
+    """Experiment 2 of the paper, shortened: e(0) = 0.1 rad on every joint, at rest, 0.3 s."""
+    config = TrackingConfig(initial_error=0.1, duration=0.3)
+    return config, run_tracking(exact_model_controller(config), config)
+
+
+def continuous_error(t, e0, omega, zeta):
+    """Solution of e'' + Kd e' + Kp e = 0, e(0) = e0, e'(0) = 0 (Kp = ω², Kd = 2ζω, ζ > 1)."""
+    root = np.sqrt(zeta**2 - 1.0)
+    l1, l2 = -omega * (zeta + root), -omega * (zeta - root)
+    c1 = e0 * l2 / (l2 - l1)
+    c2 = -e0 * l1 / (l2 - l1)
+    return c1 * np.exp(l1 * t) + c2 * np.exp(l2 * t)
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. Error dynamics.
+
+
+def test_exact_fl_obeys_the_paper_error_dynamics(step_response):
+    """The simulated error follows e'' + Kd e' + Kp e = 0 within the 1 ms step's first-order error.
+
+    Bound. With FL the plant's step is semi-implicit Euler on the error (next test), which, with ė
+    eliminated, reads  e[k+1] − 2e[k] + e[k−1] + dt·Kd (e[k] − e[k−1]) + dt²·Kp e[k] = 0.  Taylor
+    expansion of the backward difference e[k] − e[k−1] = dt e' − dt²/2 e'' + ... makes this
+    (1 − ε) e'' + Kd e' + Kp e = 0 with ε = dt·Kd/2 = ζω·dt (= 0.2 here), up to O(dt²) terms
+    (dt²·Kd/6·e''' is 13 % of ε·e'' at t = 0, then decays). The deviation δ = e_sim − e then obeys
+    δ'' + Kd δ' + Kp δ = ε e_sim''; the loop is overdamped, so its impulse response h is >= 0 with
+    ∫h = 1/Kp (likewise for the discrete loop, whose poles 0.974 and 0.616 are real and positive),
+    and max|e_sim''| = |e_sim''(0)| = Kp e0 / (1 − ε). Hence
+        |e_sim − e| <= ε / (1 − ε) · e0 = 0.025 rad        (C·dt·max|e| with C = ζω/(1 − ε)).
+    Two smaller terms, bounded the same way (forcing / Kp): the reference's own sampling (position
+    and velocity defects dt²/2·r'' and dt²/2·r''' per step) adds dt (ζω max|r''| + max|r'''|) / Kp
+    (2.2e-4 here), the implicit damping's velocity defect dt²·D·M⁻¹·a adds dt·D·e0 / λmin(M)
+    (about 5e-5). Measured: 2.07e-3 rad at t = 8 ms on every joint (the fast mode e^{−373 t},
+    dt·373 = 0.37, is resolved worst): 2.05e-3 from the step itself (the homogeneous recurrence
+    against the closed form), 1.0e-4 from the reference sampling, 2e-6 from the damping.
+    """
+    config, result = step_response
+    e0, omega, zeta, dt = 0.1, config.omega, config.zeta, config.plant.time_step
+    kp = omega**2
+    e_exact = continuous_error(result.t, e0, omega, zeta)
+    deviation = np.abs(result.error - e_exact[:, None])
+
+    eps = zeta * omega * dt
+    step_term = eps / (1.0 - eps) * e0
+    reference = config.reference()
+    A, w, T = reference.amplitude_rate, np.abs(2 * np.pi * reference.frequencies), config.duration
+    r2_max = np.max(A * w * (2 + w * T))  # |r''| <= A ω (2 + ω t)
+    r3_max = np.max(A * w**2 * (3 + w * T))  # |r'''| <= A ω² (3 + ω t)
+    reference_term = dt * (zeta * omega * r2_max + r3_max) / kp
+    plant = make_controller_plant(config.plant)
+    context = plant.CreateDefaultContext()
+    lambda_min = np.inf
+    for q in result.q[::10]:
+        plant.SetPositions(context, q)
+        lambda_min = min(lambda_min, np.linalg.eigvalsh(plant.CalcMassMatrix(context)).min())
+    damping_term = dt * DAMPING * e0 / lambda_min
+    bound = step_term + reference_term + damping_term
+    assert deviation.max() <= bound, f"max deviation {deviation.max():.3e} > bound {bound:.3e}"
+    assert reference_term + damping_term < 0.05 * step_term  # the step itself dominates
+    # Sanity of the comparison: the error really decays from 0.1 by two orders of magnitude.
+    np.testing.assert_allclose(result.error[0], e0, rtol=0, atol=1e-15)
+    assert np.abs(result.error[-1]).max() < 0.01 * e0
+    assert continuous_error(0.3, e0, omega, zeta) < 0.01 * e0
+
+
+def test_exact_fl_matches_the_discrete_step_recurrence(step_response):
+    """Tighter: the simulation is exactly Drake's discrete step with the FL acceleration.
+
+    Drake's discrete (SAP) step, free of contact and far from the joint limits, is
+        (M(q_k) + dt D)(v_{k+1} − v_k) = dt (τ_k − C v_k + τ_g − D v_k),  q_{k+1} = q_k + dt v_{k+1},
+    damping implicit. With the FL torque τ_k = M a_k + C v_k − τ_g + D v_k this collapses to
+        v_{k+1} = v_k + dt (M + dt D)^{-1} M a_k,  a_k = r̈(t_k) + Kp (r(t_k) − q_k) + Kd (ṙ(t_k) − v_k),
+    i.e. v_{k+1} = v_k + dt a_k up to the implicit damping term dt D (v_{k+1} − v_k). Iterated here
+    from the simulated initial state with the reference sampled at t_k (its own discretization
+    included), it reproduces the simulated q to 1e-18 rad (measured). Leaving the damping
+    correction out (plain v_{k+1} = v_k + dt a_k) leaves a mismatch of 2.1e-6 rad (measured),
+    which shows the comparison resolves the damping.
+    """
+    config, result = step_response
+    dt = config.plant.time_step
+    kp, kd = config.omega**2, 2.0 * config.zeta * config.omega  # Kp = ω², Kd = 2ζω (paper II-A)
+    plant = make_controller_plant(config.plant)
+    context = plant.CreateDefaultContext()
+    r, rd, rdd = config.reference().evaluate(result.t)
+    D = DAMPING * np.eye(N)
+
+    def iterate(implicit_damping):
+        q, v = result.q[0].copy(), result.v[0].copy()
+        out = [q.copy()]
+        for k in range(len(result.t) - 1):
+            a = rdd[k] + kp * (r[k] - q) + kd * (rd[k] - v)
+            if implicit_damping:
+                plant.SetPositions(context, q)
+                M = plant.CalcMassMatrix(context)
+                v = v + dt * np.linalg.solve(M + dt * D, M @ a)
+            else:
+                v = v + dt * a
+            q = q + dt * v
+            out.append(q.copy())
+        return np.array(out)
+
+    mismatch = np.abs(iterate(implicit_damping=True) - result.q).max()
+    assert mismatch < 1e-12, f"simulated q differs from the discrete recurrence by {mismatch:.3e}"
+    explicit = np.abs(iterate(implicit_damping=False) - result.q).max()
+    assert 1e-8 < explicit < 1e-4, f"the plain recurrence (no damping correction) differs by {explicit:.3e}"
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. What the result holds.
+
+
+def test_tracking_result_shapes_and_timing(step_response):
+    config, result = step_response
+    steps = int(round(config.duration / config.plant.time_step))
+    for name in ("q", "v", "r", "rd", "rdd", "tau", "error"):
+        assert getattr(result, name).shape == (steps + 1, N), name
+    assert result.t.shape == (steps + 1,)
+    assert result.t[0] == 0.0
+    np.testing.assert_allclose(result.t, np.arange(steps + 1) * config.plant.time_step, rtol=0, atol=1e-12)
+    assert result.joint_names == tuple(f"iiwa_joint_{i}" for i in range(1, 8))
+    assert result.name == "exact FL controller"
+    assert result.wall_time > 0 and result.realtime_factor > 0
+    assert result.realtime_factor == pytest.approx(result.t[-1] / result.wall_time)
+    # The logged reference is the configured one, and the run starts from r(0) − e0 at rest.
+    r, rd, rdd = config.reference().evaluate(result.t)
+    np.testing.assert_array_equal(result.r, r)
+    np.testing.assert_array_equal(result.rd, rd)
+    np.testing.assert_array_equal(result.rdd, rdd)
+    np.testing.assert_allclose(result.q[0], config.q0 - 0.1, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(result.v[0], np.zeros(N))
+
+
+def test_logged_torque_pairs_with_logged_state(step_response):
+    """τ_k is the torque applied over [t_k, t_{k+1}]: with Drake's implicit damping,
+    τ_k = ID(q_k, v_k, (v_{k+1} − v_k)/dt) + D (v_{k+1} − v_k). Measured: at most 2.2e-14 relative
+    over all 300 steps (|τ| up to 6.8e3 N·m); 1e-8 leaves room for SAP's solver tolerance."""
+    config, result = step_response
+    dt = config.plant.time_step
+    model = ExactInverseDynamics(make_controller_plant(config.plant))
+    for k in [0, 1, 2, 7, 50, 150, 299]:
+        dv = result.v[k + 1] - result.v[k]
+        tau = model.inverse_dynamics(result.q[k], result.v[k], dv / dt) + DAMPING * dv
+        err = np.linalg.norm(tau - result.tau[k])
+        assert err <= 1e-8 * np.linalg.norm(result.tau[k]), f"k = {k}: {err:.3e}"
+    # The initial transient commands Kp·e0 accelerations: thousands of N·m, unclamped by default.
+    assert np.abs(result.tau[0]).max() > 320.0
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. Experiment 1: no initial error.
+
+
+def test_exact_fl_tracks_with_zero_initial_error():
+    """With e(0) = 0 essentially only the 1 ms sampling of the reference drives the error: measured
+    max |e| = 3.7e-4 rad over 1 s (joint 7), 3.68e-4 from the damping-free recurrence, within the
+    estimate dt (ζω max|r''| + max|r'''|) / Kp = 5.3e-4 of the step-response test. The paper's
+    true-model baseline is near-perfect; 5e-3 rad is the bar for that."""
+    config = TrackingConfig(duration=1.0)
+    result = run_tracking(exact_model_controller(config), config)
+    assert result.t[-1] == pytest.approx(1.0)
+    assert np.abs(result.error[0]).max() == 0.0
+    assert np.abs(result.error).max() < 5e-3
+
+
+def test_run_tracking_accepts_a_controller_factory(step_response):
+    """``controller`` may be ``f(plant) -> system``; the run is then the same, step for step."""
+    config, result = step_response
+    short = TrackingConfig(initial_error=0.1, duration=0.05)
+    seen = []
+
+    def factory(plant):
+        seen.append(plant.num_positions())
+        return exact_model_controller(short)
+
+    other = run_tracking(factory, short, name="factory run")
+    assert seen == [N] and other.name == "factory run"
+    rows = other.t.shape[0]
+    assert rows == 51
+    np.testing.assert_array_equal(other.q, result.q[:rows])
+    np.testing.assert_array_equal(other.tau, result.tau[:rows])
