@@ -156,3 +156,50 @@ def run_tracking(
         joint_names=joint_names(plant),
         wall_time=wall,
     )
+
+
+#: Controllers of the study: display name → control law.
+GP_CONTROLLERS = {"GP-FL": "fl", "GP-FL-DCE": "fl_dce", "FF-PD": "ff_pd"}
+#: Joint-space PD gains of the feed-forward + PD comparison [N·m/rad], [N·m·s/rad]: those of the
+#: hand-tuned data-collection controller.
+FF_PD_GAINS = (1500.0, 80.0)
+EXPERIMENTS = {"no_error": 0.0, "initial_error": 0.1}
+
+
+def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfig(), joint_names=None) -> ModelBasedController:
+    """A GP controller by display name (``"GP-FL"``, ``"GP-FL-DCE"`` or ``"FF-PD"``)."""
+    if controller not in GP_CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; choose from {sorted(GP_CONTROLLERS)}")
+    law = GP_CONTROLLERS[controller]
+    kp, kd = FF_PD_GAINS if law == "ff_pd" else config.gains()
+    kernel = getattr(model, "kernel_name", "model").upper()
+    return ModelBasedController(model, law, kp, kd, joint_names=joint_names, name=f"{controller} ({kernel})")
+
+
+def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple(EXPERIMENTS), base: TrackingConfig = TrackingConfig(), progress=None):
+    """Every controller with every model in every experiment, plus the exact-model baseline.
+
+    Returns ``{experiment: {run name: TrackingResult}}`` with run names like ``"GP-FL (SE)"`` and
+    ``"exact FL"``.
+    """
+    from dataclasses import replace
+
+    say = progress or (lambda msg: None)
+    out = {}
+    for experiment in experiments:
+        if experiment not in EXPERIMENTS:
+            raise ValueError(f"unknown experiment {experiment!r}; choose from {sorted(EXPERIMENTS)}")
+        config = replace(base, initial_error=EXPERIMENTS[experiment])
+        runs = {}
+        result = run_tracking(exact_model_controller(config), config, name="exact FL")
+        runs[result.name] = result
+        say(f"  [{experiment}] exact FL: {result.wall_time:.1f} s wall (×{result.realtime_factor:.1f} real time)")
+        for kernel, model in models.items():
+            for controller in controllers:
+                name = f"{controller} ({kernel.upper()})"
+                system = gp_controller(model, controller, config)
+                result = run_tracking(system, config, name=name)
+                runs[name] = result
+                say(f"  [{experiment}] {name}: {result.wall_time:.1f} s wall (×{result.realtime_factor:.1f} real time)")
+        out[experiment] = runs
+    return out

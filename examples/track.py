@@ -1,0 +1,140 @@
+"""The paper's tracking experiments (Section V-B/C) on the simulated KUKA iiwa14 in Drake.
+
+Trains (or reuses from ./cache) SE and GIP GP models of the inverse dynamics, then runs
+GP-FL, GP-FL-DCE and feed-forward + PD with each model, and the exact-model feedback
+linearization, on the reference r_j(t) = q0_j + 0.165 t sin(2π F_j t), for 5 s at 1 kHz,
+(1) with zero initial error and (2) with 0.1 rad (5.73°) on every joint. Prints one results
+table, writes figures (PNG) and every metric (JSON) to --out.
+
+    python examples/track.py
+    python examples/track.py --kernels gip --controllers GP-FL --experiments initial_error
+    python examples/track.py --exact-only          # only the true-model baseline, no training
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from gpfl_drake.experiments import EXPERIMENTS, GP_CONTROLLERS, TrackingConfig, exact_model_controller, run_study, run_tracking
+from gpfl_drake.metrics import tracking_metrics
+from gpfl_drake.paper import PAPER_TRACKING
+from gpfl_drake.pipeline import LearningConfig, load_or_collect, load_or_train
+from gpfl_drake.plotting import plot_tracking
+
+DEG = 180.0 / np.pi
+
+
+def say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def per_joint_table(name: str, m: dict) -> str:
+    n = len(m["rms_error"])
+    lines = [f"\n{name}", "| joint | RMS e [deg] | max |e| [deg] | max |e|, t > 1 s [deg] | peak |τ| [N·m] |", "|---|---|---|---|---|"]
+    for j in range(n):
+        lines.append(f"| {j + 1} | {m['rms_error'][j] * DEG:.4f} | {m['max_error'][j] * DEG:.4f} | {m['max_error_after'][j] * DEG:.4f} | {m['peak_torque'][j]:.1f} |")
+    return "\n".join(lines)
+
+
+def summary_table(metrics: dict, wall: dict) -> str:
+    lines = ["| experiment | controller | failed (first t) | max |e|, t > 1 s [deg] (worst joint) | RMS e [deg] (mean over joints) | peak |τ| [N·m] | real-time factor | paper |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for experiment, runs in metrics.items():
+        for name, m in runs.items():
+            controller, _, kernel = name.partition(" (")
+            kernel = kernel.rstrip(")").lower()
+            paper = PAPER_TRACKING.get((experiment, controller, kernel), "baseline (eq. 4)" if name == "exact FL" else "not in the paper")
+            failed = f"yes ({m['failure_time']:.3f} s)" if m["failed"] else "no"
+            worst = int(np.argmax(m["max_error_after"]))
+            lines.append(
+                f"| {experiment} | {name} | {failed} | {max(m['max_error_after']) * DEG:.3f} (j{worst + 1}) | "
+                f"{np.mean(m['rms_error']) * DEG:.3f} | {max(m['peak_torque']):.0f} | {wall[experiment][name]:.1f} | {paper} |"
+            )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
+    parser.add_argument("--controllers", nargs="+", default=list(GP_CONTROLLERS), choices=list(GP_CONTROLLERS))
+    parser.add_argument("--experiments", nargs="+", default=list(EXPERIMENTS), choices=list(EXPERIMENTS))
+    parser.add_argument("--exact-only", action="store_true", help="run only the exact-model baseline (no GP training)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the reference frequencies F_j ~ N(0.5, 1)")
+    parser.add_argument("--duration", type=float, default=5.0, help="horizon [s]")
+    parser.add_argument("--omega", type=float, default=100.0)
+    parser.add_argument("--zeta", type=float, default=2.0)
+    parser.add_argument("--train-seed", type=int, default=1)
+    parser.add_argument("--test-seed", type=int, default=2)
+    parser.add_argument("--cache", type=Path, default=Path("cache"), help="folder for data sets and model files")
+    parser.add_argument("--no-cache", action="store_true", help="collect and train anew, write nothing to the cache")
+    parser.add_argument("--out", type=Path, default=Path("out/track"))
+    parser.add_argument("--meshcat", action="store_true", help="show the runs live in Meshcat (optional; never needed headless)")
+    args = parser.parse_args(argv)
+
+    start = time.perf_counter()
+    base = TrackingConfig(duration=args.duration, seed=args.seed, omega=args.omega, zeta=args.zeta)
+    say(f"reference frequencies F_j = {np.round(base.reference().frequencies, 3)} Hz (seed {args.seed})")
+    models = {}
+    if not args.exact_only:
+        learning = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed)
+        cache = None if args.no_cache else args.cache
+        train = load_or_collect(learning, "train", cache)
+        for kernel in args.kernels:
+            models[kernel] = load_or_train(learning, kernel, train, cache)
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+    say("simulating")
+    if args.exact_only or meshcat is not None:
+        results = {}
+        for experiment in args.experiments:
+            config = replace(base, initial_error=EXPERIMENTS[experiment])
+            runs = {"exact FL": run_tracking(exact_model_controller(config), config, name="exact FL", meshcat=meshcat)}
+            if models:
+                from gpfl_drake.experiments import gp_controller
+
+                for kernel, model in models.items():
+                    for controller in args.controllers:
+                        name = f"{controller} ({kernel.upper()})"
+                        runs[name] = run_tracking(gp_controller(model, controller, config), config, name=name, meshcat=meshcat)
+            results[experiment] = runs
+    else:
+        results = run_study(models, args.controllers, args.experiments, base, progress=say)
+
+    metrics = {e: {name: tracking_metrics(r.t, r.error, r.tau) for name, r in runs.items()} for e, runs in results.items()}
+    wall = {e: {name: r.realtime_factor for name, r in runs.items()} for e, runs in results.items()}
+    args.out.mkdir(parents=True, exist_ok=True)
+    for experiment, runs in results.items():
+        print(per_joint_table(f"exact-model FL, {experiment} (e0 = {EXPERIMENTS[experiment]} rad)", metrics[experiment]["exact FL"]))
+        names = list(runs)
+        plot_tracking([runs[k] for k in names], args.out / f"{experiment}_joints.png", "q", f"Joint trajectories, {experiment}")
+        plot_tracking([runs[k] for k in names], args.out / f"{experiment}_torques.png", "tau", f"Joint torques, {experiment}")
+        plot_tracking([runs[k] for k in names], args.out / f"{experiment}_errors.png", "error", f"Tracking errors, {experiment}")
+        # The paper's figure selections: Fig. 3-4 (GP-FL SE, GP-FL GIP, GP-FL-DCE SE), Fig. 5 (exact, GP-FL GIP, GP-FL-DCE SE).
+        fig_names = ["GP-FL (SE)", "GP-FL (GIP)", "GP-FL-DCE (SE)"] if experiment == "no_error" else ["exact FL", "GP-FL (GIP)", "GP-FL-DCE (SE)"]
+        chosen = [runs[k] for k in fig_names if k in runs]
+        if chosen:
+            kind = ("q", "tau") if experiment == "no_error" else ("error",)
+            for quantity in kind:
+                plot_tracking(chosen, args.out / f"paper_{experiment}_{quantity}.png", quantity, f"As paper Fig. {'3' if quantity == 'q' else '4' if quantity == 'tau' else '5'}: {experiment}")
+    print("\nResults (failure: |e| > 0.25 rad on any joint; real-time factor: simulated s per wall s)")
+    print(summary_table(metrics, wall))
+    report = {"config": {"seed": args.seed, "duration": args.duration, "omega": args.omega, "zeta": args.zeta,
+                         "frequencies": base.reference().frequencies.tolist()},
+              "metrics": metrics, "realtime_factor": wall, "seconds": time.perf_counter() - start}
+    (args.out / "metrics.json").write_text(json.dumps(report, indent=2))
+    print(f"\nwrote figures and {args.out / 'metrics.json'} in {report['seconds']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

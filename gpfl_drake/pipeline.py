@@ -1,0 +1,101 @@
+"""The learning pipeline of Section V-A: collect → train SE and GIP → evaluate, with a file cache."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from gpfl_drake.collection import CollectionConfig, collect_dataset
+from gpfl_drake.data import InverseDynamicsDataset
+from gpfl_drake.gp import TrainingOptions
+from gpfl_drake.gp_model import KERNELS, GPInverseDynamics, train_inverse_dynamics
+from gpfl_drake.metrics import nmse_percent
+from gpfl_drake.plant import PlantOptions, joint_types, make_controller_plant, plant_fingerprint
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    """Settings of the learning experiment.
+
+    Attributes
+    ----------
+    train_seed, test_seed : int
+        Seeds of the training and test references (two different data sets, as in the paper).
+    duration : float
+        Seconds per data set (50 s → 5,000 samples after down-sampling by 10).
+    torque_noise_std : float
+        Torque measurement noise [N·m] added to both sets.
+    subset_size : int
+        Points for the marginal-likelihood search (the posterior uses all of them).
+    max_iterations : int
+        L-BFGS iterations of the search.
+    friction : bool
+        GIP with the linear viscous-friction term.
+    plant : PlantOptions
+    """
+
+    train_seed: int = 1
+    test_seed: int = 2
+    duration: float = 50.0
+    torque_noise_std: float = 0.0
+    subset_size: int = 500
+    max_iterations: int = 200
+    friction: bool = True
+    plant: PlantOptions = PlantOptions()
+
+    def collection(self, seed: int) -> CollectionConfig:
+        return CollectionConfig(duration=self.duration, seed=seed, torque_noise_std=self.torque_noise_std, plant=self.plant)
+
+    def key(self, *parts) -> str:
+        blob = json.dumps({"config": asdict(self), "parts": parts, "format": 1}, sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None) -> InverseDynamicsDataset:
+    """The training (``which="train"``) or test data set, from ``cache_dir`` when present."""
+    seed = {"train": config.train_seed, "test": config.test_seed}[which]
+    path = Path(cache_dir) / f"data-{which}-{config.key('data', which)}.npz" if cache_dir else None
+    if path is not None and path.is_file():
+        return InverseDynamicsDataset.load(path)
+    _say(f"collecting the {which} set (seed {seed}, {config.duration:g} s at 1 kHz)")
+    dataset = collect_dataset(config.collection(seed))
+    plant = make_controller_plant(config.plant)
+    dataset.meta["joint_types"] = list(joint_types(plant))
+    if path is not None:
+        dataset.save(path)
+    return dataset
+
+
+def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDataset, cache_dir: Path | None) -> GPInverseDynamics:
+    """A fitted model for ``kernel``, from ``cache_dir`` when present (checked against the plant)."""
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose from {KERNELS}")
+    fingerprint = plant_fingerprint(make_controller_plant(config.plant))
+    path = Path(cache_dir) / f"model-{kernel}-{config.key('model', kernel)}.npz" if cache_dir else None
+    if path is not None and path.is_file():
+        return GPInverseDynamics.load(path, expected_fingerprint=fingerprint)
+    _say(f"training the {kernel.upper()} model ({len(train)} points; hyperparameters on {config.subset_size})")
+    start = time.perf_counter()
+    options = TrainingOptions(subset_size=config.subset_size, max_iterations=config.max_iterations, seed=config.train_seed)
+    model = train_inverse_dynamics(train, kernel, options=options, friction=config.friction)
+    model.info["train_seconds"] = time.perf_counter() - start
+    _say(f"  {kernel.upper()} trained in {model.info['train_seconds']:.1f} s")
+    if path is not None:
+        model.save(path)
+    return model
+
+
+def evaluate_model(model: GPInverseDynamics, test: InverseDynamicsDataset) -> dict:
+    """nMSE [%] per joint and absolute errors on ``test``."""
+    prediction = model.predict(test.q, test.v, test.vdot)
+    return {"nmse": nmse_percent(prediction, test.tau), "abs_error": np.abs(prediction - test.tau)}

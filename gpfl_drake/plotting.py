@@ -1,0 +1,84 @@
+"""Figures from results (matplotlib, headless); no simulation here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def error_boxplot(abs_errors: dict, path, title: str = "Absolute torque errors on the test set") -> Path:
+    """Paper Fig. 2: per joint, boxplots of |τ̂ − τ| for each model. ``abs_errors``: name → [N, n]."""
+    names = list(abs_errors)
+    n = next(iter(abs_errors.values())).shape[1]
+    fig, ax = plt.subplots(figsize=(10, 4))
+    width = 0.8 / len(names)
+    for k, name in enumerate(names):
+        pos = np.arange(n) + (k - (len(names) - 1) / 2) * width
+        bp = ax.boxplot([abs_errors[name][:, j] for j in range(n)], positions=pos, widths=width * 0.9,
+                        showfliers=False, patch_artist=True)
+        for patch in bp["boxes"]:
+            patch.set_facecolor(f"C{k}")
+            patch.set_alpha(0.6)
+        ax.plot([], [], color=f"C{k}", lw=6, alpha=0.6, label=name)
+    ax.set_xticks(np.arange(n), [f"τ{j + 1}" for j in range(n)])
+    ax.set_yscale("log")
+    ax.set_ylabel("|error| [N·m]")
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    return _save(fig, path)
+
+
+def _grid(n: int):
+    cols = 4 if n > 4 else n
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.8 * rows), sharex=True, squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    return fig, axes.flat
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_tracking(results: Sequence, path, quantity: str = "q", title: str = "", degrees: bool = True) -> Path:
+    """Per-joint time series of several runs (paper Fig. 3-5).
+
+    ``quantity``: ``"q"`` joint positions with the reference dashed, ``"tau"`` torques, ``"error"``
+    tracking errors ``r − q``.
+    """
+    n = results[0].q.shape[1]
+    fig, axes = _grid(n)
+    scale = 180.0 / np.pi if degrees and quantity in ("q", "error") else 1.0
+    unit = {"q": "deg" if degrees else "rad", "error": "deg" if degrees else "rad", "tau": "N·m"}[quantity]
+    for j, ax in enumerate(axes[:n]):
+        if quantity == "q":
+            ax.plot(results[0].t, results[0].r[:, j] * scale, "k--", lw=1.2, label="reference")
+        for k, res in enumerate(results):
+            y = {"q": res.q, "tau": res.tau, "error": res.error}[quantity][:, j] * scale
+            ax.plot(res.t, y, color=f"C{k}", lw=1.0, label=res.name)
+        ax.set_title(f"joint {j + 1}")
+        ax.set_ylabel(unit)
+        ax.grid(alpha=0.3)
+        if quantity == "tau":
+            lim = np.percentile(np.abs(np.concatenate([r.tau[:, j] for r in results])), 99.5)
+            ax.set_ylim(-1.2 * lim, 1.2 * lim)
+    for ax in list(axes)[-4:]:
+        ax.set_xlabel("t [s]")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower right", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
