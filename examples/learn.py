@@ -25,6 +25,7 @@ def main(argv=None) -> int:
     parser.add_argument("--test-seed", type=int, default=2)
     parser.add_argument("--subset", type=int, default=500, help="points for the hyperparameter search")
     parser.add_argument("--iterations", type=int, default=200, help="L-BFGS iterations")
+    parser.add_argument("--train-amplitude", type=float, default=0.3, help="largest excursion of the data references from q0 [rad]")
     parser.add_argument("--noise", type=float, default=0.0, help="torque measurement noise std [N·m]")
     parser.add_argument("--no-friction", action="store_true", help="GIP without the viscous-friction term")
     parser.add_argument("--cache", type=Path, default=Path("cache"))
@@ -33,7 +34,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     config = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, subset_size=args.subset,
-                            max_iterations=args.iterations, torque_noise_std=args.noise, friction=not args.no_friction)
+                            max_iterations=args.iterations, torque_noise_std=args.noise, amplitude=args.train_amplitude, friction=not args.no_friction)
     cache = None if args.no_cache else args.cache
     start = time.perf_counter()
     train = load_or_collect(config, "train", cache)

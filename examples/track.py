@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gpfl_drake.analysis import first_exit_time, inertia_eigenvalue_range
 from gpfl_drake.experiments import EXPERIMENTS, GP_CONTROLLERS, TrackingConfig, exact_model_controller, run_study, run_tracking
 from gpfl_drake.metrics import tracking_metrics
 from gpfl_drake.paper import PAPER_TRACKING
@@ -72,6 +73,8 @@ def main(argv=None) -> int:
     parser.add_argument("--zeta", type=float, default=2.0)
     parser.add_argument("--train-seed", type=int, default=1)
     parser.add_argument("--test-seed", type=int, default=2)
+    parser.add_argument("--train-amplitude", type=float, default=0.3,
+                        help="largest excursion of the training reference from q0 [rad] (data coverage)")
     parser.add_argument("--cache", type=Path, default=Path("cache"), help="folder for data sets and model files")
     parser.add_argument("--no-cache", action="store_true", help="collect and train anew, write nothing to the cache")
     parser.add_argument("--out", type=Path, default=Path("out/track"))
@@ -83,7 +86,7 @@ def main(argv=None) -> int:
     say(f"reference frequencies F_j = {np.round(base.reference().frequencies, 3)} Hz (seed {args.seed})")
     models = {}
     if not args.exact_only:
-        learning = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed)
+        learning = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, amplitude=args.train_amplitude)
         cache = None if args.no_cache else args.cache
         train = load_or_collect(learning, "train", cache)
         for kernel in args.kernels:
@@ -100,7 +103,8 @@ def main(argv=None) -> int:
             config = replace(base, initial_error=EXPERIMENTS[experiment])
             runs = {"exact FL": run_tracking(exact_model_controller(config), config, name="exact FL", meshcat=meshcat)}
             if models:
-                from gpfl_drake.experiments import gp_controller
+                from gpfl_drake.analysis import first_exit_time, inertia_eigenvalue_range
+from gpfl_drake.experiments import gp_controller
 
                 for kernel, model in models.items():
                     for controller in args.controllers:
@@ -111,6 +115,21 @@ def main(argv=None) -> int:
         results = run_study(models, args.controllers, args.experiments, base, progress=say)
 
     metrics = {e: {name: tracking_metrics(r.t, r.error, r.tau) for name, r in runs.items()} for e, runs in results.items()}
+    diagnostics = {}
+    if models:
+        true_model = exact_model_controller(base).model
+        for experiment, runs in results.items():
+            for name, r in runs.items():
+                kernel = name.partition(" (")[2].rstrip(")").lower()
+                if kernel not in models:
+                    continue
+                stop = np.searchsorted(r.t, metrics[experiment][name]["failure_time"] or np.inf)
+                k = np.arange(0, max(stop, 1), 10)
+                lo, _ = inertia_eigenvalue_range(models[kernel], true_model, r.q[k], r.v[k])
+                diagnostics.setdefault(experiment, {})[name] = {
+                    "left_training_range_at": first_exit_time(r.t, r.q, r.v, models[kernel]),
+                    "min_eig_Binv_Bhat_before_failure": float(lo.min()),
+                }
     wall = {e: {name: r.realtime_factor for name, r in runs.items()} for e, runs in results.items()}
     args.out.mkdir(parents=True, exist_ok=True)
     for experiment, runs in results.items():
@@ -128,9 +147,17 @@ def main(argv=None) -> int:
                 plot_tracking(chosen, args.out / f"paper_{experiment}_{quantity}.png", quantity, f"As paper Fig. {'3' if quantity == 'q' else '4' if quantity == 'tau' else '5'}: {experiment}")
     print("\nResults (failure: |e| > 0.25 rad on any joint; real-time factor: simulated s per wall s)")
     print(summary_table(metrics, wall))
+    if diagnostics:
+        print("\nDiagnostics (state leaves the training inputs' range; smallest eigenvalue of B⁻¹B̂ along the run, up to failure)")
+        print("| experiment | run | left training range at [s] | min eig(B⁻¹B̂) |")
+        print("|---|---|---|---|")
+        for experiment, runs in diagnostics.items():
+            for name, d in runs.items():
+                t_exit = "never" if d["left_training_range_at"] is None else f"{d['left_training_range_at']:.3f}"
+                print(f"| {experiment} | {name} | {t_exit} | {d['min_eig_Binv_Bhat_before_failure']:.3f} |")
     report = {"config": {"seed": args.seed, "duration": args.duration, "omega": args.omega, "zeta": args.zeta,
                          "frequencies": base.reference().frequencies.tolist()},
-              "metrics": metrics, "realtime_factor": wall, "seconds": time.perf_counter() - start}
+              "train_amplitude": args.train_amplitude, "metrics": metrics, "diagnostics": diagnostics, "realtime_factor": wall, "seconds": time.perf_counter() - start}
     (args.out / "metrics.json").write_text(json.dumps(report, indent=2))
     print(f"\nwrote figures and {args.out / 'metrics.json'} in {report['seconds']:.1f} s")
     return 0

@@ -16,7 +16,7 @@ FORMAT_VERSION = 1
 
 
 class DataFileError(ValueError):
-    """A data-set file that cannot be read: missing, truncated, corrupt, or of an unknown format."""
+    """A data-set file that cannot be read: truncated, corrupt, invalid, or of an unknown format."""
 
 
 def central_difference(v: np.ndarray, dt: float) -> np.ndarray:
@@ -84,19 +84,20 @@ class InverseDynamicsDataset:
 
     @classmethod
     def load(cls, path) -> "InverseDynamicsDataset":
+        """Read a file written by :meth:`save`; any unreadable or invalid content raises DataFileError."""
         path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"data-set file not found: {path}")
         try:
-            with np.load(path, allow_pickle=False) as z:
+            with open(path, "rb") as f, np.load(f, allow_pickle=False) as z:
                 header = json.loads(str(z["header"]))
                 if header.get("format") != FORMAT:
                     raise DataFileError(f"{path}: not a gpfl_drake data set (format {header.get('format')!r})")
                 if int(header.get("format_version", -1)) > FORMAT_VERSION:
                     raise DataFileError(f"{path}: data-set format version {header['format_version']} is newer than this gpfl_drake supports ({FORMAT_VERSION})")
                 arrays = {k: z[k] for k in ("q", "v", "vdot", "tau")}
+            return cls(dt=float(header["dt"]), joint_names=tuple(header["joint_names"]), meta=header.get("meta", {}), **arrays)
         except DataFileError:
-            raise
-        except FileNotFoundError:
             raise
         except Exception as exc:  # zipfile.BadZipFile, KeyError, ValueError, EOFError, JSONDecodeError
             raise DataFileError(f"{path}: cannot read data set ({type(exc).__name__}: {exc})") from exc
-        return cls(dt=float(header["dt"]), joint_names=tuple(header["joint_names"]), meta=header.get("meta", {}), **arrays)

@@ -284,6 +284,17 @@ class GPPosterior:
                 var = var + torch.from_numpy(self.noise_var)[:, None]
         return mean.numpy(), var.T.numpy()
 
+    def mean_and_covariance(self, Xq) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean ``[M, J]`` and joint covariance of ``f`` at the query points ``[J, M, M]``."""
+        Xq_t = torch.as_tensor(np.asarray(Xq, dtype=float))
+        L = self._factor()
+        with torch.no_grad():
+            Ks = self.kernel.forward(Xq_t, self._Xt)  # [J, M, N]
+            mean = torch.einsum("jmn,jn->mj", Ks, self._alpha_t)
+            Vs = torch.linalg.solve_triangular(L, Ks.transpose(1, 2), upper=False)  # [J, N, M]
+            cov = self.kernel.forward(Xq_t, Xq_t) - Vs.transpose(1, 2) @ Vs
+        return mean.numpy(), cov.numpy()
+
     def log_marginal_likelihood(self) -> np.ndarray:
         """``log p(y_j | X)`` on all training points, per output ``[J]``."""
         with torch.no_grad():

@@ -15,7 +15,7 @@ import torch
 
 from gpfl_drake import __version__
 from gpfl_drake.data import InverseDynamicsDataset
-from gpfl_drake.dynamics import DynamicsComponents, check_vector, estimate_components
+from gpfl_drake.dynamics import DynamicsComponents, check_vector, component_queries, estimate_components
 from gpfl_drake.gp import GPPosterior, TrainingOptions, fit_hyperparameters
 from gpfl_drake.kernels import GIP, Kernel, SquaredExponential, kernel_from_spec
 
@@ -125,6 +125,27 @@ class GPInverseDynamics:
         mean = self.posterior.mean(X)
         return mean[0] if single else mean
 
+    def torque_std(self, q, v, vdot) -> np.ndarray:
+        """Posterior std of ``f(q, q̇, q̈)`` at one point ``[n]`` (the GP-FL torque's uncertainty).
+
+        O(N²) per call (a triangular solve per joint); the first call factors ``K + σ²I``.
+        """
+        return self.predict(q, v, vdot, return_std=True)[1]
+
+    def dce_torque_std(self, q, v, a) -> np.ndarray:
+        """Posterior std of the GP-FL-DCE torque ``B̂(q) a + n̂(q, q̇)`` ``[n]``.
+
+        The torque is the linear combination ``Σ_j a_j (f(q,0,1_j) − f(q,0,0)) + f(q,q̇,0)`` of
+        ``n + 2`` correlated GP values; its variance is ``wᵀ Σ w`` with their joint posterior
+        covariance ``Σ``.
+        """
+        n = self.num_joints
+        Q, V, A = component_queries(check_vector(q, n, "q"), check_vector(v, n, "v"))
+        a = check_vector(a, n, "a")
+        w = np.concatenate([[-a.sum()], a, [1.0]])
+        _, cov = self.posterior.mean_and_covariance(np.hstack([Q, V, A]))
+        return np.sqrt(np.clip(np.einsum("m,jmk,k->j", w, cov, w), 0.0, None))
+
     def fast_evaluator(self):
         """The structured evaluator for the control loop (built once, on first use)."""
         if self._fast is None:
@@ -186,7 +207,7 @@ class GPInverseDynamics:
         if not path.is_file():
             raise FileNotFoundError(f"model file not found: {path}")
         try:
-            with np.load(path, allow_pickle=False) as z:
+            with open(path, "rb") as f, np.load(f, allow_pickle=False) as z:
                 header = json.loads(str(z["header"]))
                 if header.get("format") != FORMAT:
                     raise ModelFileError(f"{path}: not a gpfl_drake GP model file (format {header.get('format')!r})")
@@ -212,8 +233,11 @@ class GPInverseDynamics:
             raise
         except Exception as exc:
             raise ModelFileError(f"{path}: inconsistent model file ({type(exc).__name__}: {exc})") from exc
-        if not all(np.all(np.isfinite(a)) for a in (X, Y, alpha, noise_var)):
-            raise ModelFileError(f"{path}: model file holds non-finite numbers")
+        bad = [k for k, a in arrays.items() if a.dtype.kind == "f" and not np.all(np.isfinite(a))]
+        if bad:
+            raise ModelFileError(f"{path}: model file holds non-finite numbers in {bad}")
+        if not np.all(noise_var > 0):
+            raise ModelFileError(f"{path}: noise variances must be positive, got {noise_var}")
         if expected_fingerprint is not None and model.fingerprint != expected_fingerprint:
             raise ModelFileError(
                 f"{path}: model was trained on another robot (joints {model.joint_names}, fingerprint "

@@ -31,6 +31,8 @@ class LearningConfig:
         Seconds per data set (50 s → 5,000 samples after down-sampling by 10).
     torque_noise_std : float
         Torque measurement noise [N·m] added to both sets.
+    amplitude : float
+        Largest excursion of the random reference from the nominal configuration [rad].
     subset_size : int
         Points for the marginal-likelihood search (the posterior uses all of them).
     max_iterations : int
@@ -44,13 +46,14 @@ class LearningConfig:
     test_seed: int = 2
     duration: float = 50.0
     torque_noise_std: float = 0.0
+    amplitude: float = 0.3
     subset_size: int = 500
     max_iterations: int = 200
     friction: bool = True
     plant: PlantOptions = PlantOptions()
 
     def collection(self, seed: int) -> CollectionConfig:
-        return CollectionConfig(duration=self.duration, seed=seed, torque_noise_std=self.torque_noise_std, plant=self.plant)
+        return CollectionConfig(duration=self.duration, seed=seed, amplitude=self.amplitude, torque_noise_std=self.torque_noise_std, plant=self.plant)
 
     def key(self, *parts) -> str:
         blob = json.dumps({"config": asdict(self), "parts": parts, "format": 1}, sort_keys=True, default=str)

@@ -53,6 +53,10 @@ class FeedbackLinearization:
         a = rdd + kp * (r - q) + kd * (rd - v)
         return model.inverse_dynamics(q, v, a)
 
+    def torque_std(self, model, q, v, r, rd, rdd, kp, kd):
+        a = rdd + kp * (r - q) + kd * (rd - v)
+        return model.torque_std(q, v, a)
+
 
 class FeedbackLinearizationDCE:
     """GP-FL-DCE (paper eq. 12): ``τ = B̂(q) a + n̂(q, q̇)`` with the estimated components."""
@@ -62,6 +66,10 @@ class FeedbackLinearizationDCE:
     def torque(self, model, q, v, r, rd, rdd, kp, kd):
         a = rdd + kp * (r - q) + kd * (rd - v)
         return model.components(q, v).torque(a)
+
+    def torque_std(self, model, q, v, r, rd, rdd, kp, kd):
+        a = rdd + kp * (r - q) + kd * (rd - v)
+        return model.dce_torque_std(q, v, a)
 
 
 class FeedforwardPD:
@@ -75,6 +83,9 @@ class FeedforwardPD:
 
     def torque(self, model, q, v, r, rd, rdd, kp, kd):
         return model.inverse_dynamics(r, rd, rdd) + kp * (r - q) + kd * (rd - v)
+
+    def torque_std(self, model, q, v, r, rd, rdd, kp, kd):
+        return model.torque_std(r, rd, rdd)  # the PD part is deterministic
 
 
 LAWS = {"fl": FeedbackLinearization, "fl_dce": FeedbackLinearizationDCE, "ff_pd": FeedforwardPD}
@@ -179,3 +190,42 @@ class ReferenceSource(LeafSystem):
 
     def _CalcAcceleration(self, context, output):
         output.SetFromVector(self._trajectory.evaluate(context.get_time())[2])
+
+
+class TorqueUncertainty(LeafSystem):
+    """The GP's predictive std of a controller's commanded torque, at a lower rate.
+
+    Same inputs as :class:`ModelBasedController`; output ``torque_std`` [n] holds the posterior
+    standard deviation of the torque that ``law`` commands (GP-FL: of ``f̂(q, q̇, a)``; GP-FL-DCE:
+    of ``B̂(q) a + n̂(q, q̇)`` with the joint covariance of its ``n + 2`` GP values; FF-PD: of
+    ``f̂(r, ṙ, r̈)``). It is recomputed by a periodic discrete update every ``period`` seconds and
+    held in between (zero before the first update at t = 0), so it never runs inside the
+    controller's output evaluation. Each update costs O(N²) per joint (see the control benchmark).
+    Wire it beside the controller, to the same input signals.
+    """
+
+    def __init__(self, model, law="fl", kp=None, kd=None, period: float = 0.02, name=None):
+        super().__init__()
+        if not hasattr(model, "torque_std"):
+            raise TypeError(f"{type(model).__name__} has no predictive uncertainty (needs a GP model)")
+        if not (np.isfinite(period) and period > 0):
+            raise ValueError(f"period must be positive and finite, got {period!r}")
+        n = model.num_joints
+        self._law = make_law(law) if isinstance(law, str) else law
+        if kp is None and kd is None:
+            kp, kd = pd_gains(num_joints=n)
+        self._kp, self._kd = _check_gains(kp, kd, n)
+        self._model, self._n = model, n
+        self.set_name(name or f"{self._law.name} torque std")
+        self._x = self.DeclareVectorInputPort("estimated_state", 2 * n)
+        self._xd = self.DeclareVectorInputPort("desired_state", 2 * n)
+        self._ad = self.DeclareVectorInputPort("desired_acceleration", n)
+        self._state = self.DeclareDiscreteState(n)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._Update)
+        self.DeclareStateOutputPort("torque_std", self._state)
+
+    def _Update(self, context, discrete_state):
+        n = self._n
+        x, xd, rdd = self._x.Eval(context), self._xd.Eval(context), self._ad.Eval(context)
+        std = self._law.torque_std(self._model, x[:n], x[n:], xd[:n], xd[n:], rdd, self._kp, self._kd)
+        discrete_state.get_mutable_vector().SetFromVector(std)

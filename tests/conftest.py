@@ -22,3 +22,26 @@ def exact_model(controller_plant):
 def rng():
     """A fixed-seed generator, so every random draw in a test is reproducible."""
     return np.random.default_rng(20240611)
+
+
+@pytest.fixture(scope="module")
+def single_thread_math():
+    """Pin torch (and BLAS via threadpoolctl, if present) to one thread for the GP tests' module.
+
+    The GP tests factor many small (≤ 500²) matrices; on a 2-core machine that is also running
+    other work, multi-threaded LAPACK calls spin against each other and run 30-60× slower.
+    One thread is also the fastest setting on an idle machine for these sizes.
+    """
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover
+        threadpool_limits = None
+    limiter = threadpool_limits(limits=1) if threadpool_limits is not None else None
+    yield
+    if limiter is not None:
+        limiter.restore_original_limits()
+    torch.set_num_threads(previous)

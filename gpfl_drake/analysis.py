@@ -1,0 +1,40 @@
+"""Diagnostics of a learned model along a trajectory (numpy, no pydrake).
+
+Used to explain tracking outcomes: where the state leaves the training data's range, and how the
+estimated inertia compares with the true one (the closed loop with ``τ = B̂ a + n̂`` applied to
+``B q̈ + n = τ`` gives ``q̈ = B⁻¹B̂ a + …``, so eigenvalues of ``B⁻¹B̂`` far from 1, and negative ones
+above all, break the designed error dynamics).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def training_box(model) -> tuple[np.ndarray, np.ndarray]:
+    """Per-input minimum and maximum of the model's training inputs ``[3n]`` each."""
+    X = model.posterior.X
+    return X.min(axis=0), X.max(axis=0)
+
+
+def first_exit_time(t, q, v, model) -> float | None:
+    """First time the state ``(q, q̇)`` leaves the training inputs' per-coordinate range, or None."""
+    lo, hi = training_box(model)
+    n = q.shape[1]
+    x = np.hstack([q, v])
+    outside = np.any((x < lo[: 2 * n]) | (x > hi[: 2 * n]), axis=1)
+    return float(t[np.argmax(outside)]) if np.any(outside) else None
+
+
+def inertia_eigenvalue_range(model, true_model, q, v) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest real part of ``eig(B(q)⁻¹ B̂(q))`` at each state ``[T]`` each.
+
+    ``model`` and ``true_model`` are :class:`~gpfl_drake.dynamics.InverseDynamicsModel` s; 1 is
+    perfect, values near 0 or negative make feedback linearization lose (or reverse) authority.
+    """
+    lo, hi = np.empty(len(q)), np.empty(len(q))
+    for k, (qk, vk) in enumerate(zip(q, v)):
+        ratio = np.linalg.solve(true_model.components(qk, vk).M, model.components(qk, vk).M)
+        ev = np.linalg.eigvals(ratio).real
+        lo[k], hi[k] = ev.min(), ev.max()
+    return lo, hi

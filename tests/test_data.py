@@ -1,0 +1,183 @@
+"""Tests of the data pipeline: central differences, the PD data-collection run on the simulated iiwa
+(sample count, limits, consistency with Drake's dynamics, torque noise) and the filtered-noise
+reference."""
+
+import numpy as np
+import pytest
+
+from gpfl_drake.collection import CollectionConfig, collect_dataset
+from gpfl_drake.data import central_difference
+from gpfl_drake.plant import NOMINAL_Q0, joint_limits, joint_names, plant_fingerprint
+from gpfl_drake.trajectories import filtered_noise_reference
+
+RAW_DT = 1e-3
+
+
+def test_central_difference_exact_on_quadratic():
+    dt = 0.25  # a power of two: t, t², and the difference quotient are exact in binary
+    t = np.arange(12) * dt
+    v = np.stack([t**2, 3 * t**2 + t, -t**2 + 7.0], axis=1)
+    d = central_difference(v, dt)
+    assert d.shape == (10, 3)
+    tc = t[1:-1]
+    assert np.array_equal(d, np.stack([2 * tc, 6 * tc + 1, -2 * tc], axis=1))
+
+
+def test_central_difference_second_order_accuracy():
+    """Error of (v(t+h) - v(t-h)) / 2h on sin is h²/6 · cos'''; halving h divides it by 4."""
+    errs = []
+    for dt in (1e-2, 5e-3):
+        t = np.arange(0, 2.0, dt)
+        d = central_difference(np.sin(t)[:, None], dt)[:, 0]
+        errs.append(np.max(np.abs(d - np.cos(t[1:-1]))))
+        assert errs[-1] <= dt**2 / 6 * (1 + 1e-3)
+    assert 3.8 < errs[0] / errs[1] < 4.2
+
+
+@pytest.fixture(scope="module")
+def collected():
+    config = CollectionConfig(duration=2.0, seed=3)
+    return config, collect_dataset(config, verbose=False)
+
+
+def test_collect_dataset_size_and_metadata(collected, controller_plant):
+    config, ds = collected
+    raw_samples = int(round(config.duration / RAW_DT)) + 1  # logged at t = 0, 1 ms, ..., 2 s
+    interior = raw_samples - 2  # central differences drop both ends
+    expected = len(range(0, interior, config.downsample))
+    assert expected == (interior - 1) // config.downsample + 1 == 200
+    assert len(ds) == expected
+    assert ds.num_joints == 7 and ds.q.shape == ds.v.shape == ds.vdot.shape == ds.tau.shape == (expected, 7)
+    assert ds.dt == pytest.approx(RAW_DT * config.downsample)
+    assert ds.joint_names == joint_names(controller_plant)
+    assert ds.meta["plant_fingerprint"] == plant_fingerprint(controller_plant)
+    assert ds.meta["config"]["seed"] == 3 and ds.meta["config"]["duration"] == 2.0
+    assert np.all(np.isfinite(ds.X)) and ds.X.shape == (expected, 21)
+
+
+@pytest.mark.parametrize("amplitude", [0.3, 1.0], ids=["default", "clamped"])
+def test_collect_dataset_tracks_a_reference_inside_the_limits(collected, controller_plant, amplitude):
+    """The reference rebuilt here is the one the run used (the logged torque is exactly the PD law on
+    it); it stays inside the joint limits minus the margin, also when the requested amplitude (1 rad)
+    exceeds the room of joint 4 (centre -1.2, limit ±2.094, margin 0.2 → 0.694 rad)."""
+    config, ds = collected
+    if amplitude != config.amplitude:
+        config = CollectionConfig(duration=1.0, seed=5, amplitude=amplitude)
+        ds = collect_dataset(config, verbose=False)
+    lower, upper = joint_limits(controller_plant)
+    room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
+    amp = np.minimum(config.amplitude, room)
+    ref = filtered_noise_reference(config.center, amp, config.duration, RAW_DT, config.seed, config.cutoff_hz)
+    # dataset sample k is raw sample 1 + k * downsample
+    raw_index = 1 + config.downsample * np.arange(len(ds))
+    # the logged torque is the PD law at that very sample: tau_k = Kp (r - q_k) + Kd (rd - v_k)
+    pd = config.kp * (ref.r[raw_index] - ds.q) + config.kd * (ref.rd[raw_index] - ds.v)
+    np.testing.assert_allclose(ds.tau, pd, rtol=0, atol=1e-9 * np.abs(ds.tau).max())
+    # a sample off by one step would not satisfy it (measured: 3.5 N·m off)
+    shifted = config.kp * (ref.r[raw_index + 1] - ds.q) + config.kd * (ref.rd[raw_index + 1] - ds.v)
+    assert np.abs(shifted - ds.tau).max() > 1e-2
+    assert np.all(ref.r >= lower + config.limit_margin) and np.all(ref.r <= upper - config.limit_margin)
+    np.testing.assert_allclose(np.max(np.abs(ref.r - config.center), axis=0), amp, rtol=1e-14)
+    if amplitude > 0.694:
+        assert amp[3] == pytest.approx(0.6943951, abs=1e-6) and amp[3] < amplitude
+    err = np.abs(ds.q - ref.r[raw_index])
+    assert err.max() <= ds.meta["max_abs_tracking_error"] + 1e-12
+    assert np.all(ds.q >= lower + config.limit_margin - ds.meta["max_abs_tracking_error"])
+    assert np.all(ds.q <= upper - config.limit_margin + ds.meta["max_abs_tracking_error"])
+    assert np.all(np.ptp(ds.q, axis=0) > 0.2)  # every joint is excited
+
+
+def test_collect_dataset_consistent_with_drake_dynamics(collected, exact_model):
+    """tau_k vs. Drake's exact inverse dynamics at (q_k, v_k, central-difference vdot_k).
+
+    The plant is discrete: v_{k+1} - v_k = dt · M⁻¹(tau_k - ...) with tau_k held over the step, so the
+    central difference averages the steps k-1 and k and sees (tau_{k-1} + tau_k) / 2, i.e.
+    ID(cd) - tau_k ≈ -(dt_raw / 2) · dtau/dt. Measured (seed 3, 2 s): raw residual rms 0.4-0.6 % of the
+    torque std per joint (max 0.94 N·m on joint 2); after the half-step correction, with dtau/dt from
+    the down-sampled data, the residual rms falls 3.6-13× (max 0.12 N·m, ≤ 0.4 % of the std).
+    """
+    _, ds = collected
+    tau_id = exact_model.inverse_dynamics(ds.q, ds.v, ds.vdot)
+    resid = tau_id - ds.tau
+    std = np.std(ds.tau, axis=0)
+    assert np.all(np.sqrt(np.mean(resid**2, axis=0)) < 0.015 * std), np.sqrt(np.mean(resid**2, axis=0)) / std
+    tau_rate = np.gradient(ds.tau, ds.dt, axis=0)
+    corrected = resid + 0.5 * RAW_DT * tau_rate
+    inner = slice(5, -5)  # np.gradient is one-sided at the ends
+    assert np.all(np.abs(corrected[inner]).max(axis=0) < 0.01 * std), np.abs(corrected[inner]).max(axis=0) / std
+    rms_raw = np.sqrt(np.mean(resid[inner] ** 2, axis=0))
+    rms_cor = np.sqrt(np.mean(corrected[inner] ** 2, axis=0))
+    assert np.all(rms_cor < 0.4 * rms_raw), rms_cor / rms_raw  # measured 0.08-0.28
+
+
+def test_torque_noise_option(collected):
+    config, clean = collected
+    noisy = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), verbose=False)
+    again = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), verbose=False)
+    for k in ("q", "v", "vdot"):
+        assert np.array_equal(getattr(noisy, k), getattr(clean, k))  # noise only on the logged torque
+    assert np.array_equal(noisy.tau, again.tau)
+    d = (noisy.tau - clean.tau).ravel()
+    assert d.size == 1400
+    assert 0.9 < np.std(d) < 1.1, np.std(d)
+    assert abs(np.mean(d)) < 4.0 / np.sqrt(d.size)
+    # uncorrelated across joints and time
+    D = (noisy.tau - clean.tau)
+    assert np.max(np.abs(np.corrcoef(D.T) - np.eye(7))) < 0.2
+    assert abs(np.corrcoef(D[1:].ravel(), D[:-1].ravel())[0, 1]) < 0.1
+    other = collect_dataset(CollectionConfig(duration=2.0, seed=4, torque_noise_std=1.0), verbose=False)
+    assert not np.allclose(other.tau, noisy.tau)
+
+
+def test_collect_dataset_rejects_bad_config():
+    with pytest.raises(ValueError, match="downsample"):
+        collect_dataset(CollectionConfig(duration=0.1, downsample=0), verbose=False)
+    with pytest.raises(ValueError, match="limit_margin"):
+        collect_dataset(CollectionConfig(duration=0.1, limit_margin=3.0), verbose=False)
+
+
+# -- the filtered-noise reference -------------------------------------------------------------------
+def test_filtered_noise_reference_amplitude_is_exact():
+    amp = np.array([0.3, 0.05, 1.0])
+    ref = filtered_noise_reference(np.zeros(3), amp, duration=4.0, dt=1e-3, seed=1)
+    assert ref.r.shape == (4001, 3)
+    assert np.array_equal(np.max(np.abs(ref.r), axis=0), amp)
+    center = NOMINAL_Q0[:3] + np.array([0.0, 0.0, 0.7])
+    ref = filtered_noise_reference(center, amp, duration=4.0, dt=1e-3, seed=1)
+    np.testing.assert_allclose(np.max(np.abs(ref.r - center), axis=0), amp, rtol=0, atol=4e-16)
+    assert np.all(np.abs(ref.r - center) <= amp + 4e-16)
+    # derivatives are consistent with r
+    np.testing.assert_allclose(ref.rd[1:-1], (ref.r[2:] - ref.r[:-2]) / 2e-3, rtol=1e-12, atol=1e-12)
+
+
+def test_filtered_noise_reference_is_seeded():
+    a = filtered_noise_reference(np.zeros(2), 0.3, 3.0, 1e-3, seed=7)
+    b = filtered_noise_reference(np.zeros(2), 0.3, 3.0, 1e-3, seed=7)
+    c = filtered_noise_reference(np.zeros(2), 0.3, 3.0, 1e-3, seed=8)
+    assert np.array_equal(a.r, b.r) and np.array_equal(a.rd, b.rd) and np.array_equal(a.rdd, b.rdd)
+    assert not np.allclose(a.r, c.r, atol=1e-3)
+
+
+@pytest.mark.parametrize("cutoff", [1.0, 0.5])
+def test_filtered_noise_reference_is_low_pass(cutoff):
+    dt = 1e-3
+    ref = filtered_noise_reference(np.zeros(4), 0.3, 20.0, dt, seed=2, cutoff_hz=cutoff)
+    x = ref.r - ref.r.mean(axis=0)
+    power = np.abs(np.fft.rfft(x, axis=0)) ** 2
+    freq = np.fft.rfftfreq(x.shape[0], dt)
+    low = power[freq <= 2.0 * cutoff].sum(axis=0) / power.sum(axis=0)
+    assert np.all(low > 0.99), low  # a zero-phase 2nd-order Butterworth: |H|^4 falls ~24 dB/oct
+    # ... and not trivially constant: energy reaches up to the cut-off
+    mid = power[(freq > 0.25 * cutoff) & (freq <= 2.0 * cutoff)].sum(axis=0) / power.sum(axis=0)
+    assert np.all(mid > 0.2), mid
+    # white noise would put only 2 cutoff / (fs/2) of its energy below 2 cutoff: the check can fail
+    white = np.random.default_rng(0).standard_normal(x.shape)
+    pw = np.abs(np.fft.rfft(white, axis=0)) ** 2
+    assert np.all(pw[freq <= 2.0 * cutoff].sum(axis=0) / pw.sum(axis=0) < 0.05)
+
+
+def test_filtered_noise_reference_rejects_bad_amplitude():
+    with pytest.raises(ValueError, match="amplitude"):
+        filtered_noise_reference(np.zeros(2), [0.3, 0.0], 1.0, 1e-3, seed=0)
+    with pytest.raises(ValueError, match="amplitude"):
+        filtered_noise_reference(np.zeros(2), np.nan, 1.0, 1e-3, seed=0)

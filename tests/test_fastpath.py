@@ -1,0 +1,192 @@
+"""Tests of gpfl_drake.fastpath: the structured evaluators equal the plain kernel evaluation.
+
+Criterion. The posterior mean is ``f_j(x) = Σ_n α_jn k_j(x, x_n)``; noise-free posteriors have large
+``α`` with heavy cancellation, so two exact-in-arithmetic evaluation orders can differ by up to about
+``eps · Σ_n |α_jn k_j(x, x_n)|`` (the floating-point bound of the sum), however small ``f`` is. Each
+difference is checked against ``C · eps · S`` with S computed here from the plain kernel; component
+differences (B̂_ij = f_i(q, 0, 1_j) - ĝ_i) get the sum of the bounds of the two queries.
+For SE, S also carries the exponent's own rounding (see :func:`cancellation_scale`).
+Measured (5 s of iiwa data, 500 points, default noise floor 1e-8): ``|fast - plain| / (eps S)`` ≤ 0.2
+for SE and GIP, ≤ 1.6 on random hyperparameters, so C = 100 leaves ≥ 60× headroom while a real
+discrepancy is ~1/eps larger. With a
+noise floor of 1e-4 the differences are also below 1e-10 of the torque scale (measured 5e-12 SE,
+9e-14 GIP).
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from gpfl_drake.collection import CollectionConfig, collect_dataset
+from gpfl_drake.dynamics import component_queries
+from gpfl_drake.fastpath import GIPEvaluator, PlainEvaluator, SEEvaluator, make_fast_evaluator
+from gpfl_drake.gp import GPPosterior, TrainingOptions
+from gpfl_drake.gp_model import GPInverseDynamics, train_inverse_dynamics
+from gpfl_drake.kernels import GIP, Linear, SquaredExponential
+
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+
+EPS = np.finfo(float).eps
+C = 100.0
+
+
+@pytest.fixture(scope="module")
+def iiwa_data(single_thread_math):
+    return collect_dataset(CollectionConfig(duration=5.0, seed=1), verbose=False)
+
+
+@pytest.fixture(scope="module")
+def trained(iiwa_data):
+    """SE and GIP models, with the default noise floor (1e-8) and with a larger one (1e-4)."""
+    out = {}
+    for floor in (1e-8, 1e-4):
+        opts = TrainingOptions(subset_size=150, max_iterations=10, noise_floor=floor, verbose=False)
+        for kind in ("se", "gip"):
+            out[kind, floor] = train_inverse_dynamics(iiwa_data, kind, options=opts)
+    return out
+
+
+def query_states(ds, count=20, seed=5):
+    """States near the data (where the posterior is informative), seeded."""
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(ds), count, replace=False)
+    return (ds.q[idx] + rng.normal(0, 0.05, (count, 7)), ds.v[idx] + rng.normal(0, 0.05, (count, 7)),
+            ds.vdot[idx] + rng.normal(0, 0.5, (count, 7)))
+
+
+def cancellation_scale(model, X):
+    """``eps · Σ_n |α_jn k_j(x, x_n)| (1 + E_jn)`` for each query row, ``[M, J]``, from the plain kernel.
+
+    ``E = 0`` for GIP (each term is a short product of features, accurate to a few eps). For SE the
+    exponent ``-½ Σ_d (x_d - X_nd)² / ℓ_d²`` is itself a sum with cancellation, evaluated in expanded
+    form by both paths, so each term carries a relative error up to ``eps · E_jn`` with
+    ``E_jn = ½ Σ_d (|x_d| + |X_nd|)² / ℓ_jd²`` (on random SE hyperparameters the plain eps · S bound is
+    exceeded 80× without this factor, and met with 0.6× with it).
+    """
+    post = model.posterior
+    X = np.atleast_2d(X)
+    with torch.no_grad():
+        K = post.kernel.forward(torch.as_tensor(X), torch.as_tensor(post.X)).numpy()  # [J, M, N]
+    weight = np.ones_like(K)
+    if isinstance(post.kernel, SquaredExponential):
+        ell = post.kernel.value("lengthscale").numpy()  # [J, D]
+        spread = np.abs(X)[:, None, :] + np.abs(post.X)[None, :, :]  # [M, N, D]
+        weight = 1.0 + 0.5 * np.einsum("mnd,jd->jmn", spread**2, 1.0 / ell**2)
+    return EPS * np.einsum("jmn,jn->mj", np.abs(K) * weight, np.abs(post.alpha))
+
+
+def check_against_plain(model, q, v, a):
+    """Assert fast == plain within C · eps · S; return the measured (ratio, max abs, max abs / |tau| scale)."""
+    fast = model.fast_evaluator()
+    worst, max_abs = 0.0, 0.0
+    for qi, vi, ai in zip(q, v, a):
+        f, p = fast.inverse_dynamics(qi, vi, ai), model.predict(qi, vi, ai)
+        bound = cancellation_scale(model, np.hstack([qi, vi, ai]))[0]
+        diff = np.abs(f - p)
+        assert np.all(diff <= C * bound), (diff, bound)
+        worst, max_abs = max(worst, np.max(diff / bound)), max(max_abs, diff.max())
+        comp, plain = fast.components(qi, vi), model.components_plain(qi, vi)
+        Q, V, A = component_queries(qi, vi)
+        S = cancellation_scale(model, np.hstack([Q, V, A]))  # rows: g, B columns, n
+        n = len(qi)
+        bounds = {"g": S[0], "M": (S[1 : n + 1] + S[0]).T, "n": S[n + 1]}
+        for name, b in bounds.items():
+            d = np.abs(getattr(comp, name) - getattr(plain, name))
+            assert d.shape == b.shape
+            assert np.all(d <= C * b), (name, d, b)
+            worst, max_abs = max(worst, np.max(d / b)), max(max_abs, d.max())
+        if isinstance(model.posterior.kernel, GIP):
+            # GIP means are affine in vdot: M̂ vdot + n̂ is the posterior mean itself (SE's are not)
+            S_sum = S[1 : n + 1].T @ np.abs(ai) + S[0] * np.abs(ai).sum() + S[n + 1]
+            assert np.all(np.abs(comp.torque(ai) - p) <= C * (S_sum + bound)), (comp.torque(ai) - p, S_sum)
+    return worst, max_abs
+
+
+@pytest.mark.parametrize("kind", ["se", "gip"])
+def test_fast_evaluator_equals_plain_evaluation(trained, iiwa_data, kind):
+    model = trained[kind, 1e-8]
+    fast = model.fast_evaluator()
+    assert isinstance(fast, {"se": SEEvaluator, "gip": GIPEvaluator}[kind])
+    assert model.fast_evaluator() is fast  # built once
+    worst, max_abs = check_against_plain(model, *query_states(iiwa_data))
+    assert worst < C
+    # the bound is not vacuous: it is far below the torques themselves
+    q, v, a = query_states(iiwa_data)
+    S = cancellation_scale(model, np.hstack([q, v, a]))
+    assert np.max(C * S) < 1e-6 * np.abs(iiwa_data.tau).max()
+
+
+@pytest.mark.parametrize("kind", ["se", "gip"])
+def test_fast_evaluator_within_1e10_of_torque_scale_with_noise_floor(trained, iiwa_data, kind):
+    model = trained[kind, 1e-4]
+    scale = np.abs(iiwa_data.tau).max(axis=0)
+    q, v, a = query_states(iiwa_data, seed=6)
+    fast = model.fast_evaluator()
+    for qi, vi, ai in zip(q, v, a):
+        assert np.all(np.abs(fast.inverse_dynamics(qi, vi, ai) - model.predict(qi, vi, ai)) <= 1e-10 * scale)
+        comp, plain = fast.components(qi, vi), model.components_plain(qi, vi)
+        assert np.all(np.abs(comp.g - plain.g) <= 1e-10 * scale)
+        assert np.all(np.abs(comp.n - plain.n) <= 1e-10 * scale)
+        assert np.all(np.abs(comp.M - plain.M) <= 1e-10 * scale[:, None])
+    check_against_plain(model, q, v, a)
+
+
+def test_model_inverse_dynamics_dispatch(trained, iiwa_data):
+    model = trained["gip", 1e-8]
+    q, v, a = query_states(iiwa_data, count=4, seed=7)
+    # one point → fast evaluator (bit-identical to calling it); a batch → plain predict
+    assert np.array_equal(model.inverse_dynamics(q[0], v[0], a[0]), model.fast_evaluator().inverse_dynamics(q[0], v[0], a[0]))
+    assert np.array_equal(model.inverse_dynamics(q, v, a), model.predict(q, v, a))
+    c = model.components(q[0], v[0])
+    c2 = model.fast_evaluator().components(q[0], v[0])
+    assert np.array_equal(c.M, c2.M) and np.array_equal(c.n, c2.n) and np.array_equal(c.g, c2.g)
+
+
+# -- synthetic posteriors: random hyperparameters, every joint kind, no training -----------------------
+def synthetic_model(kernel, types, seed, noise=1e-2):
+    rng = np.random.default_rng(seed)
+    n, N = len(types), 120
+    kinds = np.array(types)
+    q = np.where(kinds == "revolute", rng.uniform(-3, 3, (N, n)), rng.uniform(-1, 1, (N, n)))
+    X = np.hstack([q, rng.normal(0, 1, (N, n)), rng.normal(0, 2, (N, n))])
+    Y = rng.normal(0, 5.0, (n, N))
+    post = GPPosterior(kernel, X, Y, np.full(n, noise))
+    return GPInverseDynamics(post, "gip" if isinstance(kernel, GIP) else "se", [f"j{i}" for i in range(n)], types)
+
+
+def randomize(kernel, seed):
+    rng = np.random.default_rng(seed)
+    kernel.load_parameters({k: torch.as_tensor(rng.normal(0, 0.5, tuple(t.shape))) for k, t in kernel.named_parameters().items()})
+    return kernel
+
+
+@pytest.mark.parametrize("friction", [True, False])
+def test_gip_fast_path_mixed_joints_random_hyperparameters(friction):
+    types = ("prismatic", "revolute", "revolute")
+    model = synthetic_model(randomize(GIP(types, 3, friction=friction), 3), types, seed=4)
+    assert isinstance(model.fast_evaluator(), GIPEvaluator)
+    rng = np.random.default_rng(8)
+    q = np.hstack([rng.uniform(-1, 1, (20, 1)), rng.uniform(-3, 3, (20, 2))])
+    worst, _ = check_against_plain(model, q, rng.normal(0, 1, (20, 3)), rng.normal(0, 2, (20, 3)))
+    assert worst < C
+
+
+def test_se_fast_path_random_hyperparameters():
+    types = ("revolute", "revolute")
+    model = synthetic_model(randomize(SquaredExponential(range(6), 2), 9), types, seed=10)
+    assert isinstance(model.fast_evaluator(), SEEvaluator)
+    rng = np.random.default_rng(11)
+    worst, _ = check_against_plain(model, rng.uniform(-3, 3, (20, 2)), rng.normal(0, 1, (20, 2)), rng.normal(0, 2, (20, 2)))
+    assert worst < C
+
+
+def test_other_kernels_fall_back_to_plain_evaluation():
+    types = ("revolute", "revolute")
+    for kernel in (SquaredExponential([0, 1, 2, 3], 2), SquaredExponential(range(6), 2) + Linear(range(6), 2)):
+        model = synthetic_model(kernel, types, seed=12)
+        fast = make_fast_evaluator(model)
+        assert isinstance(fast, PlainEvaluator)
+        q, v, a = np.full(2, 0.3), np.full(2, -0.2), np.full(2, 1.0)
+        assert np.array_equal(fast.inverse_dynamics(q, v, a), model.predict(q, v, a))
+        c, p = fast.components(q, v), model.components_plain(q, v)
+        assert np.array_equal(c.M, p.M) and np.array_equal(c.n, p.n) and np.array_equal(c.g, p.g)

@@ -1,0 +1,293 @@
+"""Tests of gpfl_drake.gp: exact GP regression against scikit-learn and GPyTorch, the analytic
+marginal-likelihood gradient against finite differences, jittered Cholesky, and the
+hyperparameter search on a synthetic problem."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from gpfl_drake.gp import (
+    GPPosterior,
+    NotPositiveDefiniteError,
+    TrainingOptions,
+    cholesky_with_jitter,
+    fit_hyperparameters,
+    negative_log_marginal_likelihood,
+)
+from gpfl_drake.kernels import GIP, SquaredExponential
+
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+
+J, N, D = 3, 80, 4
+
+
+@pytest.fixture(scope="module")
+def se_problem():
+    """A fixed-hyperparameter SE posterior of J = 3 outputs on N = 80 random points (seeded)."""
+    rng = np.random.default_rng(7)
+    X = rng.uniform(-2.0, 2.0, (N, D))
+    ell = rng.uniform(0.7, 2.5, (J, D))
+    lam = np.array([0.8, 2.5, 40.0])
+    noise = np.array([0.01, 0.2, 1.5])
+    Y = np.stack([np.sin(X[:, 0]) * 3 + X[:, 1] ** 2, np.cos(X @ np.ones(D)), 5 * X[:, 2] * X[:, 3]]) + rng.normal(0, 0.1, (J, N))
+    Xq = rng.uniform(-2.5, 2.5, (30, D))
+    kernel = SquaredExponential(range(D), J, lengthscale=ell, variance=lam)
+    post = GPPosterior(kernel, X, Y, noise)
+    return dict(X=X, Y=Y, Xq=Xq, ell=ell, lam=lam, noise=noise, post=post)
+
+
+def test_se_posterior_matches_scikit_learn(se_problem):
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
+    p = se_problem
+    post = p["post"]
+    mean, var = post.mean_and_variance(p["Xq"])
+    mean_only = post.mean(p["Xq"])
+    lml = post.log_marginal_likelihood()
+    assert mean.shape == var.shape == (30, J) and lml.shape == (J,)
+    assert np.array_equal(mean, mean_only)
+    for j in range(J):
+        kern = ConstantKernel(p["lam"][j], "fixed") * RBF(p["ell"][j], "fixed")
+        gpr = GaussianProcessRegressor(kernel=kern, alpha=p["noise"][j], optimizer=None, normalize_y=False).fit(p["X"], p["Y"][j])
+        ref_mean, ref_std = gpr.predict(p["Xq"], return_std=True)
+        ref_lml = gpr.log_marginal_likelihood_value_
+        np.testing.assert_allclose(lml[j], ref_lml, rtol=1e-10)
+        np.testing.assert_allclose(mean[:, j], ref_mean, rtol=1e-8, atol=1e-8 * np.abs(ref_mean).max())
+        np.testing.assert_allclose(var[:, j], ref_std**2, rtol=1e-8, atol=1e-8 * p["lam"][j])
+        np.testing.assert_allclose(post.alpha[j], gpr.alpha_, rtol=1e-8, atol=1e-8 * np.abs(gpr.alpha_).max())
+    # include_noise adds exactly sigma^2
+    _, var_y = post.mean_and_variance(p["Xq"], include_noise=True)
+    np.testing.assert_allclose(var_y - var, np.broadcast_to(p["noise"], var.shape), rtol=1e-12)
+
+
+def test_se_posterior_matches_gpytorch(se_problem):
+    gpytorch = pytest.importorskip("gpytorch")
+    p = se_problem
+    X = torch.as_tensor(p["X"])
+    lml = p["post"].log_marginal_likelihood()
+
+    class Model(gpytorch.models.ExactGP):
+        def __init__(self, x, y, likelihood):
+            super().__init__(x, y, likelihood)
+            self.mean_module = gpytorch.means.ZeroMean()
+            self.covar_module = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel(ard_num_dims=D))
+
+        def forward(self, x):
+            return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+    for j in range(J):
+        y = torch.as_tensor(p["Y"][j])
+        likelihood = gpytorch.likelihoods.GaussianLikelihood().double()
+        model = Model(X, y, likelihood).double()
+        model.covar_module.outputscale = p["lam"][j]
+        model.covar_module.base_kernel.lengthscale = torch.as_tensor(p["ell"][j])[None]
+        likelihood.noise = p["noise"][j]
+        mll = gpytorch.mlls.ExactMarginalLogLikelihood(likelihood, model)
+        with gpytorch.settings.fast_computations(False, False, False), gpytorch.settings.max_cholesky_size(10**6), torch.no_grad():
+            model.train()
+            likelihood.train()
+            value = mll(model(X), y).item() * N
+            model.eval()
+            likelihood.eval()
+            pred = model(torch.as_tensor(p["Xq"]))
+            gp_mean, gp_var = pred.mean.numpy(), pred.variance.numpy()
+        np.testing.assert_allclose(value, lml[j], rtol=1e-8)
+        mean, var = p["post"].mean_and_variance(p["Xq"])
+        np.testing.assert_allclose(mean[:, j], gp_mean, rtol=1e-8, atol=1e-8 * np.abs(gp_mean).max())
+        np.testing.assert_allclose(var[:, j], gp_var, rtol=1e-8, atol=1e-8 * p["lam"][j])
+
+
+def test_log_marginal_likelihood_closed_form_one_point():
+    """N = 1: log N(y | 0, lambda + sigma^2) by hand."""
+    k = SquaredExponential([0], 1, lengthscale=0.3, variance=2.0)
+    post = GPPosterior(k, [[0.4]], [[1.5]], [0.5])
+    expected = -0.5 * 1.5**2 / 2.5 - 0.5 * math.log(2 * math.pi * 2.5)
+    np.testing.assert_allclose(post.log_marginal_likelihood(), [expected], rtol=1e-14)
+    np.testing.assert_allclose(post.alpha, [[1.5 / 2.5]], rtol=1e-14)
+    m, var = post.mean_and_variance([[0.4], [10.0]])
+    np.testing.assert_allclose(m[:, 0], [2.0 * 1.5 / 2.5, 0.0], atol=1e-15)
+    np.testing.assert_allclose(var[:, 0], [2.0 - 4.0 / 2.5, 2.0], rtol=1e-13)
+
+
+def test_posterior_rejects_inconsistent_sizes():
+    k = SquaredExponential([0], 2)
+    X, Y = np.zeros((5, 1)), np.zeros((2, 5))
+    with pytest.raises(ValueError, match="inconsistent"):
+        GPPosterior(k, np.zeros((4, 1)), Y, [1.0, 1.0])
+    with pytest.raises(ValueError, match="inconsistent"):
+        GPPosterior(k, X, Y, [1.0])
+    with pytest.raises(ValueError, match="inconsistent"):
+        GPPosterior(SquaredExponential([0], 3), X, Y, [1.0, 1.0])
+    with pytest.raises(ValueError, match="alpha"):
+        GPPosterior(k, X, Y, [1.0, 1.0], alpha=np.zeros((2, 4)))
+
+
+# -- gradient of the negative log marginal likelihood ---------------------------------------------------
+def _randomized(kernel, seed):
+    rng = np.random.default_rng(seed)
+    kernel.load_parameters({n: torch.as_tensor(rng.normal(0.0, 0.4, tuple(t.shape))) for n, t in kernel.named_parameters().items()})
+    return kernel
+
+
+@pytest.mark.parametrize("kind", ["se", "gip"])
+def test_nll_gradient_matches_central_finite_differences(kind):
+    rng = np.random.default_rng(3 if kind == "se" else 4)
+    n_pts, joints = 25, 2
+    if kind == "se":
+        kernel = _randomized(SquaredExponential(range(3), 2, lengthscale=1.0), 5)
+        X = rng.uniform(-2, 2, (n_pts, 3))
+    else:
+        kernel = _randomized(GIP(("revolute", "prismatic"), 2, friction=True), 6)
+        X = np.hstack([rng.uniform(-3, 3, (n_pts, 1)), rng.uniform(-1, 1, (n_pts, 1)), rng.normal(0, 1, (n_pts, 2 * joints))])
+    X = torch.as_tensor(X)
+    Y = torch.as_tensor(rng.normal(0, 1.0, (2, n_pts)))
+    raw_noise = torch.as_tensor(np.log([0.3, 0.05]))
+    names = list(kernel.named_parameters())
+    base = {n: t.detach().clone() for n, t in kernel.named_parameters().items()}
+
+    def loss(params, rn):
+        kernel.load_parameters(params)
+        return negative_log_marginal_likelihood(kernel, X, Y, torch.exp(rn)).sum()
+
+    params = {n: t.clone().requires_grad_(True) for n, t in base.items()}
+    rn = raw_noise.clone().requires_grad_(True)
+    value = loss(params, rn)
+    grads = torch.autograd.grad(value, [params[n] for n in names] + [rn])
+    analytic = np.concatenate([g.numpy().ravel() for g in grads])
+
+    # independent reference: plain autograd through torch.linalg.cholesky
+    params2 = {n: t.clone().requires_grad_(True) for n, t in base.items()}
+    rn2 = raw_noise.clone().requires_grad_(True)
+    kernel.load_parameters(params2)
+    C = kernel.forward(X, X) + torch.exp(rn2)[:, None, None] * torch.eye(n_pts, dtype=torch.float64)
+    L = torch.linalg.cholesky(C)
+    a = torch.cholesky_solve(Y[:, :, None], L)[:, :, 0]
+    nll_ref = 0.5 * (Y * a).sum() + torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum() + 0.5 * 2 * n_pts * math.log(2 * math.pi)
+    np.testing.assert_allclose(value.item(), nll_ref.item(), rtol=1e-12)
+    grads2 = torch.autograd.grad(nll_ref, [params2[n] for n in names] + [rn2])
+    autograd_ref = np.concatenate([g.numpy().ravel() for g in grads2])
+    np.testing.assert_allclose(analytic, autograd_ref, rtol=1e-9, atol=1e-9 * np.abs(autograd_ref).max())
+
+    # central finite differences in the raw (log) parameters, h = 1e-5
+    h = 1e-5
+    fd = []
+    with torch.no_grad():
+        for n in names + ["noise"]:
+            ref = raw_noise if n == "noise" else base[n]
+            for i in range(ref.numel()):
+                vals = []
+                for sign in (1.0, -1.0):
+                    p = {m: t.clone() for m, t in base.items()}
+                    r = raw_noise.clone()
+                    target = r if n == "noise" else p[n]
+                    target.view(-1)[i] += sign * h
+                    vals.append(loss(p, r).item())
+                fd.append((vals[0] - vals[1]) / (2 * h))
+    fd = np.array(fd)
+    assert analytic.shape == fd.shape
+    scale = np.abs(fd).max()
+    assert scale > 1.0
+    np.testing.assert_allclose(analytic, fd, rtol=1e-6, atol=1e-6 * scale)
+
+
+# -- jittered Cholesky -------------------------------------------------------------------------------
+def test_cholesky_pd_gets_no_jitter():
+    rng = np.random.default_rng(1)
+    A = torch.as_tensor(rng.normal(size=(2, 6, 6)))
+    K = A @ A.transpose(1, 2) + 0.5 * torch.eye(6, dtype=torch.float64)
+    L, jitter = cholesky_with_jitter(K)
+    assert torch.equal(jitter, torch.zeros(2, dtype=torch.float64))
+    assert torch.allclose(L, torch.linalg.cholesky(K), rtol=0, atol=0)
+    assert torch.allclose(L @ L.transpose(1, 2), K, rtol=1e-13, atol=1e-13)
+
+
+def test_cholesky_rank_deficient_gets_small_jitter_on_that_output_only():
+    rng = np.random.default_rng(2)
+    A = torch.as_tensor(rng.normal(size=(6, 6)))
+    pd = A @ A.T + torch.eye(6, dtype=torch.float64)
+    ones = torch.ones(6, 6, dtype=torch.float64)  # PSD with rank 1, exactly singular
+    K = torch.stack([pd, 3.0 * ones])
+    L, jitter = cholesky_with_jitter(K)
+    assert jitter[0] == 0.0
+    assert 0.0 < jitter[1] <= 1e-4 * 3.0 * (1 + 1e-12)
+    eye = torch.eye(6, dtype=torch.float64)
+    recon = L @ L.transpose(1, 2)
+    assert torch.allclose(recon[0], pd, rtol=1e-13, atol=1e-13)
+    assert torch.allclose(recon[1], K[1] + jitter[1] * eye, rtol=1e-12, atol=1e-12)
+    assert torch.all(torch.tril(L) == L)
+
+
+def test_cholesky_indefinite_raises_naming_the_output():
+    eye = torch.eye(2, dtype=torch.float64)
+    K = torch.stack([eye, torch.diag(torch.tensor([1.0, -1.0], dtype=torch.float64)), 2 * eye])
+    with pytest.raises(NotPositiveDefiniteError, match=r"output\(s\) \[1\]") as err:
+        cholesky_with_jitter(K)
+    assert isinstance(err.value, np.linalg.LinAlgError)
+    # a clearly negative diagonal beyond the largest jitter too
+    with pytest.raises(NotPositiveDefiniteError, match=r"\[0\]"):
+        cholesky_with_jitter(torch.diag(torch.tensor([1.0, -1e-3], dtype=torch.float64))[None])
+
+
+def test_posterior_with_duplicate_noise_free_points_reports_jitter():
+    k = SquaredExponential([0], 1, lengthscale=1.0, variance=1.0)
+    X = np.array([[0.0], [0.0], [1.0]])
+    post = GPPosterior(k, X, [[1.0, 1.0, 2.0]], [0.0])
+    assert post.jitter[0] > 0.0
+    np.testing.assert_allclose(post.mean(X)[:, 0], [1.0, 1.0, 2.0], rtol=1e-5)
+
+
+# -- hyperparameter search ---------------------------------------------------------------------------
+def test_fit_hyperparameters_improves_likelihood_and_recovers_noise():
+    rng = np.random.default_rng(11)
+    n_pts = 300
+    X = rng.uniform(0.0, 10.0, (n_pts, 1))
+    true_noise = np.array([0.1, 0.3]) ** 2
+    f = np.stack([np.sin(X[:, 0]), 2.0 * np.cos(0.5 * X[:, 0])])
+    Y = f + rng.normal(0.0, 1.0, (2, n_pts)) * np.sqrt(true_noise)[:, None]
+    noise0 = np.array([1.0, 1.0])
+
+    def make():
+        return SquaredExponential([0], 2, lengthscale=3.0, variance=1.0)
+
+    lml0 = GPPosterior(make(), X, Y, noise0).log_marginal_likelihood()
+    messages = []
+    kernel, noise_var, info = fit_hyperparameters(
+        make(), X, Y, noise0, TrainingOptions(subset_size=None, max_iterations=60, verbose=False), progress=messages.append
+    )
+    lml1 = GPPosterior(kernel, X, Y, noise_var).log_marginal_likelihood()
+    assert np.all(lml1 > lml0 + 50.0), (lml0, lml1)
+    ratio = noise_var / true_noise
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), noise_var
+    assert info["subset_size"] == n_pts and info["iterations"] >= 1
+    np.testing.assert_allclose(np.array(info["nll_per_point"]) * n_pts, -lml1, rtol=1e-6)
+    assert messages and "marginal-likelihood search" in messages[0]
+    # the fitted kernel is detached (no autograd graph kept)
+    assert all(not t.requires_grad for t in kernel.named_parameters().values())
+    # the lengthscale moved to the scale of the signals (true periods ~6 and ~12)
+    ell = kernel.value("lengthscale").numpy()[:, 0]
+    assert np.all((ell > 0.5) & (ell < 6.0)), ell
+
+
+def test_fit_hyperparameters_on_subset_is_seeded():
+    rng = np.random.default_rng(12)
+    X = rng.uniform(0.0, 5.0, (120, 1))
+    Y = np.sin(X.T) + 0.05 * rng.normal(size=(1, 120))
+    opts = TrainingOptions(subset_size=40, max_iterations=5, seed=3, verbose=False)
+    runs = [fit_hyperparameters(SquaredExponential([0], 1), X, Y, [0.1], opts) for _ in range(2)]
+    assert runs[0][2]["subset_size"] == 40
+    assert np.array_equal(runs[0][1], runs[1][1])
+    assert torch.equal(runs[0][0].raw["lengthscale"], runs[1][0].raw["lengthscale"])
+    other = fit_hyperparameters(SquaredExponential([0], 1), X, Y, [0.1], TrainingOptions(subset_size=40, max_iterations=5, seed=4, verbose=False))
+    assert not np.array_equal(other[1], runs[0][1])
+
+
+def test_noise_floor_bounds_noise_from_below():
+    rng = np.random.default_rng(13)
+    X = rng.uniform(0.0, 5.0, (60, 1))
+    Y = np.sin(X.T)  # noise-free
+    floor = 1e-3
+    _, noise_var, _ = fit_hyperparameters(SquaredExponential([0], 1), X, Y, [1e-2], TrainingOptions(subset_size=None, max_iterations=20, noise_floor=floor, verbose=False))
+    assert noise_var[0] >= floor * np.mean(Y**2)

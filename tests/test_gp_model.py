@@ -1,0 +1,421 @@
+"""Tests of gpfl_drake.gp_model: GP inverse-dynamics models on small Drake plants (the acrobot,
+and the cart-pole with its prismatic joint), checked against Drake's exact dynamics; model and
+data-set files (round trips and every kind of bad file); input validation."""
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JointIndex, MultibodyForces
+
+from gpfl_drake.data import DataFileError, InverseDynamicsDataset
+from gpfl_drake.gp import TrainingOptions
+from gpfl_drake.gp_model import FORMAT_VERSION, GPInverseDynamics, ModelFileError, train_inverse_dynamics
+from gpfl_drake.plant import joint_names, joint_types, plant_fingerprint
+
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+
+PLANTS = {
+    "acrobot": "package://drake/examples/acrobot/Acrobot.urdf",
+    "cart_pole": "package://drake/examples/multibody/cart_pole/cart_pole.sdf",
+}
+N_TRAIN, N_TEST = 250, 200
+OPTIONS = TrainingOptions(subset_size=None, max_iterations=10, verbose=False)
+
+
+def make_plant(url: str) -> MultibodyPlant:
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModels(url=url)
+    plant.Finalize()
+    return plant
+
+
+class DrakeTruth:
+    """Drake's exact dynamics of one plant, computed here independently of gpfl_drake.plant."""
+
+    def __init__(self, plant):
+        self.plant, self.ctx, self.forces = plant, plant.CreateDefaultContext(), MultibodyForces(plant)
+        self.n = plant.num_velocities()
+        self.damping = np.zeros(self.n)
+        for i in range(plant.num_joints()):
+            joint = plant.get_joint(JointIndex(i))
+            if joint.num_velocities() == 1:
+                self.damping[joint.velocity_start()] = joint.default_damping()
+
+    def set(self, q, v):
+        self.plant.SetPositions(self.ctx, q)
+        self.plant.SetVelocities(self.ctx, v)
+
+    def tau(self, q, v, vdot):
+        """Generalized forces on every joint (actuated or not), with force elements (gravity, damping)."""
+        self.set(q, v)
+        self.plant.CalcForceElementsContribution(self.ctx, self.forces)
+        return self.plant.CalcInverseDynamics(self.ctx, vdot, self.forces)
+
+    def components(self, q, v):
+        """Exact M(q), g = -tau_g(q) and n = C(q, v) v - tau_g + D v."""
+        self.set(q, v)
+        M = self.plant.CalcMassMatrix(self.ctx)
+        tau_g = self.plant.CalcGravityGeneralizedForces(self.ctx)
+        n = self.plant.CalcBiasTerm(self.ctx) - tau_g + self.damping * v
+        return M, -tau_g, n
+
+
+def sample_states(types, count, rng):
+    kinds = np.array(types)
+    q = np.where(kinds == "revolute", rng.uniform(-np.pi, np.pi, (count, len(types))), rng.uniform(-1.0, 1.0, (count, len(types))))
+    return q, rng.normal(0.0, 1.5, (count, len(types))), rng.normal(0.0, 3.0, (count, len(types)))
+
+
+def nmse(pred, tau):
+    return 100.0 * np.mean((pred - tau) ** 2, axis=0) / np.var(tau, axis=0)
+
+
+def build_case(name):
+    """Noise-free (q, v, vdot) → tau data of one small plant; GIP and SE models trained on it."""
+    plant = make_plant(PLANTS[name])
+    truth = DrakeTruth(plant)
+    types = joint_types(plant)
+    rng = np.random.default_rng({"acrobot": 101, "cart_pole": 202}[name])
+    q, v, a = sample_states(types, N_TRAIN + N_TEST, rng)
+    tau = np.array([truth.tau(*row) for row in zip(q, v, a)])
+    meta = {"joint_types": list(types), "plant_fingerprint": plant_fingerprint(plant)}
+    train = InverseDynamicsDataset(q[:N_TRAIN], v[:N_TRAIN], a[:N_TRAIN], tau[:N_TRAIN], 0.01, joint_names(plant), meta)
+    test = tuple(x[N_TRAIN:] for x in (q, v, a, tau))
+    models = {k: train_inverse_dynamics(train, k, options=OPTIONS) for k in ("gip", "se")}
+    scores = {k: nmse(m.predict(*test[:3]), test[3]) for k, m in models.items()}
+    return dict(name=name, plant=plant, truth=truth, types=types, train=train, test=test, models=models, nmse=scores)
+
+
+@pytest.fixture(scope="module")
+def cases(single_thread_math):
+    return {}
+
+
+@pytest.fixture(scope="module", params=sorted(PLANTS))
+def small_plant(request, cases):
+    if request.param not in cases:
+        cases[request.param] = build_case(request.param)
+    return cases[request.param]
+
+
+@pytest.fixture(scope="module")
+def acrobot(cases):
+    """The acrobot case alone (for the file tests, which need only one model)."""
+    if "acrobot" not in cases:
+        cases["acrobot"] = build_case("acrobot")
+    return cases["acrobot"]
+
+
+def test_plant_joint_types(small_plant):
+    expected = {"acrobot": ("revolute", "revolute"), "cart_pole": ("prismatic", "revolute")}[small_plant["name"]]
+    assert small_plant["types"] == expected
+    model = small_plant["models"]["gip"]
+    assert model.joint_types == expected
+    assert model.joint_names == joint_names(small_plant["plant"])
+    assert model.fingerprint == plant_fingerprint(small_plant["plant"])
+    # only one joint is actuated, yet every joint carries a generalized force in the data
+    assert small_plant["plant"].num_actuators() == 1
+    assert np.all(np.std(small_plant["train"].tau, axis=0) > 0.5)
+
+
+def test_gip_predicts_held_out_torques(small_plant):
+    scores = small_plant["nmse"]["gip"]
+    assert scores.shape == (2,)
+    assert np.all(scores < 0.1), scores  # percent
+
+
+def test_se_is_weaker_than_gip(small_plant):
+    """Measured: GIP nMSE ~1e-13 %, SE ~1e-4 .. 1e-1 % on the same data (orders of magnitude apart)."""
+    gip, se = small_plant["nmse"]["gip"], small_plant["nmse"]["se"]
+    assert np.all(se < 5.0), se  # SE still learns something
+    assert np.max(se / gip) > 100.0, (se, gip)
+
+
+def test_gip_components_match_drake(small_plant):
+    """ĝ, B̂, n̂ (fast path and plain queries) equal Drake's M, g, n.
+
+    Tolerance per joint i: 100 × the rms held-out torque error of that joint's GP (from its nMSE)
+    plus 1e-8 of the torque std. The component queries (q, 0, 0), (q, 0, 1_j), (q, v, 0) lie in the
+    training distribution; measured errors are 1-4 × the rms error.
+    """
+    model, truth = small_plant["models"]["gip"], small_plant["truth"]
+    tau_test = small_plant["test"][3]
+    rms = np.sqrt(small_plant["nmse"]["gip"] / 100.0 * np.var(tau_test, axis=0))
+    tol = 100.0 * rms + 1e-8 * np.std(tau_test, axis=0)
+    assert np.all(tol < 1e-3 * np.std(tau_test, axis=0))  # the check is tight in absolute terms too
+    rng = np.random.default_rng(5)
+    q, v, _ = sample_states(small_plant["types"], 15, rng)
+    worst = 0.0
+    for qi, vi in zip(q, v):
+        M, g, n = truth.components(qi, vi)
+        np.testing.assert_allclose(n, truth.tau(qi, vi, np.zeros(2)), atol=1e-12)  # the truth is self-consistent
+        for comp in (model.components(qi, vi), model.components_plain(qi, vi)):
+            for est, ref in ((comp.M, M), (comp.g, g), (comp.n, n)):
+                err = np.abs(est - ref)
+                err = err.max(axis=1) if err.ndim == 2 else err  # row i belongs to GP i
+                worst = max(worst, float(np.max(err / tol)))
+                assert np.all(err <= tol), (err, tol)
+            np.testing.assert_allclose(comp.torque(np.ones(2)), truth.tau(qi, vi, np.ones(2)), atol=float(3 * tol.max()))
+    assert worst < 1.0
+
+
+# -- model files ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", ["se", "gip"])
+def test_save_load_reproduces_predictions_bit_for_bit(small_plant, kind, tmp_path):
+    model = small_plant["models"][kind]
+    path = model.save(tmp_path / "sub" / f"{kind}.npz")
+    assert path.is_file() and not path.with_name(path.name + ".tmp").exists()
+    loaded = GPInverseDynamics.load(path, expected_fingerprint=model.fingerprint, joint_names=model.joint_names)
+    q, v, a, _ = small_plant["test"]
+    assert np.array_equal(loaded.predict(q, v, a), model.predict(q, v, a))
+    m1, s1 = model.predict(q, v, a, return_std=True)
+    m2, s2 = loaded.predict(q, v, a, return_std=True)
+    assert np.array_equal(m1, m2) and np.array_equal(s1, s2)
+    assert np.all(s1 >= 0)
+    for i in range(5):
+        c1, c2 = model.components(q[i], v[i]), loaded.components(q[i], v[i])
+        for f in ("M", "n", "g"):
+            assert np.array_equal(getattr(c1, f), getattr(c2, f))
+        assert np.array_equal(model.inverse_dynamics(q[i], v[i], a[i]), loaded.inverse_dynamics(q[i], v[i], a[i]))
+    assert (loaded.kernel_name, loaded.joint_names, loaded.joint_types, loaded.fingerprint) == (
+        model.kernel_name, model.joint_names, model.joint_types, model.fingerprint)
+    assert loaded.info == json.loads(json.dumps(model.info))
+    assert np.array_equal(loaded.posterior.noise_var, model.posterior.noise_var)
+
+
+@pytest.fixture(scope="module")
+def model_file(acrobot, tmp_path_factory):
+    model = acrobot["models"]["se"]
+    return model, model.save(tmp_path_factory.mktemp("model") / "model.npz")
+
+
+@pytest.fixture(scope="module")
+def dataset_file(acrobot, tmp_path_factory):
+    ds = acrobot["train"]
+    return ds, ds.save(tmp_path_factory.mktemp("data") / "data.npz")
+
+
+def truncated(raw: bytes, path):
+    path.write_bytes(raw[: len(raw) // 2])
+
+
+def corrupted(raw: bytes, path):
+    b = bytearray(raw)
+    mid = len(b) // 2
+    b[mid : mid + 16] = bytes(x ^ 0xA5 for x in b[mid : mid + 16])
+    path.write_bytes(bytes(b))
+
+
+def text_file(raw: bytes, path):
+    path.write_text("q,v,vdot,tau\n0.1,0.2,0.3,0.4\n")
+
+
+def empty_file(raw: bytes, path):
+    path.write_bytes(b"")
+
+
+def rewrite_header(raw: bytes, path, **changes):
+    src = path.with_name("src.npz")
+    src.write_bytes(raw)
+    with np.load(src, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    header = json.loads(str(arrays["header"]))
+    header.update(changes)
+    arrays["header"] = np.array(json.dumps(header))
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def newer_version(raw, path):
+    rewrite_header(raw, path, format_version=999)
+
+
+def other_format(raw, path):
+    rewrite_header(raw, path, format="somebody.else")
+
+
+BAD_FILES = [truncated, corrupted, text_file, empty_file, newer_version, other_format]
+
+
+@pytest.mark.parametrize("make_bad", BAD_FILES, ids=[f.__name__ for f in BAD_FILES])
+def test_bad_model_files_raise_model_file_error(model_file, make_bad, tmp_path):
+    _, good = model_file
+    bad = tmp_path / "bad.npz"
+    make_bad(good.read_bytes(), bad)
+    with pytest.raises(ModelFileError) as err:
+        GPInverseDynamics.load(bad)
+    message = str(err.value)
+    assert str(bad) in message
+    expected = {"newer_version": "newer", "other_format": "not a gpfl_drake", "truncated": "corrupt or truncated",
+                "corrupted": "corrupt or truncated", "text_file": "corrupt or truncated", "empty_file": "corrupt or truncated"}[make_bad.__name__]
+    assert expected in message
+    if make_bad is newer_version:
+        assert "999" in message and str(FORMAT_VERSION) in message
+
+
+def test_model_for_another_robot_is_refused(model_file):
+    model, path = model_file
+    with pytest.raises(ModelFileError, match="another robot"):
+        GPInverseDynamics.load(path, expected_fingerprint="abc")
+    with pytest.raises(ModelFileError, match="differ"):
+        GPInverseDynamics.load(path, joint_names=("joint_a", "joint_b"))
+    with pytest.raises(ModelFileError, match="differ"):
+        GPInverseDynamics.load(path, joint_names=tuple(reversed(model.joint_names)))
+    # the right robot loads
+    assert GPInverseDynamics.load(path, expected_fingerprint=model.fingerprint, joint_names=list(model.joint_names)).joint_names == model.joint_names
+
+
+def test_inconsistent_or_non_finite_model_file(model_file, tmp_path):
+    _, path = model_file
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    for key, value in (("alpha", arrays["alpha"][:, :-1]), ("X", np.where(np.eye(*arrays["X"].shape, dtype=bool), np.nan, arrays["X"])),
+                       ("Y", None)):
+        bad = dict(arrays)
+        if value is None:
+            del bad[key]
+        else:
+            bad[key] = value
+        target = tmp_path / f"{key}.npz"
+        np.savez(target, **bad)
+        with pytest.raises(ModelFileError, match="inconsistent|non-finite|corrupt"):
+            GPInverseDynamics.load(target)
+
+
+def test_missing_files_raise_file_not_found(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.npz"):
+        GPInverseDynamics.load(tmp_path / "nope.npz")
+    with pytest.raises(FileNotFoundError):
+        InverseDynamicsDataset.load(tmp_path / "nope.npz")
+
+
+def test_model_file_with_non_finite_hyperparameters_is_refused(model_file, tmp_path):
+    _, path = model_file
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    name = next(k for k in arrays if k.startswith("param:"))
+    arrays[name] = np.full_like(arrays[name], np.nan)
+    np.savez(tmp_path / "nan.npz", **arrays)
+    with pytest.raises(ModelFileError):
+        GPInverseDynamics.load(tmp_path / "nan.npz")
+
+
+# -- data-set files ---------------------------------------------------------------------------------
+def test_dataset_round_trip(dataset_file):
+    ds, path = dataset_file
+    back = InverseDynamicsDataset.load(path)
+    for k in ("q", "v", "vdot", "tau"):
+        assert np.array_equal(getattr(back, k), getattr(ds, k))
+    assert back.dt == ds.dt and back.joint_names == ds.joint_names and back.meta == ds.meta
+    assert np.array_equal(back.X, np.hstack([ds.q, ds.v, ds.vdot]))
+
+
+@pytest.mark.parametrize("make_bad", BAD_FILES, ids=[f.__name__ for f in BAD_FILES])
+def test_bad_dataset_files_raise_data_file_error(dataset_file, make_bad, tmp_path):
+    _, good = dataset_file
+    bad = tmp_path / "bad.npz"
+    make_bad(good.read_bytes(), bad)
+    with pytest.raises(DataFileError) as err:
+        InverseDynamicsDataset.load(bad)
+    assert str(bad) in str(err.value)
+    if make_bad is newer_version:
+        assert "999" in str(err.value) and "newer" in str(err.value)
+
+
+def test_model_file_is_not_a_dataset_and_vice_versa(model_file, dataset_file):
+    with pytest.raises(DataFileError, match="not a gpfl_drake data set"):
+        InverseDynamicsDataset.load(model_file[1])
+    with pytest.raises(ModelFileError, match="not a gpfl_drake GP model"):
+        GPInverseDynamics.load(dataset_file[1])
+
+
+@pytest.mark.parametrize("case", ["no_dt", "short_q", "nan_tau"])
+def test_dataset_file_with_bad_content_raises_data_file_error(dataset_file, tmp_path, case):
+    _, path = dataset_file
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    if case == "no_dt":
+        header = json.loads(str(arrays["header"]))
+        del header["dt"]
+        arrays["header"] = np.array(json.dumps(header))
+    elif case == "short_q":
+        arrays["q"] = arrays["q"][:-1]
+    else:
+        arrays["tau"] = arrays["tau"].copy()
+        arrays["tau"][3, 0] = np.nan
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(DataFileError):
+        InverseDynamicsDataset.load(tmp_path / "bad.npz")
+
+
+def test_dataset_validation():
+    q = np.zeros((5, 2))
+    InverseDynamicsDataset(q, q, q, q, 0.01, ("a", "b"))  # valid
+    bad_nan = q.copy()
+    bad_nan[2, 1] = np.nan
+    with pytest.raises(ValueError, match="vdot"):
+        InverseDynamicsDataset(q, q, bad_nan, q, 0.01, ("a", "b"))
+    with pytest.raises(ValueError, match="tau"):
+        InverseDynamicsDataset(q, q, q, np.full((5, 2), np.inf), 0.01, ("a", "b"))
+    with pytest.raises(ValueError, match="share one shape"):
+        InverseDynamicsDataset(q, q, q, np.zeros((4, 2)), 0.01, ("a", "b"))
+    with pytest.raises(ValueError, match="share one shape"):
+        InverseDynamicsDataset(q, np.zeros((5, 3)), q, q, 0.01, ("a", "b"))
+    with pytest.raises(ValueError, match="share one shape"):
+        InverseDynamicsDataset(np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(5), 0.01, ("a",))
+    with pytest.raises(ValueError, match="joint names"):
+        InverseDynamicsDataset(q, q, q, q, 0.01, ("a", "b", "c"))
+
+
+# -- argument validation ----------------------------------------------------------------------------
+def test_unknown_kernel_is_refused_by_name(acrobot):
+    with pytest.raises(ValueError, match="bogus"):
+        train_inverse_dynamics(acrobot["train"], "bogus", options=OPTIONS)
+    with pytest.raises(ValueError, match="joint types"):
+        train_inverse_dynamics(acrobot["train"], "gip", joint_types=("revolute",), options=OPTIONS)
+
+
+def test_predict_validates_inputs_by_name(acrobot):
+    model = acrobot["models"]["gip"]
+    z2, z3 = np.zeros(2), np.zeros(3)
+    assert model.predict(z2, z2, z2).shape == (2,)
+    assert model.predict(np.zeros((4, 2)), np.zeros((4, 2)), np.zeros((4, 2))).shape == (4, 2)
+    with pytest.raises(ValueError, match=r"^q "):
+        model.predict(z3, z2, z2)
+    with pytest.raises(ValueError, match=r"^v "):
+        model.predict(z2, z3, z2)
+    with pytest.raises(ValueError, match=r"^vdot "):
+        model.predict(z2, z2, z3)
+    with pytest.raises(ValueError, match=r"^v "):
+        model.predict(np.zeros((4, 2)), np.zeros((3, 2)), np.zeros((4, 2)))
+    nan = np.array([0.0, np.nan])
+    with pytest.raises(ValueError, match=r"^vdot has non-finite"):
+        model.predict(z2, z2, nan)
+    with pytest.raises(ValueError, match=r"^q has non-finite"):
+        model.predict(np.array([np.inf, 0.0]), z2, z2, return_std=True)
+    with pytest.raises(ValueError, match=r"^v "):
+        model.inverse_dynamics(z2, nan, z2)
+    with pytest.raises(ValueError, match=r"^q "):
+        model.components(z3, z2)
+    with pytest.raises(ValueError, match=r"^v "):
+        model.components(z2, nan)
+
+
+def test_components_plain_orientation_on_a_known_affine_model():
+    """estimate_components (behind components_plain) on f(q, v, a) = B a + h(q, v) with B not symmetric."""
+    from gpfl_drake.dynamics import estimate_components
+
+    B = np.array([[2.0, -1.0, 0.5], [3.0, 1.0, 0.0], [-4.0, 0.25, 6.0]])
+
+    def f(Q, V, A):
+        return A @ B.T + np.sin(Q) + V**2 + 1.5
+
+    q, v = np.array([0.1, -0.7, 2.0]), np.array([0.3, -1.2, 0.0])
+    c = estimate_components(f, q, v)
+    np.testing.assert_allclose(c.M, B, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(c.g, np.sin(q) + 1.5, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(c.n, np.sin(q) + v**2 + 1.5, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(c.torque(np.array([1.0, 2.0, 3.0])), f(q[None], v[None], np.array([[1.0, 2.0, 3.0]]))[0], atol=1e-14)
