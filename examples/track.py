@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gpfl_drake.analysis import first_exit_time, inertia_eigenvalue_range
-from gpfl_drake.experiments import EXPERIMENTS, GP_CONTROLLERS, TrackingConfig, exact_model_controller, run_study, run_tracking
+from gpfl_drake.experiments import EXPERIMENTS, GP_CONTROLLERS, TrackingConfig, exact_model_controller, gp_controller, run_study, run_tracking
 from gpfl_drake.metrics import tracking_metrics
 from gpfl_drake.paper import PAPER_TRACKING
 from gpfl_drake.pipeline import LearningConfig, load_or_collect, load_or_train
@@ -103,9 +103,6 @@ def main(argv=None) -> int:
             config = replace(base, initial_error=EXPERIMENTS[experiment])
             runs = {"exact FL": run_tracking(exact_model_controller(config), config, name="exact FL", meshcat=meshcat)}
             if models:
-                from gpfl_drake.analysis import first_exit_time, inertia_eigenvalue_range
-from gpfl_drake.experiments import gp_controller
-
                 for kernel, model in models.items():
                     for controller in args.controllers:
                         name = f"{controller} ({kernel.upper()})"

@@ -59,22 +59,25 @@ def cholesky_with_jitter(K: torch.Tensor, initial: float = 1e-10, max_jitter: fl
 
 
 class _GaussianNLL(torch.autograd.Function):
-    """``−log N(y | 0, C)`` per output from the covariance ``C [J, N, N]``, with the analytic gradient
+    """``−log N(y | 0, K + σ²I)`` per output, with the analytic gradient
 
-        ∂(−log p)/∂C = ½ (C⁻¹ − α αᵀ),   α = C⁻¹ y
+        ∂(−log p)/∂K = W = ½ (C⁻¹ − α αᵀ),   ∂(−log p)/∂σ² = tr W,   C = K + σ²I, α = C⁻¹ y
 
     (Rasmussen & Williams eq. 5.9), so autograd differentiates only the kernel, never the
     Cholesky factorization: one factorization and one inverse, O(N³) per output.
     """
 
     @staticmethod
-    def forward(ctx, C, Y):
+    def forward(ctx, K, noise_var, Y):
+        C = K.clone()
+        C.diagonal(dim1=-2, dim2=-1).add_(noise_var[:, None])
         L, _ = cholesky_with_jitter(C)
+        del C
         alpha = torch.cholesky_solve(Y[:, :, None], L)  # [J, N, 1]
         logdet_half = torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
-        N = C.shape[-1]
+        N = K.shape[-1]
         nll = 0.5 * (Y * alpha[:, :, 0]).sum(-1) + logdet_half + 0.5 * N * math.log(2 * math.pi)
-        if ctx.needs_input_grad[0]:
+        if ctx.needs_input_grad[0] or ctx.needs_input_grad[1]:
             ctx.save_for_backward(L, alpha)
         return nll
 
@@ -82,8 +85,10 @@ class _GaussianNLL(torch.autograd.Function):
     def backward(ctx, grad_nll):
         L, alpha = ctx.saved_tensors
         W = torch.cholesky_inverse(L)
-        W.sub_(alpha @ alpha.transpose(1, 2)).mul_(0.5 * grad_nll[:, None, None])
-        return W, None
+        W = torch.baddbmm(W, alpha, alpha.transpose(1, 2), beta=1.0, alpha=-1.0)
+        W.mul_(0.5 * grad_nll[:, None, None])
+        g_noise = W.diagonal(dim1=-2, dim2=-1).sum(-1)
+        return W, g_noise, None
 
 
 def negative_log_marginal_likelihood(kernel: Kernel, X: torch.Tensor, Y: torch.Tensor, noise_var: torch.Tensor) -> torch.Tensor:
@@ -91,9 +96,7 @@ def negative_log_marginal_likelihood(kernel: Kernel, X: torch.Tensor, Y: torch.T
 
     Differentiable in the kernel hyperparameters and ``noise_var``.
     """
-    N = X.shape[0]
-    C = kernel.forward(X, X) + noise_var[:, None, None] * torch.eye(N, dtype=DTYPE)
-    return _GaussianNLL.apply(C, Y)
+    return _GaussianNLL.apply(kernel.forward(X, X), noise_var, Y)
 
 
 @dataclass(frozen=True)

@@ -173,11 +173,7 @@ class SquaredExponential(Kernel):
         self._param("variance", variance, (self.num_outputs,))
 
     def forward(self, X1, X2):
-        ell = self.value("lengthscale")[:, None, :]
-        A = X1[:, self.dims] / ell  # [J, N1, D]
-        B = X2[:, self.dims] / ell
-        d2 = (A * A).sum(-1)[:, :, None] + (B * B).sum(-1)[:, None, :] - 2.0 * A @ B.transpose(1, 2)
-        return self.value("variance")[:, None, None] * torch.exp(-0.5 * d2.clamp_min(0.0))
+        return _SEFunction.apply(X1[:, self.dims], X2[:, self.dims], self.raw["lengthscale"], self.raw["variance"])
 
     def diag(self, X):
         X = _as_tensor(X)
@@ -185,6 +181,39 @@ class SquaredExponential(Kernel):
 
     def spec(self):
         return {"type": "SquaredExponential", "dims": self.dims}
+
+
+class _SEFunction(torch.autograd.Function):
+    """SE Gram matrix from raw (log) hyperparameters, with a closed-form backward.
+
+    Forward: one batched product of augmented inputs gives the exponent
+    ``log λ + a·b − ½|a|² − ½|b|²`` (``a = x/ℓ``, ``b = x'/ℓ``), then one in-place ``exp``.
+    Backward with ``M = ∂L/∂K ∘ K``: ``∂L/∂log λ = Σ M`` and
+    ``∂L/∂log ℓ_d = Σ_ik M_ik (a_id − b_kd)² = (a_d²)ᵀ M 1 + (b_d²)ᵀ Mᵀ 1 − 2 a_dᵀ M b_d``.
+    Gradients with respect to the inputs are not provided.
+    """
+
+    @staticmethod
+    def forward(ctx, X1, X2, raw_lengthscale, raw_variance):
+        ell = torch.exp(raw_lengthscale)[:, None, :]  # [J, 1, D]
+        A, B = X1[None] / ell, X2[None] / ell  # [J, N, D]
+        J = A.shape[0]
+        ones1 = torch.ones(J, A.shape[1], 1, dtype=A.dtype)
+        ones2 = torch.ones(J, B.shape[1], 1, dtype=A.dtype)
+        left = torch.cat([A, -0.5 * (A * A).sum(-1, keepdim=True) + raw_variance[:, None, None], ones1], dim=-1)
+        right = torch.cat([B, ones2, -0.5 * (B * B).sum(-1, keepdim=True)], dim=-1)
+        K = torch.bmm(left, right.transpose(1, 2)).exp_()
+        ctx.save_for_backward(A, B, K)
+        return K
+
+    @staticmethod
+    def backward(ctx, grad_K):
+        A, B, K = ctx.saved_tensors
+        M = grad_K * K
+        g_var = M.sum(dim=(1, 2))
+        r, c = M.sum(2), M.sum(1)  # [J, N1], [J, N2]
+        g_ell = (A * A * r[:, :, None]).sum(1) + (B * B * c[:, :, None]).sum(1) - 2.0 * (A * torch.bmm(M, B)).sum(1)
+        return None, None, g_ell, g_var
 
 
 class Linear(Kernel):

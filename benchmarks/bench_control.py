@@ -1,0 +1,181 @@
+"""Control-step latency of the GP controllers inside the running 1 kHz simulation.
+
+For each kernel (SE, GIP) and controller (GP-FL, GP-FL-DCE), the 5 s experiment is simulated with
+the structured evaluator (gpfl_drake.fastpath); every controller step is timed inside the
+simulation (median and 99th percentile over all 5000 steps), and the run's real-time factor is
+recorded. In the same run, at states taken from that simulation, the baselines are timed:
+the plain batched evaluation (model.predict / model.components_plain: one kernel evaluation over
+the n + 2 query points) and, for SE, GPyTorch's prediction on the same model (same X, α,
+hyperparameters). Also checks that the fast path reproduces the plain path's torques.
+
+    python benchmarks/bench_control.py                 # uses ./cache (trains if missing)
+    python benchmarks/bench_control.py --json benchmarks/results/control.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gpfl_drake.experiments import TrackingConfig, exact_model_controller, gp_controller, run_tracking
+from gpfl_drake.pipeline import LearningConfig, load_or_collect, load_or_train
+from gpfl_drake.systems import ModelBasedController
+
+
+class TimedController(ModelBasedController):
+    """ModelBasedController that records the wall time of every output evaluation."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.samples = []
+        self.states = []
+
+    def _CalcTorque(self, context, output):
+        start = time.perf_counter()
+        super()._CalcTorque(context, output)
+        self.samples.append(time.perf_counter() - start)
+        if len(self.states) < 400 and len(self.samples) % 12 == 0:
+            n = self._n
+            self.states.append((self._x.Eval(context).copy(), self._xd.Eval(context).copy(), self._ad.Eval(context).copy()))
+
+
+def timed(system_factory, config):
+    system = system_factory()
+    timed_system = TimedController(system.model, system.law, system._kp, system._kd, name=system.get_name())
+    result = run_tracking(timed_system, config)
+    s = np.array(timed_system.samples)
+    return result, s, timed_system
+
+
+def stats(samples) -> dict:
+    s = np.asarray(samples) * 1e3
+    return {"median_ms": float(np.median(s)), "p99_ms": float(np.percentile(s, 99)), "mean_ms": float(np.mean(s)), "count": int(s.size)}
+
+
+def time_calls(fn, args_list, repeat: int = 1) -> dict:
+    samples = []
+    for _ in range(repeat):
+        for args in args_list:
+            start = time.perf_counter()
+            fn(*args)
+            samples.append(time.perf_counter() - start)
+    return stats(samples)
+
+
+def gpytorch_predictor(model):
+    """A GPyTorch ExactGP (batched over joints) with the SE model's data and hyperparameters."""
+    import gpytorch
+
+    post = model.posterior
+    X = torch.from_numpy(post.X)
+    Y = torch.from_numpy(post.Y)
+    J = Y.shape[0]
+    k = post.kernel
+
+    class Batched(gpytorch.models.ExactGP):
+        def __init__(self, likelihood):
+            super().__init__(X, Y, likelihood)
+            self.mean_module = gpytorch.means.ZeroMean(batch_shape=torch.Size([J]))
+            self.covar_module = gpytorch.kernels.ScaleKernel(
+                gpytorch.kernels.RBFKernel(ard_num_dims=X.shape[1], batch_shape=torch.Size([J])), batch_shape=torch.Size([J]))
+
+        def forward(self, x):
+            return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+    likelihood = gpytorch.likelihoods.GaussianLikelihood(batch_shape=torch.Size([J]), noise_constraint=gpytorch.constraints.GreaterThan(0.0))
+    gp = Batched(likelihood).double()
+    gp.covar_module.base_kernel.lengthscale = k.value("lengthscale").detach()[:, None, :]
+    gp.covar_module.outputscale = k.value("variance").detach()
+    likelihood.noise = torch.from_numpy(post.noise_var)[:, None]
+    gp.eval()
+    likelihood.eval()
+
+    def predict(Xq):
+        with torch.no_grad(), gpytorch.settings.fast_pred_var(False), gpytorch.settings.max_cholesky_size(10**9), \
+                gpytorch.settings.fast_computations(False, False, False):
+            return gp(torch.from_numpy(Xq).expand(J, *Xq.shape)).mean
+
+    return predict
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
+    parser.add_argument("--cache", type=Path, default=Path("cache"))
+    parser.add_argument("--duration", type=float, default=5.0)
+    parser.add_argument("--baseline-calls", type=int, default=100, help="states at which the baselines are timed")
+    parser.add_argument("--json", type=Path, default=Path("benchmarks/results/control.json"))
+    args = parser.parse_args(argv)
+
+    config = TrackingConfig(duration=args.duration)
+    learning = LearningConfig()
+    train = load_or_collect(learning, "train", args.cache)
+    report = {"torch_threads": torch.get_num_threads(), "N": len(train), "runs": []}
+    rows = []
+    result, s, _ = timed(lambda: exact_model_controller(config), config)
+    entry = {"kernel": "exact", "controller": "exact FL", "step": stats(s), "realtime_factor": result.realtime_factor}
+    report["runs"].append(entry)
+    rows.append(entry)
+    print(f"exact FL: median {entry['step']['median_ms']:.3f} ms, RTF {result.realtime_factor:.1f}", file=sys.stderr)
+    for kernel in args.kernels:
+        model = load_or_train(learning, kernel, train, args.cache)
+        model.fast_evaluator()  # built before timing
+        gpyt = gpytorch_predictor(model) if kernel == "se" else None
+        for controller in ("GP-FL", "GP-FL-DCE"):
+            result, s, system = timed(lambda: gp_controller(model, controller, config), config)
+            states = system.states[: args.baseline_calls]
+            n = model.num_joints
+            kp, kd = system._kp, system._kd
+            queries = []
+            for x, xd, rdd in states:
+                q, v = x[:n], x[n:]
+                a = rdd + kp * (xd[:n] - q) + kd * (xd[n:] - v)
+                queries.append((q, v, a))
+            if controller == "GP-FL":
+                plain = time_calls(lambda q, v, a: model.predict(q, v, a), queries)
+                fast = time_calls(lambda q, v, a: model.fast_evaluator().inverse_dynamics(q, v, a), queries)
+                diffs = [np.max(np.abs(model.fast_evaluator().inverse_dynamics(*qq) - model.predict(*qq))) for qq in queries]
+                gq = [(np.concatenate(qq)[None],) for qq in queries]
+            else:
+                plain = time_calls(lambda q, v, a: model.components_plain(q, v).torque(a), queries)
+                fast = time_calls(lambda q, v, a: model.fast_evaluator().components(q, v).torque(a), queries)
+                diffs = [np.max(np.abs(model.fast_evaluator().components(q, v).torque(a) - model.components_plain(q, v).torque(a))) for q, v, a in queries]
+                from gpfl_drake.dynamics import component_queries
+
+                gq = [(np.hstack(component_queries(q, v)),) for q, v, _ in queries]
+            entry = {
+                "kernel": kernel, "controller": controller, "step": stats(s), "realtime_factor": result.realtime_factor,
+                "fast_call": fast, "plain_call": plain, "max_abs_torque_difference_fast_vs_plain": float(np.max(diffs)),
+            }
+            if gpyt is not None:
+                gpyt(gq[0][0])
+                entry["gpytorch_call"] = time_calls(gpyt, gq)
+            report["runs"].append(entry)
+            rows.append(entry)
+            print(f"{kernel} {controller}: step median {entry['step']['median_ms']:.3f} ms, p99 {entry['step']['p99_ms']:.3f} ms, RTF {result.realtime_factor:.2f}", file=sys.stderr)
+
+    print("| kernel | controller | step median [ms] | step p99 [ms] | 5 s run, real-time factor | fast call median [ms] | plain batched [ms] | speed-up vs plain | GPyTorch [ms] | speed-up vs GPyTorch | max |Δτ| fast vs plain [N·m] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for e in rows:
+        if e["kernel"] == "exact":
+            print(f"| exact | exact FL | {e['step']['median_ms']:.3f} | {e['step']['p99_ms']:.3f} | {e['realtime_factor']:.1f} | – | – | – | – | – | – |")
+            continue
+        g = e.get("gpytorch_call")
+        print(f"| {e['kernel'].upper()} | {e['controller']} | {e['step']['median_ms']:.3f} | {e['step']['p99_ms']:.3f} | {e['realtime_factor']:.2f} | "
+              f"{e['fast_call']['median_ms']:.3f} | {e['plain_call']['median_ms']:.3f} | {e['plain_call']['median_ms'] / e['fast_call']['median_ms']:.1f}× | "
+              + (f"{g['median_ms']:.2f} | {g['median_ms'] / e['fast_call']['median_ms']:.0f}× | " if g else "– | – | ")
+              + f"{e['max_abs_torque_difference_fast_vs_plain']:.1e} |")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(report, indent=2))
+    print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
