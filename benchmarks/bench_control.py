@@ -97,7 +97,8 @@ def gpytorch_predictor(model):
     likelihood.eval()
 
     def predict(Xq):
-        with torch.no_grad(), gpytorch.settings.fast_pred_var(False), gpytorch.settings.max_cholesky_size(10**9), \
+        # Posterior mean only (what the controller needs); the prediction cache is built on the first call.
+        with torch.no_grad(), gpytorch.settings.skip_posterior_variances(True), gpytorch.settings.max_cholesky_size(10**9), \
                 gpytorch.settings.fast_computations(False, False, False):
             return gp(torch.from_numpy(Xq).expand(J, *Xq.shape)).mean
 
@@ -154,8 +155,11 @@ def main(argv=None) -> int:
                 "fast_call": fast, "plain_call": plain, "max_abs_torque_difference_fast_vs_plain": float(np.max(diffs)),
             }
             if gpyt is not None:
-                gpyt(gq[0][0])
+                gpyt(gq[0][0])  # builds GPyTorch's prediction cache (not timed)
                 entry["gpytorch_call"] = time_calls(gpyt, gq)
+                got = gpyt(gq[0][0]).numpy().T  # [M, J]
+                want = model.predict(*queries[0]) if controller == "GP-FL" else model.posterior.mean(gq[0][0])
+                entry["gpytorch_max_abs_difference"] = float(np.max(np.abs(got - np.atleast_2d(want))))
             report["runs"].append(entry)
             rows.append(entry)
             print(f"{kernel} {controller}: step median {entry['step']['median_ms']:.3f} ms, p99 {entry['step']['p99_ms']:.3f} ms, RTF {result.realtime_factor:.2f}", file=sys.stderr)

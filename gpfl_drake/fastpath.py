@@ -35,15 +35,27 @@ class PlainEvaluator:
         return estimate_components(self._model.predict, q, v)
 
 
+#: Exponents below this are raised to it before ``exp``: e^−700 ≈ 1e−304 is still a normal float,
+#: whereas results in the subnormal range (below about e^−708) make every later operation on them
+#: up to 100× slower. The change to any kernel value is below 1e−304 (far under round-off).
+_MIN_EXPONENT = -700.0
+
+
+def _t(a: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64))
+
+
 class SEEvaluator:
     """Posterior mean of SE GPs over ``x = (q, q̇, q̈)``, factored by input group.
 
     ``f_i(x) = Σ_n λ_i α_in exp(−½ Σ_d (x_d − X_nd)² / ℓ_id²)``. With ``u = x − μ`` and
     ``U = X − μ`` (μ the training mean) the exponent of each group is
     ``Σ_d W_di (U_nd u_d − ½ U_nd² − ½ u_d²)``, ``W = 1/ℓ²``: one matrix product
-    ``[U, −½U², 1] @ [u∘W; W; −½ u²W]`` per step gives every exponent at once.
+    ``[u∘W; W; −½ u²W]ᵀ @ [U, −½U², 1]ᵀ`` per step gives every exponent at once.
     GP-FL-DCE shares ``E_q`` across its n + 2 queries; the ``q̇ = 0`` and ``q̈ ∈ {0, 1_j}`` factors
-    are training-set constants folded into weight matrices.
+    are training-set constants folded into one weight tensor, so ĝ, B̂ and n̂ come from a single
+    batched product. Arithmetic in torch (float64, MKL), which runs these shapes 2-3× faster than
+    numpy's BLAS.
     """
 
     def __init__(self, kernel: SquaredExponential, X: np.ndarray, alpha: np.ndarray, n: int):
@@ -60,60 +72,55 @@ class SEEvaluator:
         for g in range(3):
             Ug = U[:, g * n : (g + 1) * n]
             blocks += [Ug, -0.5 * Ug**2]
-        # Z = [Uq, −½Uq², Uv, −½Uv², Ua, −½Ua², 1]  [N, 6n + 1]
-        self.Z = np.ascontiguousarray(np.hstack(blocks + [np.ones((N, 1))]))
-        self.Zqv = np.ascontiguousarray(np.hstack(blocks[:4] + [np.ones((N, 1))]))  # [N, 4n + 1]
-        self.lam_alpha = np.ascontiguousarray((lam[:, None] * alpha).T)  # [N, J]
+        # Zᵀ rows: Uq, −½Uq², Uv, −½Uv², Ua, −½Ua², 1  → [6n + 1, N]
+        self.ZT = _t(np.vstack([b.T for b in blocks] + [np.ones((1, N))]))
+        lam_alpha = lam[:, None] * alpha  # [J, N]
+        self.lam_alpha = _t(lam_alpha)
         # Constant factors at q̇ = 0 and q̈ ∈ {0, 1_j} (exact, from the definition).
-        diff_v0 = (0.0 - X[:, n : 2 * n])[:, None, :]  # [N, 1, n]
         Wv, Wa = self.W[n : 2 * n].T, self.W[2 * n :].T  # [J, n]
-        log_v0 = -0.5 * np.sum(diff_v0**2 * Wv[None], axis=-1)  # [N, J]
-        Aq = X[:, 2 * n :]
-        log_a0 = -0.5 * np.sum(Aq[:, None, :] ** 2 * Wa[None], axis=-1)  # [N, J]
-        P0 = self.lam_alpha * np.exp(log_v0 + log_a0)  # ĝ weights
-        self.Pn = np.ascontiguousarray(self.lam_alpha * np.exp(log_a0))  # n̂ weights (with E_q E_v)
+        Vq, Aq = X[:, n : 2 * n], X[:, 2 * n :]
+        log_v0 = -0.5 * np.einsum("nd,jd->jn", Vq**2, Wv)  # [J, N]
+        log_a0 = -0.5 * np.einsum("nd,jd->jn", Aq**2, Wa)  # [J, N]
+        P0 = lam_alpha * np.exp(log_v0 + log_a0)  # ĝ weights (with E_q)
+        Pn = lam_alpha * np.exp(log_a0)  # n̂ weights (with E_q E_v)
         # f_i(q, 0, 1_j): the q̈ exponent changes by −½ W_a,ij (1 − 2 A_nj).
-        shift = -0.5 * Wa[None, :, :] * (1.0 - 2.0 * Aq[:, None, :])  # [N, J, n]
-        D = P0[:, :, None] * (np.exp(shift) - 1.0)  # B̂ weights [N, J, n]
-        # H[:, i*(n+1)] = P0[:, i];  H[:, i*(n+1)+1+j] = D[:, i, j]
-        self.H = np.ascontiguousarray(np.concatenate([P0[:, :, None], D], axis=2).reshape(N, J * (n + 1)))
-        self._diag = (np.arange(J), slice(None))
-
-    def _rhs(self, groups) -> np.ndarray:
-        """``[u∘W; W; …; −½ Σ u²W]`` for the given (group index, centred query) pairs."""
-        rows = []
-        const = 0.0
-        for g, u in groups:
-            Wg = self.W[g * self.n : (g + 1) * self.n]
-            rows += [u[:, None] * Wg, Wg]
-            const = const - 0.5 * (u * u) @ Wg
-        rows.append(np.atleast_2d(const))
-        return np.vstack(rows)
+        shift = -0.5 * Wa[:, None, :] * (1.0 - 2.0 * Aq[None, :, :])  # [J, N, n]
+        D = P0[:, :, None] * np.expm1(shift)  # B̂ weights [J, N, n]
+        # H[i] columns: P0_i | D_i (n) | Pn_i  → [J, N, n + 2]
+        self.H = _t(np.concatenate([P0[:, :, None], D, Pn[:, :, None]], axis=2))
+        self.ZT_qv = torch.cat([self.ZT[: 4 * n], self.ZT[-1:]], dim=0).contiguous()  # [4n + 1, N]
+        self._E = torch.empty(2 * J, N, dtype=torch.float64)
+        self._rhs_dce = np.zeros((2 * J, 4 * n + 1))
 
     def inverse_dynamics(self, q, v, vdot):
-        n, mu = self.n, self.mu
-        rhs = self._rhs([(0, q - mu[:n]), (1, v - mu[n : 2 * n]), (2, vdot - mu[2 * n :])])
-        return np.einsum("nj,nj->j", np.exp(self.Z @ rhs), self.lam_alpha)
+        n, mu, W = self.n, self.mu, self.W
+        u = np.concatenate([q - mu[:n], v - mu[n : 2 * n], vdot - mu[2 * n :]])
+        rhs = np.empty((self.J, 6 * n + 1))
+        for g in range(3):
+            Wg = W[g * n : (g + 1) * n]
+            rhs[:, 2 * g * n : (2 * g + 1) * n] = (u[g * n : (g + 1) * n, None] * Wg).T
+            rhs[:, (2 * g + 1) * n : (2 * g + 2) * n] = Wg.T
+        rhs[:, -1] = -0.5 * (u * u) @ W
+        E = torch.mm(torch.from_numpy(rhs), self.ZT).clamp_min_(_MIN_EXPONENT).exp_()
+        return (E.mul_(self.lam_alpha)).sum(1).numpy()
 
     def components(self, q, v):
         n, J, mu = self.n, self.J, self.mu
         uq, uv = q - mu[:n], v - mu[n : 2 * n]
         Wq, Wv = self.W[:n], self.W[n : 2 * n]
+        rhs = self._rhs_dce  # rows interleaved per output: (E_q, E_q E_v) of output i at 2i, 2i + 1
         const_q = -0.5 * (uq * uq) @ Wq
-        rhs = np.empty((4 * n + 1, 2 * J))
-        rhs[:n, :J] = uq[:, None] * Wq
-        rhs[n : 2 * n, :J] = Wq
-        rhs[2 * n : 4 * n, :J] = 0.0
-        rhs[4 * n, :J] = const_q
-        rhs[:n, J:] = rhs[:n, :J]
-        rhs[n : 2 * n, J:] = Wq
-        rhs[2 * n : 3 * n, J:] = uv[:, None] * Wv
-        rhs[3 * n : 4 * n, J:] = Wv
-        rhs[4 * n, J:] = const_q - 0.5 * (uv * uv) @ Wv
-        E = np.exp(self.Zqv @ rhs)  # [N, 2J]: E_q | E_q E_v
-        blocks = (E[:, :J].T @ self.H).reshape(J, J, n + 1)[np.arange(J), np.arange(J)]  # [J, n + 1]
-        nvec = np.einsum("nj,nj->j", E[:, J:], self.Pn)
-        return DynamicsComponents(M=blocks[:, 1:], n=nvec, g=blocks[:, 0])
+        rows_q, rows_qv = rhs[0::2], rhs[1::2]
+        rows_q[:, :n] = (uq[:, None] * Wq).T
+        rows_q[:, n : 2 * n] = Wq.T
+        rows_q[:, 4 * n] = const_q
+        rows_qv[:, : 2 * n] = rows_q[:, : 2 * n]
+        rows_qv[:, 2 * n : 3 * n] = (uv[:, None] * Wv).T
+        rows_qv[:, 3 * n : 4 * n] = Wv.T
+        rows_qv[:, 4 * n] = const_q - 0.5 * (uv * uv) @ Wv
+        E = torch.mm(torch.from_numpy(rhs), self.ZT_qv, out=self._E).clamp_min_(_MIN_EXPONENT).exp_()
+        res = torch.bmm(E.view(J, 2, -1), self.H).numpy()  # [J, 2, n + 2]
+        return DynamicsComponents(M=res[:, 0, 1 : n + 1].copy(), n=res[:, 1, n + 1].copy(), g=res[:, 0, 0].copy())
 
 
 class GIPEvaluator:
@@ -121,20 +128,23 @@ class GIPEvaluator:
 
     ``f_i = Σ_n α_in [(σ0_i + Σ_j wa_ij q̈_j A_nj + (V_n·(w1_i∘q̇))(V_n·(w2_i∘q̇))) P_in(q) + V_n·(wf_i∘q̇)]``
     with ``P_in(q) = Π_j φ(q_j)ᵀ diag(W_ij) Φ(Q_nj)``, so with ``R = α ∘ P``:
-    ``ĝ = σ0 Σ_n R``, ``B̂ = wa ∘ (R A)``, ``n̂ = ĝ + Σ_n R (V w1 q̇)(V w2 q̇) + F q̇`` and ``f̂ = n̂ + B̂ q̈``.
-    One pass over the training points serves ĝ, B̂, n̂ and f̂ alike.
+    ``ĝ = σ0 Σ_n R``, ``B̂ = wa ∘ (R A)``, ``n̂ = ĝ + (w1∘q̇)ᵀ S (w2∘q̇) + F q̇`` with
+    ``S_i = Σ_n R_in V_n V_nᵀ``, and ``f̂ = n̂ + B̂ q̈``. One product ``R [A, 1, V⊗V]`` over the
+    training points serves ĝ, B̂, n̂ and f̂ alike (torch, float64); F is a constant.
     """
 
     def __init__(self, kernel: GIP, X: np.ndarray, alpha: np.ndarray, n: int):
         J, N = alpha.shape
         self.n, self.J = n, J
-        self.alpha = np.ascontiguousarray(alpha)  # [J, N]
+        self.alpha = _t(alpha)  # [J, N]
         Q, V, A = X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]
-        self.A1 = np.ascontiguousarray(np.hstack([A, np.ones((N, 1))]))  # [N, n + 1]
-        self.VT = np.ascontiguousarray(V.T)  # [n, N]
+        self._iu = np.triu_indices(n)  # S_i is symmetric: keep its upper triangle only
+        VV = V[:, self._iu[0]] * V[:, self._iu[1]]  # [N, n(n+1)/2]
+        self.AV = _t(np.hstack([A, np.ones((N, 1)), VV]))  # [N, n + 1 + n(n+1)/2]
         self.sigma0 = kernel.acc.value("offset").numpy()  # [J]
         self.wa = kernel.acc.value("weights").numpy()  # [J, n]
-        self.w12 = np.vstack([kernel.vel.value("w1").numpy(), kernel.vel.value("w2").numpy()])  # [2J, n]
+        self.w1 = kernel.vel.value("w1").numpy()  # [J, n]
+        self.w2 = kernel.vel.value("w2").numpy()
         F = 6
         PhiT = np.zeros((n, F, N))
         W = np.zeros((n, J, F))
@@ -144,14 +154,16 @@ class GIPEvaluator:
             PhiT[j, : feats.shape[1]] = feats.T
             W[j, :, : feats.shape[1]] = factor.feature_weights().numpy()
             revolute[j] = feats.shape[1] == 6
-        self.PhiT, self.W = PhiT, W
+        self.PhiT, self.W = _t(PhiT), W
         self._rev = np.flatnonzero(revolute)
         self._pri = np.flatnonzero(~revolute)
         if kernel.friction is not None:
             wf = kernel.friction.value("weights").numpy()  # [J, n]
-            self.Fmat = wf * (self.alpha @ V)  # [J, n]
+            self.Fmat = wf * (alpha @ V)  # [J, n]
         else:
             self.Fmat = np.zeros((J, n))
+        self._tmp = torch.empty(J, N, dtype=torch.float64)
+        self._P = torch.empty(J, N, dtype=torch.float64)
 
     def _features(self, q):
         """``φ(q_j)`` for every joint ``[n, 6]`` (prismatic rows padded with zeros)."""
@@ -163,26 +175,25 @@ class GIPEvaluator:
             out[self._pri, :3] = np.stack([x, np.ones_like(x), x * x], axis=1)
         return out
 
-    def _weights(self, q):
+    def _weights(self, q) -> torch.Tensor:
         """``R = α ∘ P(q)``, ``[J, N]``."""
-        M = self.W * self._features(q)[:, None, :]  # [n, J, 6]
-        factors = np.matmul(M, self.PhiT)  # [n, J, N]
-        P = factors[0]
-        for f in factors[1:]:
-            P *= f
-        P *= self.alpha
-        return P
+        M = torch.from_numpy(self.W * self._features(q)[:, None, :])  # [n, J, 6]
+        # Joint by joint, so that only [J, N] arrays are live (memory traffic bounds this step).
+        P = torch.mm(M[0], self.PhiT[0], out=self._P)
+        for j in range(1, self.n):
+            P.mul_(torch.mm(M[j], self.PhiT[j], out=self._tmp))
+        return P.mul_(self.alpha)
 
     def components(self, q, v):
-        J = self.J
-        R = self._weights(q)
-        RA = R @ self.A1  # [J, n + 1]: Σ_n R A_n and Σ_n R
-        g = self.sigma0 * RA[:, -1]
-        M = self.wa * RA[:, :-1]
-        U = (self.w12 * v) @ self.VT  # [2J, N]: V w1 q̇ and V w2 q̇ for every output
-        vel = np.einsum("jn,jn->j", R * U[:J], U[J:])
-        nvec = g + vel + self.Fmat @ v
-        return DynamicsComponents(M=M, n=nvec, g=g)
+        n = self.n
+        RAV = torch.mm(self._weights(q), self.AV).numpy()  # [J, n + 1 + n²]
+        g = self.sigma0 * RAV[:, n]
+        M = self.wa * RAV[:, :n]
+        x, y = self.w1 * v, self.w2 * v  # [J, n]
+        d, e = self._iu
+        pair = x[:, d] * y[:, e] + np.where(d != e, x[:, e] * y[:, d], 0.0)  # xᵀ S y over the upper triangle
+        vel = np.einsum("jk,jk->j", pair, RAV[:, n + 1 :])
+        return DynamicsComponents(M=M, n=g + vel + self.Fmat @ v, g=g)
 
     def inverse_dynamics(self, q, v, vdot):
         return self.components(q, v).torque(vdot)
