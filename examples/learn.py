@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     print("| model | " + " | ".join(f"τ{j + 1}" for j in range(n)) + " |")
     print("|---|" + "---|" * n)
     for name, values in rows:
-        print(f"| {name} | " + " | ".join(f"{v:.3f}" if "ours" in name else f"{v:.2f}" for v in values) + " |")
+        print(f"| {name} | " + " | ".join(f"{v:.4f}" if "ours" in name else f"{v:.2f}" for v in values) + " |")
     report["seconds"] = time.perf_counter() - start
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "nmse.json").write_text(json.dumps(report, indent=2))
