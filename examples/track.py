@@ -40,7 +40,9 @@ def per_joint_table(name: str, m: dict) -> str:
     n = len(m["rms_error"])
     lines = [f"\n{name}", "| joint | RMS e [deg] | max |e| [deg] | max |e|, t > 1 s [deg] | peak |τ| [N·m] |", "|---|---|---|---|---|"]
     for j in range(n):
-        lines.append(f"| {j + 1} | {m['rms_error'][j] * DEG:.4f} | {m['max_error'][j] * DEG:.4f} | {m['max_error_after'][j] * DEG:.4f} | {m['peak_torque'][j]:.1f} |")
+        late = m["max_error_after"][j]
+        late = "–" if late is None else f"{late * DEG:.4f}"
+        lines.append(f"| {j + 1} | {m['rms_error'][j] * DEG:.4f} | {m['max_error'][j] * DEG:.4f} | {late} | {m['peak_torque'][j]:.1f} |")
     return "\n".join(lines)
 
 
@@ -53,9 +55,10 @@ def summary_table(metrics: dict, wall: dict) -> str:
             kernel = kernel.rstrip(")").lower()
             paper = PAPER_TRACKING.get((experiment, controller, kernel), "baseline (eq. 4)" if name == "exact FL" else "not in the paper")
             failed = f"yes ({m['failure_time']:.3f} s)" if m["failed"] else "no"
-            worst = int(np.argmax(m["max_error_after"]))
+            after = np.asarray(m["max_error_after"], dtype=float)
+            late = f"{np.max(after) * DEG:.3f} (j{int(np.argmax(after)) + 1})" if np.all(np.isfinite(after)) else "– (horizon ≤ 1 s)"
             lines.append(
-                f"| {experiment} | {name} | {failed} | {max(m['max_error_after']) * DEG:.3f} (j{worst + 1}) | "
+                f"| {experiment} | {name} | {failed} | {late} | "
                 f"{np.mean(m['rms_error']) * DEG:.3f} | {max(m['peak_torque']):.0f} | {wall[experiment][name]:.1f} | {paper} |"
             )
     return "\n".join(lines)

@@ -11,6 +11,9 @@ The controllers query the posterior mean at points that share structure:
 Nothing here is approximate: results equal the plain kernel evaluation to round-off. Training
 inputs are centred, scaled and combined with α once, at construction; a step allocates only a few
 ``[N, n]`` arrays and has no Python loop over training points.
+
+An evaluator owns scratch buffers reused across calls: it is not thread-safe. Use one model object
+(``GPInverseDynamics.load`` again) per thread when simulating in parallel.
 """
 
 from __future__ import annotations

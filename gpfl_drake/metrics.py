@@ -31,7 +31,7 @@ def tracking_metrics(t, error, tau, transient: float = 1.0, bound: float = FAILU
     return {
         "rms_error": np.sqrt(np.mean(error**2, axis=0)).tolist(),
         "max_error": abs_e.max(axis=0).tolist(),
-        "max_error_after": (abs_e[late].max(axis=0) if np.any(late) else np.full(error.shape[1], np.nan)).tolist(),
+        "max_error_after": abs_e[late].max(axis=0).tolist() if np.any(late) else [None] * error.shape[1],
         "peak_torque": np.abs(tau).max(axis=0).tolist(),
         "rms_torque": np.sqrt(np.mean(tau**2, axis=0)).tolist(),
         "failed": first is not None,
