@@ -41,7 +41,6 @@ class TimedController(ModelBasedController):
         super()._CalcTorque(context, output)
         self.samples.append(time.perf_counter() - start)
         if len(self.states) < 400 and len(self.samples) % 12 == 0:
-            n = self._n
             self.states.append((self._x.Eval(context).copy(), self._xd.Eval(context).copy(), self._ad.Eval(context).copy()))
 
 
@@ -58,7 +57,10 @@ def stats(samples) -> dict:
     return {"median_ms": float(np.median(s)), "p99_ms": float(np.percentile(s, 99)), "mean_ms": float(np.mean(s)), "count": int(s.size)}
 
 
-def time_calls(fn, args_list, repeat: int = 1) -> dict:
+def time_calls(fn, args_list, repeat: int = 3) -> dict:
+    """Median etc. over ``repeat`` passes through ``args_list``, after one untimed warm-up pass."""
+    for args in args_list:
+        fn(*args)
     samples = []
     for _ in range(repeat):
         for args in args_list:
@@ -110,7 +112,7 @@ def main(argv=None) -> int:
     parser.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
     parser.add_argument("--cache", type=Path, default=Path("cache"))
     parser.add_argument("--duration", type=float, default=5.0)
-    parser.add_argument("--baseline-calls", type=int, default=100, help="states at which the baselines are timed")
+    parser.add_argument("--baseline-calls", type=int, default=100, help="states at which the baselines are timed (3 passes each)")
     parser.add_argument("--json", type=Path, default=Path("benchmarks/results/control.json"))
     args = parser.parse_args(argv)
 

@@ -123,7 +123,8 @@ def main(argv=None) -> int:
                 kernel = name.partition(" (")[2].rstrip(")").lower()
                 if kernel not in models:
                     continue
-                stop = np.searchsorted(r.t, metrics[experiment][name]["failure_time"] or np.inf)
+                failure_time = metrics[experiment][name]["failure_time"]
+                stop = len(r.t) if failure_time is None else int(np.searchsorted(r.t, failure_time))
                 k = np.arange(0, max(stop, 1), 10)
                 lo, _ = inertia_eigenvalue_range(models[kernel], true_model, r.q[k], r.v[k])
                 diagnostics.setdefault(experiment, {})[name] = {

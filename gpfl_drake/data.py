@@ -51,6 +51,8 @@ class InverseDynamicsDataset:
         shapes = {k: a.shape for k, a in arrays.items()}
         if len(set(shapes.values())) != 1 or arrays["q"].ndim != 2:
             raise ValueError(f"q, v, vdot, tau must share one shape [N, n]; got {shapes}")
+        if not (isinstance(self.dt, (int, float, np.floating)) and np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a positive finite number of seconds, got {self.dt!r}")
         if arrays["q"].shape[1] != len(self.joint_names):
             raise ValueError(f"{len(self.joint_names)} joint names for {arrays['q'].shape[1]} columns")
         for k, a in arrays.items():
@@ -78,8 +80,10 @@ class InverseDynamicsDataset:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         header = {"format": FORMAT, "format_version": FORMAT_VERSION, "dt": self.dt, "joint_names": list(self.joint_names), "meta": self.meta}
-        with open(path, "wb") as f:
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as f:
             np.savez(f, header=np.array(json.dumps(header)), q=self.q, v=self.v, vdot=self.vdot, tau=self.tau)
+        tmp.replace(path)  # a reader never sees a half-written file
         return path
 
     @classmethod

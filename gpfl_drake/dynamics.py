@@ -57,7 +57,7 @@ class DynamicsComponents:
 class InverseDynamicsModel(Protocol):
     """What a controller needs of a model: ``f(q, q̇, q̈) → τ`` and its components.
 
-    Implemented by :class:`gpfl_drake.gp.GPInverseDynamics` (a fitted GP) and by
+    Implemented by :class:`gpfl_drake.gp_model.GPInverseDynamics` (a fitted GP) and by
     :class:`gpfl_drake.plant.ExactInverseDynamics` (Drake's rigid-body dynamics).
     """
 
@@ -77,8 +77,11 @@ def component_queries(q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Rows: ``0`` → (q, 0, 0) for ĝ; ``1..n`` → (q, 0, 1_j) for B̂'s columns; ``n + 1`` → (q, q̇, 0) for n̂.
     """
     q = np.asarray(q, dtype=float)
-    v = np.asarray(v, dtype=float)
+    if q.ndim != 1:
+        raise ValueError(f"q must be a vector, got shape {q.shape}")
     n = q.shape[0]
+    q = check_vector(q, n, "q")
+    v = check_vector(v, n, "v")
     Q = np.tile(q, (n + 2, 1))
     V = np.zeros((n + 2, n))
     V[n + 1] = v

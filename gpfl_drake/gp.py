@@ -201,8 +201,13 @@ def fit_hyperparameters(
             say(f"  iter {iteration[0]:4d}  -log p(y)/N per joint: {np.array2string(nll, precision=3)}  ({time.perf_counter() - start:.1f} s)")
 
     say(f"  marginal-likelihood search on {len(idx)} of {N} points, {len(objective.x0)} hyperparameters")
+    value0, _ = objective(objective.x0)
+    if value0 >= 1e10:
+        raise NotPositiveDefiniteError("the initial hyperparameters give a covariance that is not positive definite; "
+                                       "check the data for non-finite or duplicated inputs, or raise the initial noise")
     result = optimize.minimize(objective, objective.x0, jac=True, method="L-BFGS-B", callback=callback,
                                options={"maxiter": options.max_iterations})
+    final_value, _ = objective(result.x)  # also sets objective.last to the values at the optimum
     tensors = objective.unpack(result.x)
     kernel.load_parameters(dict(zip(objective.names, tensors[:-1])))
     kernel.detach_()
@@ -211,8 +216,10 @@ def fit_hyperparameters(
         "iterations": int(result.nit),
         "evaluations": int(objective.evaluations),
         "subset_size": int(len(idx)),
-        "nll_per_point": [float(v) for v in (objective.last if objective.last is not None else [])],
+        "nll_per_point": [float(v) for v in objective.last],
         "message": str(result.message),
+        "converged": bool(result.success),
+        "final_objective": float(final_value),
         "seconds": time.perf_counter() - start,
     }
     say(f"  done: {result.nit} iterations, {objective.evaluations} evaluations, {info['seconds']:.1f} s ({result.message})")
@@ -229,9 +236,12 @@ class GPPosterior:
     X : array [N, D]; Y : array [J, N]; noise_var : array [J]
     alpha : array [J, N], optional
         A stored ``(K + σ²I)⁻¹ y`` (for instance from a model file); computed when omitted.
+    keep_factor : bool
+        Keep the Cholesky factor used to compute α (J·N² floats: 1.4 GB at N = 5000, J = 7) for
+        variances; by default it is dropped and :meth:`factor` recomputes it on demand.
     """
 
-    def __init__(self, kernel: Kernel, X, Y, noise_var, alpha=None):
+    def __init__(self, kernel: Kernel, X, Y, noise_var, alpha=None, keep_factor: bool = False):
         self.kernel = kernel.detach_()
         self.X = np.ascontiguousarray(X, dtype=float)
         self.Y = np.ascontiguousarray(Y, dtype=float)
@@ -242,9 +252,11 @@ class GPPosterior:
         self._L = None
         self.jitter = np.zeros(J)
         if alpha is None:
-            L = self._factor()
+            L = self.factor()
             Yt = torch.from_numpy(self.Y)
             alpha = torch.cholesky_solve(Yt[:, :, None], L)[:, :, 0].numpy()
+            if not keep_factor:
+                self._L = None
         self.alpha = np.ascontiguousarray(alpha, dtype=float)
         if self.alpha.shape != (J, N):
             raise ValueError(f"alpha has shape {self.alpha.shape}, expected {(J, N)}")
@@ -255,7 +267,8 @@ class GPPosterior:
     def num_outputs(self) -> int:
         return self.Y.shape[0]
 
-    def _factor(self) -> torch.Tensor:
+    def factor(self) -> torch.Tensor:
+        """The Cholesky factor of ``K + σ²I`` ``[J, N, N]`` (computed once, O(N³), then cached)."""
         if self._L is None:
             Xt = torch.from_numpy(self.X)
             with torch.no_grad():
@@ -276,7 +289,7 @@ class GPPosterior:
         The first call factors ``K + σ²I`` (O(N³)); the factor is cached.
         """
         Xq_t = torch.as_tensor(np.asarray(Xq, dtype=float))
-        L = self._factor()
+        L = self.factor()
         with torch.no_grad():
             Ks = self.kernel.forward(Xq_t, self._Xt)  # [J, M, N]
             mean = torch.einsum("jmn,jn->mj", Ks, self._alpha_t)
@@ -290,7 +303,7 @@ class GPPosterior:
     def mean_and_covariance(self, Xq) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean ``[M, J]`` and joint covariance of ``f`` at the query points ``[J, M, M]``."""
         Xq_t = torch.as_tensor(np.asarray(Xq, dtype=float))
-        L = self._factor()
+        L = self.factor()
         with torch.no_grad():
             Ks = self.kernel.forward(Xq_t, self._Xt)  # [J, M, N]
             mean = torch.einsum("jmn,jn->mj", Ks, self._alpha_t)

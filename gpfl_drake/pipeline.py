@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from gpfl_drake.collection import CollectionConfig, collect_dataset
-from gpfl_drake.data import InverseDynamicsDataset
+from gpfl_drake import __version__
+from gpfl_drake.data import DataFileError, InverseDynamicsDataset
 from gpfl_drake.gp import TrainingOptions
-from gpfl_drake.gp_model import KERNELS, GPInverseDynamics, train_inverse_dynamics
+from gpfl_drake.gp_model import KERNELS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
 from gpfl_drake.metrics import nmse_percent
 from gpfl_drake.plant import PlantOptions, joint_types, make_controller_plant, plant_fingerprint
 
@@ -55,9 +56,18 @@ class LearningConfig:
     def collection(self, seed: int) -> CollectionConfig:
         return CollectionConfig(duration=self.duration, seed=seed, amplitude=self.amplitude, torque_noise_std=self.torque_noise_std, plant=self.plant)
 
-    def key(self, *parts) -> str:
-        blob = json.dumps({"config": asdict(self), "parts": parts, "format": 1}, sort_keys=True, default=str)
-        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+    def data_key(self, which: str) -> str:
+        """Cache key of a data set: only what changes the collected samples."""
+        seed = {"train": self.train_seed, "test": self.test_seed}[which]
+        return _digest({"collection": asdict(self.collection(seed)), "which": which, "version": __version__})
+
+    def model_key(self, kernel: str, fingerprint: str) -> str:
+        """Cache key of a fitted model: the whole configuration, the robot and the library version."""
+        return _digest({"config": asdict(self), "kernel": kernel, "fingerprint": fingerprint, "version": __version__})
+
+
+def _digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
 def _say(msg: str) -> None:
@@ -67,9 +77,12 @@ def _say(msg: str) -> None:
 def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None) -> InverseDynamicsDataset:
     """The training (``which="train"``) or test data set, from ``cache_dir`` when present."""
     seed = {"train": config.train_seed, "test": config.test_seed}[which]
-    path = Path(cache_dir) / f"data-{which}-{config.key('data', which)}.npz" if cache_dir else None
+    path = Path(cache_dir) / f"data-{which}-{config.data_key(which)}.npz" if cache_dir else None
     if path is not None and path.is_file():
-        return InverseDynamicsDataset.load(path)
+        try:
+            return InverseDynamicsDataset.load(path)
+        except DataFileError as exc:
+            _say(f"cached data set unusable, collecting anew: {exc}")
     _say(f"collecting the {which} set (seed {seed}, {config.duration:g} s at 1 kHz)")
     dataset = collect_dataset(config.collection(seed))
     plant = make_controller_plant(config.plant)
@@ -84,9 +97,12 @@ def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDat
     if kernel not in KERNELS:
         raise ValueError(f"unknown kernel {kernel!r}; choose from {KERNELS}")
     fingerprint = plant_fingerprint(make_controller_plant(config.plant))
-    path = Path(cache_dir) / f"model-{kernel}-{config.key('model', kernel)}.npz" if cache_dir else None
+    path = Path(cache_dir) / f"model-{kernel}-{config.model_key(kernel, fingerprint)}.npz" if cache_dir else None
     if path is not None and path.is_file():
-        return GPInverseDynamics.load(path, expected_fingerprint=fingerprint)
+        try:
+            return GPInverseDynamics.load(path, expected_fingerprint=fingerprint)
+        except ModelFileError as exc:
+            _say(f"cached model unusable, training anew: {exc}")
     _say(f"training the {kernel.upper()} model ({len(train)} points; hyperparameters on {config.subset_size})")
     start = time.perf_counter()
     options = TrainingOptions(subset_size=config.subset_size, max_iterations=config.max_iterations, seed=config.train_seed)

@@ -174,11 +174,28 @@ def effort_limits(model_file: Path | None = None) -> np.ndarray:
 
 
 def plant_fingerprint(plant: MultibodyPlant) -> str:
-    """SHA-256 of the plant's structure (joint names and types, in order).
+    """SHA-256 of the plant's structure and dynamics.
 
-    A GP model records it; a model whose fingerprint differs was trained on another robot.
+    Hashes the joint names and types, the position limits, and the rigid-body dynamics at two fixed
+    configurations (mass matrix — including reflected rotor inertia —, gravity torques and the
+    damping torque at unit velocity), rounded to 9 significant digits. A GP model records it: a
+    model whose fingerprint differs was trained on another robot or with other modelling options
+    (an iiwa7 has the iiwa14's joint names but not its masses).
     """
-    blob = json.dumps({"joint_names": joint_names(plant), "joint_types": joint_types(plant)})
+    n = plant.num_velocities()
+    context = plant.CreateDefaultContext()
+    forces = MultibodyForces(plant)
+    numbers = [plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()]
+    for q in (np.zeros(plant.num_positions()), np.full(plant.num_positions(), 0.5)):
+        plant.SetPositions(context, q)
+        plant.SetVelocities(context, np.zeros(n))
+        numbers += [plant.CalcMassMatrix(context).ravel(), plant.CalcGravityGeneralizedForces(context)]
+        plant.SetVelocities(context, np.ones(n))
+        plant.CalcForceElementsContribution(context, forces)
+        plant.SetVelocities(context, np.zeros(n))
+        numbers.append(forces.generalized_forces().copy())
+    digits = [float(f"{x:.9g}") for x in np.concatenate(numbers) if np.isfinite(x)]
+    blob = json.dumps({"joint_names": joint_names(plant), "joint_types": joint_types(plant), "dynamics": digits})
     return hashlib.sha256(blob.encode()).hexdigest()
 
 

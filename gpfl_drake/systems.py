@@ -25,6 +25,20 @@ def pd_gains(omega: float = 100.0, zeta: float = 2.0, num_joints: int = 7) -> tu
     return np.full(num_joints, omega**2), np.full(num_joints, 2.0 * zeta * omega)
 
 
+def _resolve_gains(kp, kd, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Both gains given, or neither (then ω = 100, ζ = 2); checked to be positive vectors of size n."""
+    if kp is None and kd is None:
+        return pd_gains(num_joints=n)
+    if kp is None or kd is None:
+        raise ValueError("give both kp and kd, or neither (then ω = 100, ζ = 2)")
+    return _check_gains(kp, kd, n)
+
+
+def _check_joint_names(model, joint_names) -> None:
+    if joint_names is not None and tuple(joint_names) != tuple(model.joint_names):
+        raise ValueError(f"the model's joints {tuple(model.joint_names)} do not match the plant's joints {tuple(joint_names)}")
+
+
 def _check_gains(kp, kd, n: int) -> tuple[np.ndarray, np.ndarray]:
     out = []
     for name, k in (("kp", kp), ("kd", kd)):
@@ -118,6 +132,11 @@ class ModelBasedController(LeafSystem):
         refused here, when the system is built.
 
     Raises RuntimeError during simulation if the state or the computed torque is not finite.
+
+    The system holds only configuration; but the model object it calls may keep scratch memory
+    (Drake's exact model reuses one plant context, the GP fast path reuses buffers), so do not
+    evaluate two contexts of one controller concurrently from several threads: give each thread
+    its own controller and model.
     """
 
     def __init__(self, model: InverseDynamicsModel, law="fl", kp=None, kd=None, joint_names=None, name=None):
@@ -125,17 +144,12 @@ class ModelBasedController(LeafSystem):
         if not isinstance(model, InverseDynamicsModel):
             raise TypeError(f"model must provide inverse_dynamics() and components(); got {type(model).__name__}")
         n = model.num_joints
-        if joint_names is not None and tuple(joint_names) != tuple(model.joint_names):
-            raise ValueError(
-                f"the model's joints {tuple(model.joint_names)} do not match the plant's joints {tuple(joint_names)}"
-            )
+        _check_joint_names(model, joint_names)
         self._law = make_law(law) if isinstance(law, str) else law
-        if kp is None and kd is None:
-            kp, kd = pd_gains(num_joints=n)
-        elif kp is None or kd is None:
-            raise ValueError("give both kp and kd, or neither (then ω = 100, ζ = 2)")
-        self._kp, self._kd = _check_gains(kp, kd, n)
+        self._kp, self._kd = _resolve_gains(kp, kd, n)
         self._model = model
+        if hasattr(model, "fast_evaluator"):
+            model.fast_evaluator()  # build the structured evaluator now, not inside the first step
         self._n = n
         self.set_name(name or f"{self._law.name} controller")
         self._x = self.DeclareVectorInputPort("estimated_state", 2 * n)
@@ -200,22 +214,25 @@ class TorqueUncertainty(LeafSystem):
     of ``B̂(q) a + n̂(q, q̇)`` with the joint covariance of its ``n + 2`` GP values; FF-PD: of
     ``f̂(r, ṙ, r̈)``). It is recomputed by a periodic discrete update every ``period`` seconds and
     held in between (zero before the first update at t = 0), so it never runs inside the
-    controller's output evaluation. Each update costs O(N²) per joint (see the control benchmark).
-    Wire it beside the controller, to the same input signals.
+    controller's output evaluation. Each update costs O(N²) per joint (see the README); the O(N³)
+    factorization it needs is done here, when the system is built. Wire it beside the controller,
+    to the same input signals.
     """
 
-    def __init__(self, model, law="fl", kp=None, kd=None, period: float = 0.02, name=None):
+    def __init__(self, model, law="fl", kp=None, kd=None, period: float = 0.02, joint_names=None, name=None):
         super().__init__()
-        if not hasattr(model, "torque_std"):
-            raise TypeError(f"{type(model).__name__} has no predictive uncertainty (needs a GP model)")
+        self._law = make_law(law) if isinstance(law, str) else law
+        needs = "dce_torque_std" if isinstance(self._law, FeedbackLinearizationDCE) else "torque_std"
+        if not hasattr(model, needs):
+            raise TypeError(f"{type(model).__name__} has no predictive uncertainty ({needs}); it needs a GP model")
         if not (np.isfinite(period) and period > 0):
             raise ValueError(f"period must be positive and finite, got {period!r}")
         n = model.num_joints
-        self._law = make_law(law) if isinstance(law, str) else law
-        if kp is None and kd is None:
-            kp, kd = pd_gains(num_joints=n)
-        self._kp, self._kd = _check_gains(kp, kd, n)
+        _check_joint_names(model, joint_names)
+        self._kp, self._kd = _resolve_gains(kp, kd, n)
         self._model, self._n = model, n
+        if hasattr(model, "posterior"):
+            model.posterior.factor()
         self.set_name(name or f"{self._law.name} torque std")
         self._x = self.DeclareVectorInputPort("estimated_state", 2 * n)
         self._xd = self.DeclareVectorInputPort("desired_state", 2 * n)

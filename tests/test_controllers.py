@@ -182,8 +182,20 @@ def test_dce_torque_std_matches_sampled_linear_combination(models, rng):
 def test_uncertainty_system_rejects_bad_settings(models, exact_model):
     with pytest.raises(TypeError, match="no predictive uncertainty"):
         TorqueUncertainty(exact_model)
+
+    class OnlyPointStd(PlainPath):
+        def torque_std(self, q, v, vdot):
+            return np.zeros(7)
+
+    TorqueUncertainty(OnlyPointStd(models["gip"]), "fl")
+    with pytest.raises(TypeError, match="dce_torque_std"):
+        TorqueUncertainty(OnlyPointStd(models["gip"]), "fl_dce")
     with pytest.raises(ValueError, match="period"):
         TorqueUncertainty(models["gip"], period=0.0)
+    with pytest.raises(ValueError, match="give both kp and kd"):
+        TorqueUncertainty(models["gip"], kp=100.0)
+    with pytest.raises(ValueError, match="do not match"):
+        TorqueUncertainty(models["gip"], joint_names=tuple("abcdefg"))
 
 
 def _se_mean_longdouble(model, Xq):

@@ -275,8 +275,14 @@ def test_fingerprint_stable_and_discriminating(controller_plant):
     fp = plant_fingerprint(controller_plant)
     assert re.fullmatch(r"[0-9a-f]{64}", fp)
     assert plant_fingerprint(make_controller_plant()) == fp
-    # Modelling options do not change the structure.
-    assert plant_fingerprint(make_controller_plant(PlantOptions(joint_damping=0.0, reflected_inertia=False))) == fp
+    # The discrete simulated plant and the continuous controller plant are the same robot.
+    builder = DiagramBuilder()
+    sim_plant, _, _ = add_iiwa(builder)
+    assert plant_fingerprint(sim_plant) == fp
+    # Effort limits do not change the dynamics; damping and reflected inertia do.
+    assert plant_fingerprint(make_controller_plant(PlantOptions(enforce_effort_limits=True))) == fp
+    assert plant_fingerprint(make_controller_plant(PlantOptions(joint_damping=0.0))) != fp
+    assert plant_fingerprint(make_controller_plant(PlantOptions(reflected_inertia=False))) != fp
 
     acrobot = load_bare(ACROBOT, weld_base=False)
     cart_pole = load_bare(CART_POLE, weld_base=False)
@@ -347,3 +353,16 @@ def test_exact_inverse_dynamics_rejects_bad_input(exact_model):
 def test_exact_inverse_dynamics_rejects_mismatched_batches(exact_model):
     with pytest.raises(ValueError):
         exact_model.inverse_dynamics(np.zeros((3, N)), np.zeros((2, N)), np.zeros((1, N)))
+
+
+def test_fingerprint_tells_iiwa7_from_iiwa14(controller_plant):
+    """Same joint names and types, other masses: a model for one must not load for the other."""
+    path = REFERENCE_URDF.parents[1] / "sdf" / "iiwa7_no_collision.sdf"
+    if not path.is_file():
+        pytest.skip(f"upstream iiwa7 model not available at {path}")
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModels(str(path))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0"))
+    plant.Finalize()
+    assert joint_names(plant) == joint_names(controller_plant)
+    assert plant_fingerprint(plant) != plant_fingerprint(controller_plant)
