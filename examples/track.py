@@ -127,9 +127,17 @@ def main(argv=None) -> int:
                 stop = len(r.t) if failure_time is None else int(np.searchsorted(r.t, failure_time))
                 k = np.arange(0, max(stop, 1), 10)
                 lo, _ = inertia_eigenvalue_range(models[kernel], true_model, r.q[k], r.v[k])
+                X = models[kernel].posterior.X
+                n = r.q.shape[1]
+                low = np.flatnonzero(lo < 0.5)
                 diagnostics.setdefault(experiment, {})[name] = {
                     "left_training_range_at": first_exit_time(r.t, r.q, r.v, models[kernel]),
                     "min_eig_Binv_Bhat_before_failure": float(lo.min()),
+                    "first_time_min_eig_below_0.5": float(r.t[k[low[0]]]) if low.size else None,
+                    "max_abs_q_minus_q0_until_failure": float(np.abs(r.q[:stop] - base.q0).max()),
+                    "max_abs_v_until_failure": float(np.abs(r.v[:stop]).max()),
+                    "train_max_abs_q_minus_q0": float(np.abs(X[:, :n] - base.q0).max()),
+                    "train_max_abs_v": float(np.abs(X[:, n : 2 * n]).max()),
                 }
     wall = {e: {name: r.realtime_factor for name, r in runs.items()} for e, runs in results.items()}
     args.out.mkdir(parents=True, exist_ok=True)
@@ -150,12 +158,15 @@ def main(argv=None) -> int:
     print(summary_table(metrics, wall))
     if diagnostics:
         print("\nDiagnostics (state leaves the training inputs' range; smallest eigenvalue of B⁻¹B̂ along the run, up to failure)")
-        print("| experiment | run | left training range at [s] | min eig(B⁻¹B̂) |")
-        print("|---|---|---|---|")
+        print("| experiment | run | left training range at [s] | min eig(B⁻¹B̂) | first eig < 0.5 at [s] | max |q − q0| [rad] (training) | max |q̇| [rad/s] (training) |")
+        print("|---|---|---|---|---|---|---|")
         for experiment, runs in diagnostics.items():
             for name, d in runs.items():
                 t_exit = "never" if d["left_training_range_at"] is None else f"{d['left_training_range_at']:.3f}"
-                print(f"| {experiment} | {name} | {t_exit} | {d['min_eig_Binv_Bhat_before_failure']:.3f} |")
+                t_low = "never" if d["first_time_min_eig_below_0.5"] is None else f"{d['first_time_min_eig_below_0.5']:.2f}"
+                print(f"| {experiment} | {name} | {t_exit} | {d['min_eig_Binv_Bhat_before_failure']:.3f} | {t_low} | "
+                      f"{d['max_abs_q_minus_q0_until_failure']:.2f} ({d['train_max_abs_q_minus_q0']:.2f}) | "
+                      f"{d['max_abs_v_until_failure']:.1f} ({d['train_max_abs_v']:.1f}) |")
     report = {"config": {"seed": args.seed, "duration": args.duration, "omega": args.omega, "zeta": args.zeta,
                          "frequencies": base.reference().frequencies.tolist()},
               "train_amplitude": args.train_amplitude, "metrics": metrics, "diagnostics": diagnostics, "realtime_factor": wall, "seconds": time.perf_counter() - start}
