@@ -5,6 +5,10 @@ reference: per joint, Gaussian noise through a 2nd-order 1 Hz low-pass filter, c
 nominal configuration and scaled to stay inside the joint limits with a margin. The state and the
 applied torque are logged at every 1 ms step; accelerations come offline from central differences
 of the velocities; the samples are down-sampled by 10.
+
+Alignment: Drake's discrete step makes τ_k produce ``(v_{k+1} − v_k)/dt`` exactly; the paper's
+central difference ``(v_{k+1} − v_{k−1})/(2dt)`` is half a step from it, an O(dt · jerk) bias that
+any sensor-based data set has too. We follow the paper.
 """
 
 from __future__ import annotations

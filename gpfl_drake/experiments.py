@@ -85,7 +85,8 @@ def exact_model_controller(config: TrackingConfig = TrackingConfig(), law: str =
     """The true-model feedback-linearization baseline (Drake's exact inverse dynamics)."""
     plant = make_controller_plant(config.plant)
     kp, kd = config.gains()
-    return ModelBasedController(ExactInverseDynamics(plant), law, kp, kd, joint_names=joint_names(plant), name="exact FL controller")
+    name = {"fl": "exact FL controller", "fl_dce": "exact FL-DCE controller", "ff_pd": "exact FF-PD controller"}.get(law)
+    return ModelBasedController(ExactInverseDynamics(plant), law, kp, kd, joint_names=joint_names(plant), name=name)
 
 
 def run_tracking(
@@ -105,6 +106,11 @@ def run_tracking(
     """
     builder = DiagramBuilder()
     plant, scene_graph, _ = add_iiwa(builder, config.plant)
+    n = plant.num_positions()
+    if np.shape(config.q0) != (n,):
+        raise ValueError(f"TrackingConfig.q0 must have shape ({n},) for this plant, got {np.shape(config.q0)}")
+    if np.ndim(config.initial_error) not in (0, 1) or np.size(config.initial_error) not in (1, n):
+        raise ValueError(f"TrackingConfig.initial_error must be a scalar or have {n} entries, got {config.initial_error!r}")
     reference = config.reference()
     lower, upper = joint_limits(plant)
     reference.check_limits(lower, upper, config.duration)

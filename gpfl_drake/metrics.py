@@ -13,6 +13,9 @@ def nmse_percent(prediction: np.ndarray, target: np.ndarray) -> np.ndarray:
     prediction, target = np.asarray(prediction), np.asarray(target)
     if prediction.shape != target.shape:
         raise ValueError(f"prediction {prediction.shape} and target {target.shape} differ in shape")
+    constant = np.flatnonzero(np.var(target, axis=0) == 0)
+    if constant.size:
+        raise ValueError(f"target column(s) {constant.tolist()} are constant: nMSE is undefined")
     return 100.0 * np.mean((prediction - target) ** 2, axis=0) / np.var(target, axis=0)
 
 

@@ -31,12 +31,17 @@ class PaperReference:
     amplitude_rate: float = 0.165
 
     def __post_init__(self):
-        q0 = np.asarray(self.q0, dtype=float)
-        F = np.asarray(self.frequencies, dtype=float)
+        try:
+            q0 = np.asarray(self.q0, dtype=float)
+            F = np.asarray(self.frequencies, dtype=float)
+            A = float(self.amplitude_rate)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"PaperReference needs numbers for q0, frequencies and amplitude_rate: {exc}") from None
         if q0.ndim != 1 or F.shape != q0.shape:
             raise ValueError(f"q0 {q0.shape} and frequencies {F.shape} must be vectors of one length")
-        if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(F)) and np.isfinite(self.amplitude_rate)):
+        if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(F)) and np.isfinite(A)):
             raise ValueError("reference parameters must be finite")
+        object.__setattr__(self, "amplitude_rate", A)
         object.__setattr__(self, "q0", q0)
         object.__setattr__(self, "frequencies", F)
 
@@ -83,7 +88,8 @@ class PaperReference:
 
 @dataclass(frozen=True)
 class SampledTrajectory:
-    """A trajectory sampled on a uniform grid ``t_k = k dt`` (r, ṙ, r̈ each [T, n]), held between samples."""
+    """A trajectory sampled on a uniform grid ``t_k = k dt`` (r, ṙ, r̈ each [T, n]); ``evaluate`` returns
+    the nearest sample (clamped to the ends)."""
 
     dt: float
     r: np.ndarray
@@ -114,8 +120,8 @@ def filtered_noise_reference(
     """Random excitation of Section V-A: Gaussian noise through a 2nd-order low-pass filter.
 
     Per joint, white noise is filtered by a 2nd-order Butterworth filter with cut-off
-    ``cutoff_hz``, applied forward and backward (zero phase, so the filter adds no lag and the
-    signal is smooth at both ends), then centred and scaled so that its largest excursion from
+    ``cutoff_hz``, applied forward and backward (zero phase, so the filter adds no lag; the
+    magnitude response is squared, −6 dB at the cut-off), then centred and scaled so that its largest excursion from
     ``center`` is exactly ``amplitude``. Derivatives by central differences of the smooth signal.
 
     Parameters

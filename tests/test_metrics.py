@@ -66,3 +66,22 @@ def test_inertia_eigenvalues_of_a_scaled_model(exact_model, rng):
     np.testing.assert_allclose(hi, 2.0, rtol=1e-9)
     lo, hi = inertia_eigenvalue_range(exact_model, exact_model, q, v)
     np.testing.assert_allclose(np.concatenate([lo, hi]), 1.0, rtol=1e-9)
+
+
+def test_nmse_of_a_constant_target_is_refused():
+    with pytest.raises(ValueError, match=r"column\(s\) \[1\] are constant"):
+        nmse_percent(np.zeros((3, 2)), np.array([[1.0, 2.0], [2.0, 2.0], [3.0, 2.0]]))
+
+
+def test_bad_reference_and_config_values_are_named():
+    from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
+    from gpfl_drake.trajectories import PaperReference
+
+    with pytest.raises(TypeError, match="amplitude_rate"):
+        PaperReference(np.zeros(7), np.zeros(7), amplitude_rate="fast")
+    bad_q0 = TrackingConfig(duration=0.01, q0=np.zeros(6))
+    with pytest.raises(ValueError, match="q0 must have shape"):
+        run_tracking(exact_model_controller(), bad_q0)
+    bad_e0 = TrackingConfig(duration=0.01, initial_error=np.zeros(3))
+    with pytest.raises(ValueError, match="initial_error"):
+        run_tracking(exact_model_controller(), bad_e0)
