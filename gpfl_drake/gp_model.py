@@ -226,7 +226,14 @@ class GPInverseDynamics:
             X, Y, alpha, noise_var = (arrays[k] for k in ("X", "Y", "alpha", "noise_var"))
             J = Y.shape[0]
             kernel = kernel_from_spec(header["kernel_spec"], J)
-            kernel.load_parameters({k[len("param:") :]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("param:")})
+            expected_type = {"se": "SquaredExponential", "gip": "GIP"}.get(header["kernel_name"])
+            if expected_type is not None and header["kernel_spec"].get("type") != expected_type:
+                raise ModelFileError(f"{path}: kernel name {header['kernel_name']!r} does not match its structure {header['kernel_spec'].get('type')!r}")
+            params = {k[len("param:") :]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("param:")}
+            unknown = sorted(set(params) - set(kernel.named_parameters()))
+            if unknown:
+                raise ModelFileError(f"{path}: hyperparameters {unknown} do not belong to the kernel {header['kernel_spec'].get('type')}")
+            kernel.load_parameters(params)
             posterior = GPPosterior(kernel, X, Y, noise_var, alpha=alpha)
             model = cls(posterior, header["kernel_name"], header["joint_names"], header["joint_types"], header.get("fingerprint", ""), header.get("info"))
         except ModelFileError:

@@ -419,3 +419,20 @@ def test_components_plain_orientation_on_a_known_affine_model():
     np.testing.assert_allclose(c.g, np.sin(q) + 1.5, rtol=0, atol=1e-15)
     np.testing.assert_allclose(c.n, np.sin(q) + v**2 + 1.5, rtol=0, atol=1e-15)
     np.testing.assert_allclose(c.torque(np.array([1.0, 2.0, 3.0])), f(q[None], v[None], np.array([[1.0, 2.0, 3.0]]))[0], atol=1e-14)
+
+
+def test_model_file_with_foreign_hyperparameters_or_mismatched_kernel_is_refused(model_file, tmp_path):
+    _, path = model_file
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    extra = dict(arrays, **{"param:bogus": np.zeros(3)})
+    bad = tmp_path / "extra.npz"
+    np.savez(bad, **extra)
+    with pytest.raises(ModelFileError, match="bogus"):
+        GPInverseDynamics.load(bad)
+    header = json.loads(str(arrays["header"]))
+    header["kernel_name"] = "gip" if header["kernel_spec"]["type"] == "SquaredExponential" else "se"
+    renamed = tmp_path / "renamed.npz"
+    np.savez(renamed, **dict(arrays, header=np.array(json.dumps(header))))
+    with pytest.raises(ModelFileError, match="does not match its structure"):
+        GPInverseDynamics.load(renamed)
