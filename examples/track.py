@@ -17,16 +17,16 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from gpfl_drake.analysis import first_exit_time, inertia_eigenvalue_range
-from gpfl_drake.experiments import EXPERIMENTS, GP_CONTROLLERS, TrackingConfig, exact_model_controller, gp_controller, run_study, run_tracking
+from gpfl_drake.experiments import EXPERIMENTS, GP_CONTROLLERS, TrackingConfig, run_study
 from gpfl_drake.metrics import tracking_metrics
 from gpfl_drake.paper import PAPER_TRACKING
 from gpfl_drake.pipeline import LearningConfig, load_or_collect, load_or_train
+from gpfl_drake.plant import ExactInverseDynamics, make_controller_plant
 from gpfl_drake.plotting import plot_tracking
 
 DEG = 180.0 / np.pi
@@ -46,7 +46,7 @@ def per_joint_table(name: str, m: dict) -> str:
     return "\n".join(lines)
 
 
-def summary_table(metrics: dict, wall: dict) -> str:
+def summary_table(metrics: dict, realtime: dict) -> str:
     lines = ["| experiment | controller | failed (first t) | max |e|, t > 1 s [deg] (worst joint) | RMS e [deg] (mean over joints) | peak |τ| [N·m] | real-time factor | paper |",
              "|---|---|---|---|---|---|---|---|---|"]
     for experiment, runs in metrics.items():
@@ -59,7 +59,7 @@ def summary_table(metrics: dict, wall: dict) -> str:
             late = f"{np.max(after) * DEG:.3f} (j{int(np.argmax(after)) + 1})" if np.all(np.isfinite(after)) else "– (horizon ≤ 1 s)"
             lines.append(
                 f"| {experiment} | {name} | {failed} | {late} | "
-                f"{np.mean(m['rms_error']) * DEG:.3f} | {max(m['peak_torque']):.0f} | {wall[experiment][name]:.1f} | {paper} |"
+                f"{np.mean(m['rms_error']) * DEG:.3f} | {max(m['peak_torque']):.0f} | {realtime[experiment][name]:.1f} | {paper} |"
             )
     return "\n".join(lines)
 
@@ -100,24 +100,12 @@ def main(argv=None) -> int:
 
         meshcat = StartMeshcat()
     say("simulating")
-    if args.exact_only or meshcat is not None:
-        results = {}
-        for experiment in args.experiments:
-            config = replace(base, initial_error=EXPERIMENTS[experiment])
-            runs = {"exact FL": run_tracking(exact_model_controller(config), config, name="exact FL", meshcat=meshcat)}
-            if models:
-                for kernel, model in models.items():
-                    for controller in args.controllers:
-                        name = f"{controller} ({kernel.upper()})"
-                        runs[name] = run_tracking(gp_controller(model, controller, config), config, name=name, meshcat=meshcat)
-            results[experiment] = runs
-    else:
-        results = run_study(models, args.controllers, args.experiments, base, progress=say)
+    results = run_study(models, args.controllers, args.experiments, base, progress=say, meshcat=meshcat)
 
     metrics = {e: {name: tracking_metrics(r.t, r.error, r.tau) for name, r in runs.items()} for e, runs in results.items()}
     diagnostics = {}
     if models:
-        true_model = exact_model_controller(base).model
+        true_model = ExactInverseDynamics(make_controller_plant(base.plant))
         for experiment, runs in results.items():
             for name, r in runs.items():
                 kernel = name.partition(" (")[2].rstrip(")").lower()
@@ -139,7 +127,7 @@ def main(argv=None) -> int:
                     "train_max_abs_q_minus_q0": float(np.abs(X[:, :n] - base.q0).max()),
                     "train_max_abs_v": float(np.abs(X[:, n : 2 * n]).max()),
                 }
-    wall = {e: {name: r.realtime_factor for name, r in runs.items()} for e, runs in results.items()}
+    realtime = {e: {name: r.realtime_factor for name, r in runs.items()} for e, runs in results.items()}
     args.out.mkdir(parents=True, exist_ok=True)
     for experiment, runs in results.items():
         print(per_joint_table(f"exact-model FL, {experiment} (e0 = {EXPERIMENTS[experiment]} rad)", metrics[experiment]["exact FL"]))
@@ -155,7 +143,7 @@ def main(argv=None) -> int:
             for quantity in kind:
                 plot_tracking(chosen, args.out / f"paper_{experiment}_{quantity}.png", quantity, f"As paper Fig. {'3' if quantity == 'q' else '4' if quantity == 'tau' else '5'}: {experiment}")
     print("\nResults (failure: |e| > 0.25 rad on any joint; real-time factor: simulated s per wall s)")
-    print(summary_table(metrics, wall))
+    print(summary_table(metrics, realtime))
     if diagnostics:
         print("\nDiagnostics (state leaves the training inputs' range; smallest eigenvalue of B⁻¹B̂ along the run, up to failure)")
         print("| experiment | run | left training range at [s] | min eig(B⁻¹B̂) | first eig < 0.5 at [s] | max |q − q0| [rad] (training) | max |q̇| [rad/s] (training) |")
@@ -169,7 +157,7 @@ def main(argv=None) -> int:
                       f"{d['max_abs_v_until_failure']:.1f} ({d['train_max_abs_v']:.1f}) |")
     report = {"config": {"seed": args.seed, "duration": args.duration, "omega": args.omega, "zeta": args.zeta,
                          "frequencies": base.reference().frequencies.tolist()},
-              "train_amplitude": args.train_amplitude, "metrics": metrics, "diagnostics": diagnostics, "realtime_factor": wall, "seconds": time.perf_counter() - start}
+              "train_amplitude": args.train_amplitude, "metrics": metrics, "diagnostics": diagnostics, "realtime_factor": realtime, "seconds": time.perf_counter() - start}
     (args.out / "metrics.json").write_text(json.dumps(report, indent=2))
     print(f"\nwrote figures and {args.out / 'metrics.json'} in {report['seconds']:.1f} s")
     return 0

@@ -182,11 +182,13 @@ def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfi
     return ModelBasedController(model, law, kp, kd, joint_names=joint_names, name=f"{controller} ({kernel})")
 
 
-def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple(EXPERIMENTS), base: TrackingConfig = TrackingConfig(), progress=None):
+def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple(EXPERIMENTS), base: TrackingConfig = TrackingConfig(),
+              progress=None, meshcat=None):
     """Every controller with every model in every experiment, plus the exact-model baseline.
 
-    Returns ``{experiment: {run name: TrackingResult}}`` with run names like ``"GP-FL (SE)"`` and
-    ``"exact FL"``.
+    ``models`` maps a kernel name to a fitted model (empty: the baseline only). Returns
+    ``{experiment: {run name: TrackingResult}}`` with run names like ``"GP-FL (SE)"`` and
+    ``"exact FL"``. With ``meshcat``, every run is shown live (at real-time rate).
     """
     from dataclasses import replace
 
@@ -197,14 +199,14 @@ def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple
             raise ValueError(f"unknown experiment {experiment!r}; choose from {sorted(EXPERIMENTS)}")
         config = replace(base, initial_error=EXPERIMENTS[experiment])
         runs = {}
-        result = run_tracking(exact_model_controller(config), config, name="exact FL")
+        result = run_tracking(exact_model_controller(config), config, name="exact FL", meshcat=meshcat)
         runs[result.name] = result
         say(f"  [{experiment}] exact FL: {result.wall_time:.1f} s wall (×{result.realtime_factor:.1f} real time)")
         for kernel, model in models.items():
             for controller in controllers:
                 name = f"{controller} ({kernel.upper()})"
                 system = gp_controller(model, controller, config)
-                result = run_tracking(system, config, name=name)
+                result = run_tracking(system, config, name=name, meshcat=meshcat)
                 runs[name] = result
                 say(f"  [{experiment}] {name}: {result.wall_time:.1f} s wall (×{result.realtime_factor:.1f} real time)")
         out[experiment] = runs

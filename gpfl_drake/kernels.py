@@ -10,7 +10,6 @@ Input layout of the inverse-dynamics GPs: ``x = (q, q̇, q̈)`` ∈ R^{3n}; kern
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import torch

@@ -10,7 +10,6 @@ applied over step n is computed from the state at step n (no added delay).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem

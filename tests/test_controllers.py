@@ -7,7 +7,6 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from gpfl_drake.collection import CollectionConfig, collect_dataset
-from gpfl_drake.dynamics import DynamicsComponents
 from gpfl_drake.experiments import TrackingConfig, exact_model_controller, gp_controller, run_tracking
 from gpfl_drake.gp import TrainingOptions
 from gpfl_drake.gp_model import train_inverse_dynamics

@@ -2,7 +2,6 @@
 loop implementations of the paper's formulas, the GIP kernel's explicit feature map, and the
 spec / parameter round trips and their error paths."""
 
-import itertools
 import json
 import math
 
