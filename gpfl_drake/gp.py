@@ -283,19 +283,22 @@ class GPPosterior:
             Ks = self.kernel.forward(torch.as_tensor(np.asarray(Xq, dtype=float)), self._Xt)  # [J, M, N]
             return torch.einsum("jmn,jn->mj", Ks, self._alpha_t).numpy()
 
+    def _mean_and_whitened(self, Xq_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior mean ``[M, J]`` and ``V = L⁻¹ K(X, Xq)`` ``[J, N, M]`` (factors on first use)."""
+        L = self.factor()
+        Ks = self.kernel.forward(Xq_t, self._Xt)  # [J, M, N]
+        mean = torch.einsum("jmn,jn->mj", Ks, self._alpha_t)
+        return mean, torch.linalg.solve_triangular(L, Ks.transpose(1, 2), upper=False)
+
     def mean_and_variance(self, Xq, include_noise: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and variance of ``f`` (``+ σ²`` with ``include_noise``), each ``[M, J]``.
 
         The first call factors ``K + σ²I`` (O(N³)); the factor is cached.
         """
         Xq_t = torch.as_tensor(np.asarray(Xq, dtype=float))
-        L = self.factor()
         with torch.no_grad():
-            Ks = self.kernel.forward(Xq_t, self._Xt)  # [J, M, N]
-            mean = torch.einsum("jmn,jn->mj", Ks, self._alpha_t)
-            Vs = torch.linalg.solve_triangular(L, Ks.transpose(1, 2), upper=False)  # [J, N, M]
-            var = self.kernel.diag(Xq_t) - (Vs * Vs).sum(1)  # [J, M]
-            var = var.clamp_min(0.0)
+            mean, V = self._mean_and_whitened(Xq_t)
+            var = (self.kernel.diag(Xq_t) - (V * V).sum(1)).clamp_min(0.0)  # [J, M]
             if include_noise:
                 var = var + torch.from_numpy(self.noise_var)[:, None]
         return mean.numpy(), var.T.numpy()
@@ -303,12 +306,9 @@ class GPPosterior:
     def mean_and_covariance(self, Xq) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean ``[M, J]`` and joint covariance of ``f`` at the query points ``[J, M, M]``."""
         Xq_t = torch.as_tensor(np.asarray(Xq, dtype=float))
-        L = self.factor()
         with torch.no_grad():
-            Ks = self.kernel.forward(Xq_t, self._Xt)  # [J, M, N]
-            mean = torch.einsum("jmn,jn->mj", Ks, self._alpha_t)
-            Vs = torch.linalg.solve_triangular(L, Ks.transpose(1, 2), upper=False)  # [J, N, M]
-            cov = self.kernel.forward(Xq_t, Xq_t) - Vs.transpose(1, 2) @ Vs
+            mean, V = self._mean_and_whitened(Xq_t)
+            cov = self.kernel.forward(Xq_t, Xq_t) - V.transpose(1, 2) @ V
         return mean.numpy(), cov.numpy()
 
     def log_marginal_likelihood(self) -> np.ndarray:

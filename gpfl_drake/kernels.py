@@ -114,46 +114,51 @@ def _check_outputs(*kernels: Kernel) -> int:
     return js.pop()
 
 
-class Sum(Kernel):
+class _Binary(Kernel):
+    """Two kernels combined entry by entry with ``combine`` (``+`` or ``*``)."""
+
+    name: str
+
+    def __init__(self, k1: Kernel, k2: Kernel):
+        super().__init__()
+        self.num_outputs = _check_outputs(k1, k2)
+        self.k1, self.k2 = k1, k2
+
+    @staticmethod
+    def combine(a, b):
+        raise NotImplementedError
+
+    def children(self):
+        return (self.k1, self.k2)
+
+    def forward(self, X1, X2):
+        return self.combine(self.k1.forward(X1, X2), self.k2.forward(X1, X2))
+
+    def diag(self, X):
+        return self.combine(self.k1.diag(X), self.k2.diag(X))
+
+    def spec(self):
+        return {"type": self.name, "children": [self.k1.spec(), self.k2.spec()]}
+
+
+class Sum(_Binary):
     """``k1 + k2``."""
 
-    def __init__(self, k1: Kernel, k2: Kernel):
-        super().__init__()
-        self.num_outputs = _check_outputs(k1, k2)
-        self.k1, self.k2 = k1, k2
+    name = "Sum"
 
-    def children(self):
-        return (self.k1, self.k2)
-
-    def forward(self, X1, X2):
-        return self.k1.forward(X1, X2) + self.k2.forward(X1, X2)
-
-    def diag(self, X):
-        return self.k1.diag(X) + self.k2.diag(X)
-
-    def spec(self):
-        return {"type": "Sum", "children": [self.k1.spec(), self.k2.spec()]}
+    @staticmethod
+    def combine(a, b):
+        return a + b
 
 
-class Product(Kernel):
-    """``k1 · k2``."""
+class Product(_Binary):
+    """``k1 · k2`` (entry by entry)."""
 
-    def __init__(self, k1: Kernel, k2: Kernel):
-        super().__init__()
-        self.num_outputs = _check_outputs(k1, k2)
-        self.k1, self.k2 = k1, k2
+    name = "Product"
 
-    def children(self):
-        return (self.k1, self.k2)
-
-    def forward(self, X1, X2):
-        return self.k1.forward(X1, X2) * self.k2.forward(X1, X2)
-
-    def diag(self, X):
-        return self.k1.diag(X) * self.k2.diag(X)
-
-    def spec(self):
-        return {"type": "Product", "children": [self.k1.spec(), self.k2.spec()]}
+    @staticmethod
+    def combine(a, b):
+        return a * b
 
 
 class SquaredExponential(Kernel):
