@@ -12,7 +12,8 @@ from __future__ import annotations
 
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from gpfl_drake.dynamics import InverseDynamicsModel
 
@@ -182,7 +183,8 @@ class ReferenceSource(LeafSystem):
     """A trajectory as a Drake source: ``desired_state`` = [r, ṙ], ``desired_acceleration`` = r̈.
 
     ``trajectory`` is any object with ``evaluate(t) -> (r, rd, rdd)`` and ``num_joints``
-    (see :mod:`gpfl_drake.trajectories`).
+    (see :mod:`gpfl_drake.trajectories`). The trajectory is evaluated once per time, into a cache
+    entry that both output ports read.
     """
 
     def __init__(self, trajectory, name: str = "reference"):
@@ -190,19 +192,28 @@ class ReferenceSource(LeafSystem):
         self._trajectory = trajectory
         n = trajectory.num_joints
         self.set_name(name)
-        self.DeclareVectorOutputPort("desired_state", 2 * n, self._CalcState, {self.time_ticket()})
-        self.DeclareVectorOutputPort("desired_acceleration", n, self._CalcAcceleration, {self.time_ticket()})
+        self._sample = self.DeclareCacheEntry(
+            "reference sample [r, ṙ, r̈]",
+            ValueProducer(allocate=AbstractValue.Make(np.zeros(3 * n)).Clone, calc=self._CalcSample),
+            {self.time_ticket()},
+        )
+        ticket = {self._sample.ticket()}
+        self.DeclareVectorOutputPort("desired_state", 2 * n, self._CalcState, ticket)
+        self.DeclareVectorOutputPort("desired_acceleration", n, self._CalcAcceleration, ticket)
+        self._n = n
 
     @property
     def trajectory(self):
         return self._trajectory
 
+    def _CalcSample(self, context, value):
+        value.set_value(np.concatenate(self._trajectory.evaluate(context.get_time())))
+
     def _CalcState(self, context, output):
-        r, rd, _ = self._trajectory.evaluate(context.get_time())
-        output.SetFromVector(np.concatenate([r, rd]))
+        output.SetFromVector(self._sample.Eval(context)[: 2 * self._n])
 
     def _CalcAcceleration(self, context, output):
-        output.SetFromVector(self._trajectory.evaluate(context.get_time())[2])
+        output.SetFromVector(self._sample.Eval(context)[2 * self._n :])
 
 
 class TorqueUncertainty(LeafSystem):
