@@ -5,11 +5,12 @@ Glossary: ``q, v, vdot, tau`` are ``[N, n]``; ``X = [q, v, vdot]`` is the GP inp
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from gpfl_drake import npzfile
 
 FORMAT = "gpfl_drake.dataset"
 FORMAT_VERSION = 1
@@ -77,31 +78,15 @@ class InverseDynamicsDataset:
         return InverseDynamicsDataset(self.q[index], self.v[index], self.vdot[index], self.tau[index], self.dt, self.joint_names, dict(self.meta))
 
     def save(self, path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         header = {"format": FORMAT, "format_version": FORMAT_VERSION, "dt": self.dt, "joint_names": list(self.joint_names), "meta": self.meta}
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, header=np.array(json.dumps(header)), q=self.q, v=self.v, vdot=self.vdot, tau=self.tau)
-        tmp.replace(path)  # a reader never sees a half-written file
-        return path
+        return npzfile.write(path, header, {"q": self.q, "v": self.v, "vdot": self.vdot, "tau": self.tau})
 
     @classmethod
     def load(cls, path) -> "InverseDynamicsDataset":
         """Read a file written by :meth:`save`; any unreadable or invalid content raises DataFileError."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"data-set file not found: {path}")
+        header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, DataFileError, "data set")
         try:
-            with open(path, "rb") as f, np.load(f, allow_pickle=False) as z:
-                header = json.loads(str(z["header"]))
-                if header.get("format") != FORMAT:
-                    raise DataFileError(f"{path}: not a gpfl_drake data set (format {header.get('format')!r})")
-                if int(header.get("format_version", -1)) > FORMAT_VERSION:
-                    raise DataFileError(f"{path}: data-set format version {header['format_version']} is newer than this gpfl_drake supports ({FORMAT_VERSION})")
-                arrays = {k: z[k] for k in ("q", "v", "vdot", "tau")}
-            return cls(dt=float(header["dt"]), joint_names=tuple(header["joint_names"]), meta=header.get("meta", {}), **arrays)
-        except DataFileError:
-            raise
-        except Exception as exc:  # zipfile.BadZipFile, KeyError, ValueError, EOFError, JSONDecodeError
-            raise DataFileError(f"{path}: cannot read data set ({type(exc).__name__}: {exc})") from exc
+            return cls(dt=float(header["dt"]), joint_names=tuple(header["joint_names"]), meta=header.get("meta", {}),
+                       **{k: arrays[k] for k in ("q", "v", "vdot", "tau")})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DataFileError(f"{path}: invalid data set ({type(exc).__name__}: {exc})") from exc

@@ -7,13 +7,12 @@ with safe model files (npz, ``allow_pickle=False``: loading never executes code)
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from gpfl_drake import __version__
+from gpfl_drake import __version__, npzfile
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.dynamics import DynamicsComponents, check_vector, component_queries, estimate_components
 from gpfl_drake.gp import GPPosterior, TrainingOptions, fit_hyperparameters
@@ -173,8 +172,6 @@ class GPInverseDynamics:
     # -- files -----------------------------------------------------------------------------------
     def save(self, path) -> Path:
         """Write an npz model file (arrays + a JSON header; nothing that executes on load)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         kernel = self.posterior.kernel
         header = {
             "format": FORMAT,
@@ -189,12 +186,8 @@ class GPInverseDynamics:
             "info": self.info,
         }
         arrays = {f"param:{k}": v.detach().numpy() for k, v in kernel.named_parameters().items()}
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, header=np.array(json.dumps(header)), X=self.posterior.X, Y=self.posterior.Y,
-                     alpha=self.posterior.alpha, noise_var=self.posterior.noise_var, **arrays)
-        tmp.replace(path)
-        return path
+        p = self.posterior
+        return npzfile.write(path, header, dict(X=p.X, Y=p.Y, alpha=p.alpha, noise_var=p.noise_var, **arrays))
 
     @classmethod
     def load(cls, path, expected_fingerprint: str | None = None, joint_names=None) -> "GPInverseDynamics":
@@ -203,25 +196,7 @@ class GPInverseDynamics:
         Raises :class:`ModelFileError` for a truncated or corrupt file, a newer format version, or
         a model for another robot (``expected_fingerprint`` or ``joint_names`` differ).
         """
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"model file not found: {path}")
-        try:
-            with open(path, "rb") as f, np.load(f, allow_pickle=False) as z:
-                header = json.loads(str(z["header"]))
-                if header.get("format") != FORMAT:
-                    raise ModelFileError(f"{path}: not a gpfl_drake GP model file (format {header.get('format')!r})")
-                version = int(header.get("format_version", -1))
-                if version > FORMAT_VERSION:
-                    raise ModelFileError(
-                        f"{path}: model format version {version} is newer than this gpfl_drake {__version__} reads "
-                        f"(up to {FORMAT_VERSION}); upgrade gpfl_drake"
-                    )
-                arrays = {k: z[k] for k in z.files if k != "header"}
-        except ModelFileError:
-            raise
-        except Exception as exc:  # BadZipFile, CRC errors, EOFError, KeyError, JSONDecodeError, ValueError
-            raise ModelFileError(f"{path}: corrupt or truncated model file ({type(exc).__name__}: {exc})") from exc
+        header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, ModelFileError, "GP model file")
         try:
             X, Y, alpha, noise_var = (arrays[k] for k in ("X", "Y", "alpha", "noise_var"))
             J = Y.shape[0]
