@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from gpfl_drake._gipkernel import CHUNKS, compiled_pass
 from gpfl_drake.dynamics import DynamicsComponents, estimate_components
 from gpfl_drake.kernels import GIP, SquaredExponential
 
@@ -130,68 +131,51 @@ class GIPEvaluator:
     """Posterior mean of GIP GPs, using its polynomial structure.
 
     ``f_i = Σ_n α_in [(σ0_i + Σ_j wa_ij q̈_j A_nj + (V_n·(w1_i∘q̇))(V_n·(w2_i∘q̇))) P_in(q) + V_n·(wf_i∘q̇)]``
-    with ``P_in(q) = Π_j φ(q_j)ᵀ diag(W_ij) Φ(Q_nj)``, so with ``R = α ∘ P``:
+    with ``P_in(q) = Π_j φ(q_j)ᵀ diag(W_ij) φ(Q_nj)``, so with ``R = α ∘ P``:
     ``ĝ = σ0 Σ_n R``, ``B̂ = wa ∘ (R A)``, ``n̂ = ĝ + Σ_n R (V w1 q̇)(V w2 q̇) + F q̇`` and
-    ``f̂ = n̂ + B̂ q̈``: one pass over the training points serves ĝ, B̂, n̂ and f̂ alike (torch,
-    float64); F is a constant. (Measured: one batched product for all joints' position factors
-    and the q̇ terms from ``V w q̇`` beat both a joint-by-joint loop and a V⊗V matrix by 10-20 %.)
+    ``f̂ = n̂ + B̂ q̈``: one pass over the training points serves ĝ, B̂, n̂ and f̂ alike. The pass is
+    one compiled loop (:mod:`gpfl_drake._gipkernel`) that builds the training points' features in
+    registers and keeps no intermediate arrays; F is a constant. Each call allocates its own small
+    output, so one evaluator may serve several threads.
     """
 
     def __init__(self, kernel: GIP, X: np.ndarray, alpha: np.ndarray, n: int):
         J, N = alpha.shape
         self.n, self.J = n, J
-        self.alpha = _t(alpha)  # [J, N]
         Q, V, A = X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]
-        self.A1 = _t(np.hstack([A, np.ones((N, 1))]))  # [N, n + 1]
-        self.VT = _t(V.T)  # [n, N]
+        self.alpha = np.ascontiguousarray(alpha, dtype=np.float64)
+        self.AT = np.ascontiguousarray(A.T)
+        self.VT = np.ascontiguousarray(V.T)
         self.sigma0 = kernel.acc.value("offset").numpy()  # [J]
         self.wa = kernel.acc.value("weights").numpy()  # [J, n]
-        self.w12 = np.vstack([kernel.vel.value("w1").numpy(), kernel.vel.value("w2").numpy()])  # [2J, n]
-        F = 6
-        PhiT = np.zeros((n, F, N))
-        W = np.zeros((n, J, F))
-        revolute = np.zeros(n, dtype=bool)
+        self.w1 = kernel.vel.value("w1").numpy()  # [J, n]
+        self.w2 = kernel.vel.value("w2").numpy()
+        S, Cc = np.zeros((n, N)), np.zeros((n, N))
+        W = np.zeros((n, J, 6))
+        kinds = []
         for j, factor in enumerate(kernel.pos):
-            feats = factor.features(torch.from_numpy(Q[:, j])).numpy()
-            PhiT[j, : feats.shape[1]] = feats.T
+            feats = factor.features(torch.from_numpy(Q[:, j])).numpy()  # the plain path's own features
+            revolute = feats.shape[1] == 6
+            kinds.append("revolute" if revolute else "prismatic")
+            S[j] = feats[:, 0]  # sin q, or q
+            if revolute:
+                Cc[j] = feats[:, 1]  # cos q
             W[j, :, : feats.shape[1]] = factor.feature_weights().numpy()
-            revolute[j] = feats.shape[1] == 6
-        self.PhiT, self.W = _t(PhiT), W
-        self._rev = np.flatnonzero(revolute)
-        self._pri = np.flatnonzero(~revolute)
+        self.S, self.Cc, self.W = S, Cc, W
+        self.kinds = tuple(kinds)
         if kernel.friction is not None:
             wf = kernel.friction.value("weights").numpy()  # [J, n]
-            self.Fmat = wf * (alpha @ V)  # [J, n]
+            self.Fmat = np.ascontiguousarray(wf * (alpha @ V))  # [J, n]
         else:
             self.Fmat = np.zeros((J, n))
-        self._factors = torch.empty(n, J, N, dtype=torch.float64)
-        self._P = torch.empty(J, N, dtype=torch.float64)
-
-    def _features(self, q):
-        """``φ(q_j)`` for every joint ``[n, 6]`` (prismatic rows padded with zeros)."""
-        out = np.zeros((self.n, 6))
-        s, c = np.sin(q[self._rev]), np.cos(q[self._rev])
-        out[self._rev] = np.stack([s, c, np.ones_like(s), s * s, s * c, c * c], axis=1)
-        if self._pri.size:
-            x = q[self._pri]
-            out[self._pri, :3] = np.stack([x, np.ones_like(x), x * x], axis=1)
-        return out
-
-    def _weights(self, q) -> torch.Tensor:
-        """``R = α ∘ P(q)``, ``[J, N]``."""
-        M = torch.from_numpy(self.W * self._features(q)[:, None, :])  # [n, J, 6]
-        factors = torch.bmm(M, self.PhiT, out=self._factors)  # [n, J, N]: every joint's factor
-        return torch.prod(factors, 0, out=self._P).mul_(self.alpha)
+        self._pass = compiled_pass(self.kinds)
+        self.components(np.zeros(n), np.zeros(n))  # compiles now (first use per joint types), not in a control step
 
     def components(self, q, v):
-        J = self.J
-        R = self._weights(q)
-        RA = torch.mm(R, self.A1).numpy()  # [J, n + 1]: Σ_n R A_n and Σ_n R
-        g = self.sigma0 * RA[:, -1]
-        M = self.wa * RA[:, :-1]
-        U = torch.mm(torch.from_numpy(self.w12 * v), self.VT)  # [2J, N]: V w1 q̇ and V w2 q̇ per output
-        vel = U[:J].mul_(U[J:]).mul_(R).sum(1).numpy()
-        return DynamicsComponents(M=M, n=g + vel + self.Fmat @ v, g=g)
+        out = np.empty((CHUNKS, self.J, self.n + 2))  # per call: no state shared between calls
+        M, n, g = self._pass(q, v, self.W, self.S, self.Cc, self.AT, self.VT, self.alpha, self.w1, self.w2,
+                             self.sigma0, self.wa, self.Fmat, out)
+        return DynamicsComponents(M=M, n=n, g=g)
 
     def inverse_dynamics(self, q, v, vdot):
         return self.components(q, v).torque(vdot)

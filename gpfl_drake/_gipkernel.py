@@ -1,0 +1,108 @@
+"""The GIP posterior-mean pass as one compiled loop (numba), specialised to the joint types.
+
+For output ``j`` and training point ``k`` the pass forms
+
+    P_jk = α_jk Π_i φ(q_i)ᵀ diag(W_ij) φ(Q_ki)
+
+with the position features of the training point generated in registers from ``sin Q_ki`` and
+``cos Q_ki`` (revolute: ``[s, c, 1, s², s c, c²]``) or from ``Q_ki`` (prismatic: ``[x, 1, x²]``),
+exactly as :meth:`~gpfl_drake.kernels.RevoluteFactor.features` forms them, and accumulates
+
+    acc[j, d]     = Σ_k P_jk A_kd          (d < n; B̂ before the weights ``wa``)
+    acc[j, n]     = Σ_k P_jk               (ĝ before the offset ``σ0``)
+    acc[j, n + 1] = Σ_k P_jk (a1_j·V_k)(a2_j·V_k)    (the velocity part of n̂)
+
+in one pass, without intermediate arrays. The loop body is generated as source text for the
+joint types (every sum over joints written out), so LLVM vectorises it over training points;
+a Python loop or a runtime-length inner loop would not vectorise.
+
+The training points are split into ``CHUNKS`` fixed halves summed in a fixed order, run on two
+threads when numba has them: the result does not depend on the number of threads.
+
+Compilation happens once per joint-type signature and process (about 2-4 s), when the first
+evaluator for that signature is built.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+#: Fixed number of training-point chunks (summed in order; run in parallel when threads allow).
+CHUNKS = 2
+
+_REVOLUTE = "(k{i}_2 + s * (k{i}_0 + k{i}_3 * s + k{i}_4 * c) + c * (k{i}_1 + k{i}_5 * c))"
+_PRISMATIC = "(k{i}_1 + s * (k{i}_0 + k{i}_2 * s))"
+
+
+def kernel_source(kinds: tuple[str, ...]) -> str:
+    """Source text of ``span(...)`` for joints of the given kinds (``"revolute"``/``"prismatic"``)."""
+    n = len(kinds)
+    lines = ["def span(q, v, W, S, Cc, A, V, alpha, w1, w2, lo, hi, acc):"]
+    w = lines.append
+    for i, kind in enumerate(kinds):  # the query's features φ(q_i), as the kernel's features() forms them
+        if kind == "revolute":
+            w(f"    s = np.sin(q[{i}]); c = np.cos(q[{i}])")
+            w(f"    f{i}_0 = s; f{i}_1 = c; f{i}_2 = 1.0; f{i}_3 = s * s; f{i}_4 = s * c; f{i}_5 = c * c")
+        else:
+            w(f"    f{i}_0 = q[{i}]; f{i}_1 = 1.0; f{i}_2 = q[{i}] * q[{i}]")
+    w("    for j in range(alpha.shape[0]):")
+    for i, kind in enumerate(kinds):
+        width = 6 if kind == "revolute" else 3
+        w("        " + "; ".join(f"k{i}_{f} = W[{i}, j, {f}] * f{i}_{f}" for f in range(width)))
+    w("        " + "; ".join(f"p{d} = w1[j, {d}] * v[{d}]; r{d} = w2[j, {d}] * v[{d}]" for d in range(n)))
+    w("        al = alpha[j, lo:hi]")
+    for i, kind in enumerate(kinds):
+        cos = f"; C{i} = Cc[{i}, lo:hi]" if kind == "revolute" else ""
+        w(f"        S{i} = S[{i}, lo:hi]{cos}; A{i} = A[{i}, lo:hi]; V{i} = V[{i}, lo:hi]")
+    w("        " + "; ".join(f"t{d} = 0.0" for d in range(n + 2)))
+    w("        for k in range(hi - lo):")
+    for i, kind in enumerate(kinds):
+        w(f"            s = S{i}[k]" + (f"; c = C{i}[k]" if kind == "revolute" else ""))
+        factor = (_REVOLUTE if kind == "revolute" else _PRISMATIC).format(i=i)
+        w(f"            P = al[k] * {factor}" if i == 0 else f"            P *= {factor}")
+    for d in range(n):
+        w(f"            t{d} += P * A{d}[k]")
+    w(f"            t{n} += P")
+    w("            u1 = " + " + ".join(f"p{d} * V{d}[k]" for d in range(n)))
+    w("            u2 = " + " + ".join(f"r{d} * V{d}[k]" for d in range(n)))
+    w(f"            t{n + 1} += P * u1 * u2")
+    w("        " + "; ".join(f"acc[j, {d}] = t{d}" for d in range(n + 2)))
+    return "\n".join(lines) + "\n"
+
+
+@lru_cache(maxsize=None)
+def compiled_pass(kinds: tuple[str, ...]):
+    """``run(q, v, W, S, Cc, A, V, alpha, w1, w2, sigma0, wa, F, out) -> (M, n, g)``, compiled.
+
+    ``out`` [CHUNKS, J, n + 2] receives each chunk's sums (``acc`` above), added in chunk order;
+    then ``g = σ0 ∘ acc[:, n]``, ``M = wa ∘ acc[:, :n]`` and ``n = g + acc[:, n + 1] + F q̇``.
+    """
+    import numba
+
+    if not kinds or any(kind not in ("revolute", "prismatic") for kind in kinds):
+        raise ValueError(f"joint kinds must be 'revolute' or 'prismatic', got {kinds!r}")
+    namespace: dict = {"np": np}
+    exec(compile(kernel_source(kinds), f"<gpfl_drake GIP pass {kinds}>", "exec"), namespace)  # our own text
+    # fastmath lets LLVM reassociate the sums over training points (vectorisation); results differ
+    # from a sequential sum by round-off only. No NaN/Inf assumptions (nnan/ninf stay off), so a
+    # NaN still propagates to the caller's finiteness check.
+    flags = {"reassoc", "contract", "nsz"}
+    span = numba.njit(fastmath=flags, boundscheck=False, nogil=True, error_model="numpy")(namespace["span"])
+
+    @numba.njit(parallel=True, nogil=True, error_model="numpy")
+    def run(q, v, W, S, Cc, A, V, alpha, w1, w2, sigma0, wa, F, out):
+        N = S.shape[1]
+        size = (N + CHUNKS - 1) // CHUNKS
+        for c in numba.prange(CHUNKS):
+            lo = min(c * size, N)
+            span(q, v, W, S, Cc, A, V, alpha, w1, w2, lo, min(lo + size, N), out[c])
+        total = out[0].copy()
+        for c in range(1, CHUNKS):
+            total += out[c]
+        J, n = wa.shape
+        g = sigma0 * total[:, n]
+        return wa * total[:, :n], g + total[:, n + 1] + F @ v, g
+
+    return run
