@@ -9,11 +9,14 @@ The controllers query the posterior mean at points that share structure:
   and n̂ come from one pass over the training points.
 
 Nothing here is approximate: results equal the plain kernel evaluation to round-off. Training
-inputs are centred, scaled and combined with α once, at construction; a step allocates only a few
-``[N, n]`` arrays and has no Python loop over training points.
+inputs are centred, scaled and combined with α once, at construction. A step is one to three
+compiled passes over the training points (numba, :mod:`gpfl_drake._gipkernel` and
+:mod:`gpfl_drake._sekernel`, generated for the joint count so that they vectorise), each split into
+two fixed halves that run on two threads where numba has them; results do not depend on the
+number of threads.
 
-An evaluator owns scratch buffers reused across calls: it is not thread-safe. Use one model object
-(``GPInverseDynamics.load`` again) per thread when simulating in parallel.
+Each call allocates its own (small) output arrays, so an evaluator holds no per-call state and may
+be used from several threads.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 import torch
 
 from gpfl_drake._gipkernel import CHUNKS, compiled_pass
+from gpfl_drake._sekernel import compiled_passes
 from gpfl_drake.dynamics import DynamicsComponents, estimate_components
 from gpfl_drake.kernels import GIP, SquaredExponential
 
@@ -39,27 +43,16 @@ class PlainEvaluator:
         return estimate_components(self._model.predict, q, v)
 
 
-#: Exponents below this are raised to it before ``exp``: e^−700 ≈ 1e−304 is still a normal float,
-#: whereas results in the subnormal range (below about e^−708) make every later operation on them
-#: up to 100× slower. The change to any kernel value is below 1e−304 (far under round-off).
-_MIN_EXPONENT = -700.0
-
-
-def _t(a: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64))
-
-
 class SEEvaluator:
     """Posterior mean of SE GPs over ``x = (q, q̇, q̈)``, factored by input group.
 
     ``f_i(x) = Σ_n λ_i α_in exp(−½ Σ_d (x_d − X_nd)² / ℓ_id²)``. With ``u = x − μ`` and
-    ``U = X − μ`` (μ the training mean) the exponent of each group is
-    ``Σ_d W_di (U_nd u_d − ½ U_nd² − ½ u_d²)``, ``W = 1/ℓ²``: one matrix product
-    ``[u∘W; W; −½ u²W]ᵀ @ [U, −½U², 1]ᵀ`` per step gives every exponent at once.
-    GP-FL-DCE shares ``E_q`` across its n + 2 queries; the ``q̇ = 0`` and ``q̈ ∈ {0, 1_j}`` factors
-    are training-set constants folded into one weight tensor, so ĝ, B̂ and n̂ come from a single
-    batched product. Arithmetic in torch (float64, MKL), which runs these shapes 2-3× faster than
-    numpy's BLAS.
+    ``U = X − μ`` (μ the training mean) the exponent is ``C_in − ½ Σ_d W_di u_d² + Σ_d W_di u_d U_nd``,
+    ``W = 1/ℓ²``, with the training constant ``C_in = −½ Σ_d W_di U_nd²`` (:mod:`gpfl_drake._sekernel`).
+    GP-FL-DCE shares the position factor across its n + 2 queries; the ``q̇ = 0`` and
+    ``q̈ ∈ {0, 1_j}`` factors are training-set constants folded into one weight tensor ``H``, so ĝ, B̂
+    and n̂ come from two exponent rows per output and one weighted pass. B̂ uses ``expm1`` of the
+    exact exponent change, not a difference of two posterior means.
     """
 
     def __init__(self, kernel: SquaredExponential, X: np.ndarray, alpha: np.ndarray, n: int):
@@ -72,59 +65,42 @@ class SEEvaluator:
         self.mu = X.mean(axis=0)
         U = X - self.mu
         self.W = (1.0 / ell**2).T  # [3n, J]
-        blocks = []
-        for g in range(3):
-            Ug = U[:, g * n : (g + 1) * n]
-            blocks += [Ug, -0.5 * Ug**2]
-        # Zᵀ rows: Uq, −½Uq², Uv, −½Uv², Ua, −½Ua², 1  → [6n + 1, N]
-        self.ZT = _t(np.vstack([b.T for b in blocks] + [np.ones((1, N))]))
+        self.WT = np.ascontiguousarray(self.W.T)  # [J, 3n]
+        self.UT = np.ascontiguousarray(U.T)  # [3n, N]
+        half_sq = -0.5 * U**2  # [N, 3n]
+        self.C_fl = np.ascontiguousarray((half_sq @ self.W).T)  # [J, N]
+        Wq, Wv = self.W[:n], self.W[n : 2 * n]
+        self.C_dce = np.ascontiguousarray(np.stack([(half_sq[:, :n] @ Wq).T, (half_sq[:, n : 2 * n] @ Wv).T]))  # [2, J, N]
         lam_alpha = lam[:, None] * alpha  # [J, N]
-        self.lam_alpha = _t(lam_alpha)
+        self.lam_alpha = np.ascontiguousarray(lam_alpha)
         # Constant factors at q̇ = 0 and q̈ ∈ {0, 1_j} (exact, from the definition).
-        Wv, Wa = self.W[n : 2 * n].T, self.W[2 * n :].T  # [J, n]
+        Wa = self.W[2 * n :].T  # [J, n]
         Vq, Aq = X[:, n : 2 * n], X[:, 2 * n :]
-        log_v0 = -0.5 * np.einsum("nd,jd->jn", Vq**2, Wv)  # [J, N]
+        log_v0 = -0.5 * np.einsum("nd,jd->jn", Vq**2, Wv.T)  # [J, N]
         log_a0 = -0.5 * np.einsum("nd,jd->jn", Aq**2, Wa)  # [J, N]
         P0 = lam_alpha * np.exp(log_v0 + log_a0)  # ĝ weights (with E_q)
-        Pn = lam_alpha * np.exp(log_a0)  # n̂ weights (with E_q E_v)
+        self.Pn = np.ascontiguousarray(lam_alpha * np.exp(log_a0))  # n̂ weights (with E_q E_v)
         # f_i(q, 0, 1_j): the q̈ exponent changes by −½ W_a,ij (1 − 2 A_nj).
-        shift = -0.5 * Wa[:, None, :] * (1.0 - 2.0 * Aq[None, :, :])  # [J, N, n]
-        D = P0[:, :, None] * np.expm1(shift)  # B̂ weights [J, N, n]
-        # H[i] columns: P0_i | D_i (n) | Pn_i  → [J, N, n + 2]
-        self.H = _t(np.concatenate([P0[:, :, None], D, Pn[:, :, None]], axis=2))
-        self.ZT_qv = torch.cat([self.ZT[: 4 * n], self.ZT[-1:]], dim=0).contiguous()  # [4n + 1, N]
-        self._E = torch.empty(2 * J, N, dtype=torch.float64)
-        self._rhs_dce = np.zeros((2 * J, 4 * n + 1))
+        shift = -0.5 * Wa[:, :, None] * (1.0 - 2.0 * Aq.T[None, :, :])  # [J, n, N]
+        D = P0[:, None, :] * np.expm1(shift)  # B̂ weights [J, n, N]
+        self.H = np.ascontiguousarray(np.concatenate([P0[:, None, :], D], axis=1))  # [J, n + 1, N]
+        self._passes = compiled_passes(n)
+        self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # compiles now, not in a control step
+        self.components(np.zeros(n), np.zeros(n))
 
     def inverse_dynamics(self, q, v, vdot):
-        n, mu, W = self.n, self.mu, self.W
-        u = np.concatenate([q - mu[:n], v - mu[n : 2 * n], vdot - mu[2 * n :]])
-        rhs = np.empty((self.J, 6 * n + 1))
-        for g in range(3):
-            Wg = W[g * n : (g + 1) * n]
-            rhs[:, 2 * g * n : (2 * g + 1) * n] = (u[g * n : (g + 1) * n, None] * Wg).T
-            rhs[:, (2 * g + 1) * n : (2 * g + 2) * n] = Wg.T
-        rhs[:, -1] = -0.5 * (u * u) @ W
-        E = torch.mm(torch.from_numpy(rhs), self.ZT).clamp_min_(_MIN_EXPONENT).exp_()
-        return (E.mul_(self.lam_alpha)).sum(1).numpy()
+        u = np.concatenate([q, v, vdot]) - self.mu
+        z = self.WT * u  # [J, 3n]
+        c = -0.5 * (u * u) @ self.W  # [J]
+        return self._passes[0](z, c, self.UT, self.C_fl, self.lam_alpha, np.empty((CHUNKS, self.J)))
 
     def components(self, q, v):
-        n, J, mu = self.n, self.J, self.mu
-        uq, uv = q - mu[:n], v - mu[n : 2 * n]
-        Wq, Wv = self.W[:n], self.W[n : 2 * n]
-        rhs = self._rhs_dce  # rows interleaved per output: (E_q, E_q E_v) of output i at 2i, 2i + 1
-        const_q = -0.5 * (uq * uq) @ Wq
-        rows_q, rows_qv = rhs[0::2], rhs[1::2]
-        rows_q[:, :n] = (uq[:, None] * Wq).T
-        rows_q[:, n : 2 * n] = Wq.T
-        rows_q[:, 4 * n] = const_q
-        rows_qv[:, : 2 * n] = rows_q[:, : 2 * n]
-        rows_qv[:, 2 * n : 3 * n] = (uv[:, None] * Wv).T
-        rows_qv[:, 3 * n : 4 * n] = Wv.T
-        rows_qv[:, 4 * n] = const_q - 0.5 * (uv * uv) @ Wv
-        E = torch.mm(torch.from_numpy(rhs), self.ZT_qv, out=self._E).clamp_min_(_MIN_EXPONENT).exp_()
-        res = torch.bmm(E.view(J, 2, -1), self.H).numpy()  # [J, 2, n + 2]
-        return DynamicsComponents(M=res[:, 0, 1 : n + 1].copy(), n=res[:, 1, n + 1].copy(), g=res[:, 0, 0].copy())
+        n = self.n
+        uq, uv = q - self.mu[:n], v - self.mu[n : 2 * n]
+        z = np.concatenate([self.WT[:, :n] * uq, self.WT[:, n : 2 * n] * uv], axis=1)  # [J, 2n]
+        c = np.stack([-0.5 * (uq * uq) @ self.W[:n], -0.5 * (uv * uv) @ self.W[n : 2 * n]])  # [2, J]
+        acc = self._passes[1](z, c, self.UT, self.C_dce, self.H, self.Pn, np.empty((CHUNKS, self.J, n + 2)))
+        return DynamicsComponents(M=acc[:, 1 : n + 1], n=acc[:, n + 1], g=acc[:, 0])
 
 
 class GIPEvaluator:

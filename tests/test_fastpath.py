@@ -190,3 +190,81 @@ def test_other_kernels_fall_back_to_plain_evaluation():
         assert np.array_equal(fast.inverse_dynamics(q, v, a), model.predict(q, v, a))
         c, p = fast.components(q, v), model.components_plain(q, v)
         assert np.array_equal(c.M, p.M) and np.array_equal(c.n, p.n) and np.array_equal(c.g, p.g)
+
+
+# ----------------------------------------------------------------------------------------------
+# The compiled passes (gpfl_drake._sekernel, gpfl_drake._gipkernel).
+
+
+def _exp_map():
+    import numba
+
+    from gpfl_drake._sekernel import _exp
+
+    exp = _exp()
+
+    @numba.njit
+    def mapped(x, out):
+        for k in range(x.shape[0]):
+            out[k] = exp(x[k])
+
+    return mapped
+
+
+def test_compiled_exp_within_one_ulp_of_numpy():
+    rng = np.random.default_rng(11)
+    x = np.concatenate([-rng.uniform(0, 700, 100_000), rng.uniform(-2, 2, 100_000), rng.uniform(0, 709, 10_000),
+                        [0.0, -0.0, 1e-300, -1e-300, -700.0, 709.0, np.log(2.0), -np.log(2.0) / 2]])
+    out = np.empty_like(x)
+    _exp_map()(x, out)
+    ref = np.exp(x)
+    assert np.max(np.abs(out - ref) / np.spacing(ref)) <= 1.0
+
+
+def test_compiled_exp_edges():
+    from gpfl_drake._sekernel import MIN_EXPONENT
+
+    x = np.array([np.nan, -800.0, -1e308, 710.0, np.inf])
+    out = np.empty_like(x)
+    _exp_map()(x, out)
+    assert np.isnan(out[0])  # passed through, never clamped
+    assert out[1] == out[2] == np.exp(MIN_EXPONENT)  # raised to e^-700 (a normal float, below round-off of any sum)
+    assert out[3] == out[4] == np.inf
+
+
+@pytest.mark.parametrize("kind", ["se", "gip"])
+def test_results_do_not_depend_on_thread_count(trained, iiwa_data, kind):
+    import numba
+
+    fast = trained[kind, 1e-8].fast_evaluator()
+    q, v, a = query_states(iiwa_data, count=3, seed=8)
+    previous = numba.get_num_threads()
+    results = []
+    try:
+        for threads in (1, numba.config.NUMBA_NUM_THREADS):
+            numba.set_num_threads(threads)
+            results.append([(fast.inverse_dynamics(*x), fast.components(*x[:2])) for x in zip(q, v, a)])
+    finally:
+        numba.set_num_threads(previous)
+    for (f1, c1), (f2, c2) in zip(*results):
+        assert np.array_equal(f1, f2)
+        assert np.array_equal(c1.M, c2.M) and np.array_equal(c1.n, c2.n) and np.array_equal(c1.g, c2.g)
+
+
+@pytest.mark.parametrize("kind", ["se", "gip"])
+def test_nan_state_gives_nan_not_a_clamped_number(trained, kind):
+    fast = trained[kind, 1e-8].fast_evaluator()
+    q = np.full(7, 0.1)
+    q[3] = np.nan
+    assert np.all(np.isnan(fast.inverse_dynamics(q, np.zeros(7), np.zeros(7))))
+    c = fast.components(q, np.zeros(7))
+    assert np.all(np.isnan(c.g)) and np.all(np.isnan(c.M)) and np.all(np.isnan(c.n))
+
+
+def test_gip_pass_source_is_specialised_to_joint_types():
+    from gpfl_drake._gipkernel import compiled_pass, kernel_source
+
+    src = kernel_source(("revolute", "prismatic"))
+    assert "np.sin(q[0])" in src and "np.sin(q[1])" not in src  # the prismatic joint uses q itself
+    with pytest.raises(ValueError, match="revolute"):
+        compiled_pass(("revolute", "helical"))

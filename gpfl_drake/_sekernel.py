@@ -1,0 +1,179 @@
+"""The SE posterior-mean passes as compiled loops (numba), specialised to the joint count.
+
+With centred inputs ``u = x − μ``, ``U = X − μ`` and ``W_jd = 1/ℓ_jd²`` the SE exponent of output
+``j`` at training point ``k`` is ``C_jk + c_j + Σ_d z_jd U_dk`` with the training constant
+``C_jk = −½ Σ_d W_jd U_dk²``, and per query ``c_j = −½ Σ_d W_jd u_d²``, ``z_jd = W_jd u_d``.
+
+One pass over the training points forms each exponent, its exponential and the weighted sums,
+with no intermediate arrays:
+
+- GP-FL: ``f̂_j = Σ_k e^{…} λα_jk`` over all 3n inputs;
+- GP-FL-DCE: two exponents per point, over the positions alone (ĝ and B̂, against the weights
+  ``H`` of the training-set constants at ``q̇ = 0``, ``q̈ ∈ {0, 1_j}``) and over positions and
+  velocities (n̂, against ``Pn``).
+
+The sums over inputs are written out in generated source, so that LLVM vectorises over training
+points. The exponential is :func:`exp`, written here so that it vectorises too (numba's own
+``math.exp`` is a scalar libm call, 3× slower than the whole rest of the pass): Cody-Waite
+reduction by ln 2 and a degree-13 Taylor polynomial, within 1 ulp of ``numpy.exp`` over
+``[−700, 709]`` (tested). Exponents below −700 are raised to −700 (e^−700 ≈ 1e−304 is still a
+normal float; subnormal results would slow every later operation 100×); a NaN is passed through.
+
+Each pass splits the training points into ``CHUNKS`` fixed halves, on two threads when numba has
+them; the chunk sums are added in a fixed order, so results do not depend on the number of
+threads. Compilation: once per joint count and process (a few seconds).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+CHUNKS = 2
+#: Exponents below this are raised to it before ``exp`` (see the module docstring).
+MIN_EXPONENT = -700.0
+_MAX_EXPONENT = 709.0  # e^709.78 overflows; above this the result is +inf
+
+
+@lru_cache(maxsize=None)
+def _exp():
+    """The vectorisable ``exp`` (compiled on first use)."""
+    import numba
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def as_float(typingctx, bits):
+        """Reinterpret int64 bits as a float64 (LLVM bitcast; vectorises)."""
+        if bits != types.int64:
+            return None
+
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], ir.DoubleType())
+
+        return types.float64(types.int64), codegen
+
+    log2e, ln2_hi, ln2_lo = 1.4426950408889634, 6.93147180369123816490e-01, 1.90821492927058770002e-10
+    inv = tuple(1.0 / math.factorial(i) for i in range(14))
+    lo, hi = MIN_EXPONENT, _MAX_EXPONENT
+
+    # Only "contract" (FMA): reassociation would undo the two-part reduction by ln 2. The flags are
+    # per instruction, so they hold where LLVM inlines this into the passes below.
+    @numba.njit(fastmath={"contract"}, error_model="numpy")
+    def exp(x):
+        if x != x:
+            return x
+        y = lo if x < lo else x
+        if y > hi:
+            return math.inf
+        kf = math.floor(y * log2e + 0.5)
+        r = (y - kf * ln2_hi) - kf * ln2_lo  # |r| ≤ ln2 / 2 (+ rounding)
+        p = inv[13]
+        p = p * r + inv[12]
+        p = p * r + inv[11]
+        p = p * r + inv[10]
+        p = p * r + inv[9]
+        p = p * r + inv[8]
+        p = p * r + inv[7]
+        p = p * r + inv[6]
+        p = p * r + inv[5]
+        p = p * r + inv[4]
+        p = p * r + inv[3]
+        p = p * r + inv[2]
+        p = p * r + 1.0
+        p = p * r + 1.0
+        return p * as_float((numba.int64(kf) + 1023) << 52)  # 2^k, k ∈ [−1010, 1023]: a normal float
+
+    return exp
+
+
+def _sum(terms: list[str]) -> str:
+    return " + ".join(terms)
+
+
+def fl_source(D: int) -> str:
+    """``span(z, c, U, C, la, lo, hi, acc)``: ``acc[j] = Σ_k exp(C_jk + c_j + Σ_d z_jd U_dk) la_jk``."""
+    L = ["def span(z, c, U, C, la, lo, hi, acc):", "    for j in range(z.shape[0]):"]
+    w = L.append
+    w("        " + "; ".join(f"z{d} = z[j, {d}]" for d in range(D)))
+    w("        " + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(D)))
+    w("        cj = c[j]; Cj = C[j, lo:hi]; lj = la[j, lo:hi]; t = 0.0")
+    w("        for k in range(hi - lo):")
+    w(f"            t += exp(Cj[k] + cj + {_sum([f'z{d} * U{d}[k]' for d in range(D)])}) * lj[k]")
+    w("        acc[j] = t")
+    return "\n".join(L) + "\n"
+
+
+def dce_source(n: int) -> str:
+    """``span(z, c, U, C, H, Pn, lo, hi, acc)``: with ``e_q`` over the n positions and ``e_qv`` over
+    positions and velocities, ``acc[j, i] = Σ_k exp(e_q) H[j, i, k]`` (i ≤ n) and
+    ``acc[j, n + 1] = Σ_k exp(e_qv) Pn[j, k]``."""
+    L = ["def span(z, c, U, C, H, Pn, lo, hi, acc):", "    for j in range(z.shape[0]):"]
+    w = L.append
+    w("        " + "; ".join(f"z{d} = z[j, {d}]" for d in range(2 * n)))
+    w("        " + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(2 * n)))
+    w("        cq = c[0, j]; cv = c[1, j]; Cq = C[0, j, lo:hi]; Cv = C[1, j, lo:hi]; p = Pn[j, lo:hi]")
+    w("        " + "; ".join(f"H{i} = H[j, {i}, lo:hi]" for i in range(n + 1)))
+    w("        " + "; ".join(f"t{i} = 0.0" for i in range(n + 2)))
+    w("        for k in range(hi - lo):")
+    w(f"            e = Cq[k] + cq + {_sum([f'z{d} * U{d}[k]' for d in range(n)])}")
+    w(f"            f = e + Cv[k] + cv + {_sum([f'z{d} * U{d}[k]' for d in range(n, 2 * n)])}")
+    w("            a = exp(e)")
+    for i in range(n + 1):
+        w(f"            t{i} += a * H{i}[k]")
+    w(f"            t{n + 1} += exp(f) * p[k]")
+    w("        " + "; ".join(f"acc[j, {i}] = t{i}" for i in range(n + 2)))
+    return "\n".join(L) + "\n"
+
+
+def _compile(source: str, label: str):
+    import numba
+
+    namespace: dict = {"exp": _exp()}
+    exec(compile(source, f"<gpfl_drake SE {label}>", "exec"), namespace)  # our own generated text
+    # "reassoc" lets LLVM vectorise the sums over training points (round-off-level changes only);
+    # never nnan/ninf, so a NaN reaches the caller's finiteness checks.
+    return numba.njit(fastmath={"reassoc", "contract", "nsz"}, boundscheck=False, nogil=True, error_model="numpy")(namespace["span"])
+
+
+@lru_cache(maxsize=None)
+def compiled_passes(n: int):
+    """``(fl, dce)`` for ``n`` joints, compiled:
+
+    - ``fl(z [J, 3n], c [J], U [3n, N], C [J, N], la [J, N], out [CHUNKS, J]) -> f̂ [J]``
+    - ``dce(z [J, 2n], c [2, J], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N], out [CHUNKS, J, n + 2])
+      -> [J, n + 2]`` (ĝ, B̂ columns, n̂)
+    """
+    import numba
+
+    if n < 1:
+        raise ValueError(f"need at least one joint, got n={n}")
+    fl_span = _compile(fl_source(3 * n), f"FL pass n={n}")
+    dce_span = _compile(dce_source(n), f"DCE pass n={n}")
+
+    @numba.njit(parallel=True, nogil=True, error_model="numpy")
+    def fl(z, c, U, C, la, out):
+        N = U.shape[1]
+        size = (N + CHUNKS - 1) // CHUNKS
+        for i in numba.prange(CHUNKS):
+            lo = min(i * size, N)
+            fl_span(z, c, U, C, la, lo, min(lo + size, N), out[i])
+        total = out[0].copy()
+        for i in range(1, CHUNKS):
+            total += out[i]
+        return total
+
+    @numba.njit(parallel=True, nogil=True, error_model="numpy")
+    def dce(z, c, U, C, H, Pn, out):
+        N = U.shape[1]
+        size = (N + CHUNKS - 1) // CHUNKS
+        for i in numba.prange(CHUNKS):
+            lo = min(i * size, N)
+            dce_span(z, c, U, C, H, Pn, lo, min(lo + size, N), out[i])
+        total = out[0].copy()
+        for i in range(1, CHUNKS):
+            total += out[i]
+        return total
+
+    return fl, dce
