@@ -119,7 +119,9 @@ def main(argv=None) -> int:
     config = TrackingConfig(duration=args.duration)
     learning = LearningConfig()
     train = load_or_collect(learning, "train", args.cache)
-    report = {"torch_threads": torch.get_num_threads(), "N": len(train), "runs": []}
+    import numba
+
+    report = {"torch_threads": torch.get_num_threads(), "numba_threads": numba.get_num_threads(), "N": len(train), "runs": []}
     rows = []
     result, s, _ = timed(lambda: exact_model_controller(config), config)
     entry = {"kernel": "exact", "controller": "exact FL", "step": stats(s), "realtime_factor": result.realtime_factor}
@@ -128,7 +130,8 @@ def main(argv=None) -> int:
     print(f"exact FL: median {entry['step']['median_ms']:.3f} ms, RTF {result.realtime_factor:.1f}", file=sys.stderr)
     for kernel in args.kernels:
         model = load_or_train(learning, kernel, train, args.cache)
-        model.fast_evaluator()  # built before timing
+        model.fast_evaluator()  # built (and its passes compiled) before timing
+        report.setdefault("numba_threading_layer", numba.threading_layer())
         gpyt = gpytorch_predictor(model) if kernel == "se" else None
         for controller in ("GP-FL", "GP-FL-DCE"):
             result, s, system = timed(lambda: gp_controller(model, controller, config), config)

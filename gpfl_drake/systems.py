@@ -170,11 +170,12 @@ class ModelBasedController(LeafSystem):
         x = self._x.Eval(context)
         xd = self._xd.Eval(context)
         rdd = self._ad.Eval(context)
-        for port, value in (("estimated_state", x), ("desired_state", xd), ("desired_acceleration", rdd)):
-            if not np.all(np.isfinite(value)):
-                raise RuntimeError(f"{self.get_name()}: input port {port} is not finite at t = {context.get_time()}: {value}")
+        if not (np.isfinite(x).all() and np.isfinite(xd).all() and np.isfinite(rdd).all()):
+            for port, value in (("estimated_state", x), ("desired_state", xd), ("desired_acceleration", rdd)):
+                if not np.isfinite(value).all():
+                    raise RuntimeError(f"{self.get_name()}: input port {port} is not finite at t = {context.get_time()}: {value}")
         tau = self._law.torque(self._model, x[:n], x[n:], xd[:n], xd[n:], rdd, self._kp, self._kd)
-        if not np.all(np.isfinite(tau)):
+        if not np.isfinite(tau).all():
             raise RuntimeError(f"{self.get_name()}: computed torque is not finite at t = {context.get_time()}: {tau}")
         output.SetFromVector(tau)
 
