@@ -1,15 +1,23 @@
 """Control-step latency of the GP controllers inside the running 1 kHz simulation.
 
-For each kernel (SE, GIP) and controller (GP-FL, GP-FL-DCE), the 5 s experiment is simulated with
-the structured evaluator (gpfl_drake.fastpath); every controller step is timed inside the
-simulation (median and 99th percentile over all 5000 steps), and the run's real-time factor is
-recorded. In the same run, at states taken from that simulation, the baselines are timed:
-the plain batched evaluation (model.predict / model.components_plain: one kernel evaluation over
-the n + 2 query points) and, for SE, GPyTorch's prediction on the same model (same X, α,
-hyperparameters). Also checks that the fast path reproduces the plain path's torques.
+For each kernel (SE, GIP) and controller (GP-FL, GP-FL-DCE), the 5 s experiment is simulated
+``--repeats`` times with the structured evaluator (gpfl_drake.fastpath). Every controller step is
+timed inside the simulation, two ways:
+
+- ``step``: the controller's own output computation (gpfl_drake.systems.ModelBasedController),
+  after its input ports have been computed by the systems upstream (the reference source);
+- ``step_with_inputs``: the same, plus that upstream computation (the reference trajectory
+  evaluated in Python, ~20 µs).
+
+Median and 99th percentile are over all steps of all repeats; the real-time factor of each 5 s run
+is recorded (the table shows the median). In the same run, at states taken from the simulation,
+the baselines are timed: the plain batched evaluation (model.predict / model.components_plain: one
+kernel evaluation over the n + 2 query points) and, for SE, GPyTorch's prediction on the same
+model (same X, α, hyperparameters). Also checks that the fast path reproduces the plain path's
+torques.
 
     python benchmarks/bench_control.py                 # uses ./cache (trains if missing)
-    python benchmarks/bench_control.py --json benchmarks/results/control.json
+    python benchmarks/bench_control.py --repeats 1 --json /tmp/control.json
 """
 
 from __future__ import annotations
@@ -33,23 +41,32 @@ class TimedController(ModelBasedController):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self.samples = []
+        self.samples = []  # the controller's own computation
+        self.samples_with_inputs = []  # plus the upstream systems' computation of its inputs
         self.states = []
 
     def _CalcTorque(self, context, output):
         start = time.perf_counter()
-        super()._CalcTorque(context, output)
-        self.samples.append(time.perf_counter() - start)
+        self._x.Eval(context), self._xd.Eval(context), self._ad.Eval(context)  # upstream systems compute (and cache) the inputs
+        own = time.perf_counter()
+        super()._CalcTorque(context, output)  # its own port reads are cache hits now
+        end = time.perf_counter()
+        self.samples.append(end - own)
+        self.samples_with_inputs.append(end - start)
         if len(self.states) < 400 and len(self.samples) % 12 == 0:
             self.states.append((self._x.Eval(context).copy(), self._xd.Eval(context).copy(), self._ad.Eval(context).copy()))
 
 
-def timed(system_factory, config):
-    system = system_factory()
-    timed_system = TimedController(system.model, system.law, system._kp, system._kd, name=system.get_name())
-    result = run_tracking(timed_system, config)
-    s = np.array(timed_system.samples)
-    return result, s, timed_system
+def timed(system_factory, config, repeats: int = 1):
+    """Run the experiment ``repeats`` times; ``(results, own-step samples, with-inputs samples, last system)``."""
+    results, own, with_inputs = [], [], []
+    for _ in range(repeats):
+        system = system_factory()
+        timed_system = TimedController(system.model, system.law, system._kp, system._kd, name=system.get_name())
+        results.append(run_tracking(timed_system, config))
+        own += timed_system.samples
+        with_inputs += timed_system.samples_with_inputs
+    return results, np.array(own), np.array(with_inputs), timed_system
 
 
 def stats(samples) -> dict:
@@ -112,6 +129,7 @@ def main(argv=None) -> int:
     parser.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
     parser.add_argument("--cache", type=Path, default=Path("cache"))
     parser.add_argument("--duration", type=float, default=5.0)
+    parser.add_argument("--repeats", type=int, default=3, help="5 s runs per controller (steps pooled; RTF median)")
     parser.add_argument("--baseline-calls", type=int, default=100, help="states at which the baselines are timed (3 passes each)")
     parser.add_argument("--json", type=Path, default=Path("benchmarks/results/control.json"))
     args = parser.parse_args(argv)
@@ -123,18 +141,27 @@ def main(argv=None) -> int:
 
     report = {"torch_threads": torch.get_num_threads(), "numba_threads": numba.get_num_threads(), "N": len(train), "runs": []}
     rows = []
-    result, s, _ = timed(lambda: exact_model_controller(config), config)
-    entry = {"kernel": "exact", "controller": "exact FL", "step": stats(s), "realtime_factor": result.realtime_factor}
+    report["repeats"] = args.repeats
+
+    def run_entry(kernel, controller, factory):
+        results, own, with_inputs, system = timed(factory, config, args.repeats)
+        rtf = [r.realtime_factor for r in results]
+        entry = {"kernel": kernel, "controller": controller, "step": stats(own), "step_with_inputs": stats(with_inputs),
+                 "realtime_factor": float(np.median(rtf)), "realtime_factors": rtf}
+        print(f"{kernel} {controller}: step median {entry['step']['median_ms']:.3f} ms, p99 {entry['step']['p99_ms']:.3f} ms, "
+              f"with inputs {entry['step_with_inputs']['median_ms']:.3f} ms, RTF {entry['realtime_factor']:.2f}", file=sys.stderr)
+        return entry, system
+
+    entry, _ = run_entry("exact", "exact FL", lambda: exact_model_controller(config))
     report["runs"].append(entry)
     rows.append(entry)
-    print(f"exact FL: median {entry['step']['median_ms']:.3f} ms, RTF {result.realtime_factor:.1f}", file=sys.stderr)
     for kernel in args.kernels:
         model = load_or_train(learning, kernel, train, args.cache)
         model.fast_evaluator()  # built (and its passes compiled) before timing
         report.setdefault("numba_threading_layer", numba.threading_layer())
         gpyt = gpytorch_predictor(model) if kernel == "se" else None
         for controller in ("GP-FL", "GP-FL-DCE"):
-            result, s, system = timed(lambda: gp_controller(model, controller, config), config)
+            entry, system = run_entry(kernel, controller, lambda: gp_controller(model, controller, config))
             states = system.states[: args.baseline_calls]
             n = model.num_joints
             kp, kd = system._kp, system._kd
@@ -155,10 +182,7 @@ def main(argv=None) -> int:
                 from gpfl_drake.dynamics import component_queries
 
                 gq = [(np.hstack(component_queries(q, v)),) for q, v, _ in queries]
-            entry = {
-                "kernel": kernel, "controller": controller, "step": stats(s), "realtime_factor": result.realtime_factor,
-                "fast_call": fast, "plain_call": plain, "max_abs_torque_difference_fast_vs_plain": float(np.max(diffs)),
-            }
+            entry.update(fast_call=fast, plain_call=plain, max_abs_torque_difference_fast_vs_plain=float(np.max(diffs)))
             if gpyt is not None:
                 gpyt(gq[0][0])  # builds GPyTorch's prediction cache (not timed)
                 entry["gpytorch_call"] = time_calls(gpyt, gq)
@@ -167,17 +191,18 @@ def main(argv=None) -> int:
                 entry["gpytorch_max_abs_difference"] = float(np.max(np.abs(got - np.atleast_2d(want))))
             report["runs"].append(entry)
             rows.append(entry)
-            print(f"{kernel} {controller}: step median {entry['step']['median_ms']:.3f} ms, p99 {entry['step']['p99_ms']:.3f} ms, RTF {result.realtime_factor:.2f}", file=sys.stderr)
 
-    print("| kernel | controller | step median [ms] | step p99 [ms] | 5 s run, real-time factor | fast call median [ms] | plain batched [ms] | speed-up vs plain | GPyTorch [ms] | speed-up vs GPyTorch | max |Δτ| fast vs plain [N·m] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| kernel | controller | step median [ms] | step p99 [ms] | step with inputs, median [ms] | 5 s run, real-time factor | "
+          "fast call median [ms] | plain batched [ms] | speed-up vs plain | GPyTorch [ms] | speed-up vs GPyTorch | max |Δτ| fast vs plain [N·m] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for e in rows:
+        head = (f"| {e['kernel'].upper() if e['kernel'] != 'exact' else 'exact'} | {e['controller']} | {e['step']['median_ms']:.3f} | "
+                f"{e['step']['p99_ms']:.3f} | {e['step_with_inputs']['median_ms']:.3f} | {e['realtime_factor']:.2f} | ")
         if e["kernel"] == "exact":
-            print(f"| exact | exact FL | {e['step']['median_ms']:.3f} | {e['step']['p99_ms']:.3f} | {e['realtime_factor']:.1f} | – | – | – | – | – | – |")
+            print(head + "– | – | – | – | – | – |")
             continue
         g = e.get("gpytorch_call")
-        print(f"| {e['kernel'].upper()} | {e['controller']} | {e['step']['median_ms']:.3f} | {e['step']['p99_ms']:.3f} | {e['realtime_factor']:.2f} | "
-              f"{e['fast_call']['median_ms']:.3f} | {e['plain_call']['median_ms']:.3f} | {e['plain_call']['median_ms'] / e['fast_call']['median_ms']:.1f}× | "
+        print(head + f"{e['fast_call']['median_ms']:.3f} | {e['plain_call']['median_ms']:.3f} | {e['plain_call']['median_ms'] / e['fast_call']['median_ms']:.1f}× | "
               + (f"{g['median_ms']:.2f} | {g['median_ms'] / e['fast_call']['median_ms']:.0f}× | " if g else "– | – | ")
               + f"{e['max_abs_torque_difference_fast_vs_plain']:.1e} |")
     args.json.parent.mkdir(parents=True, exist_ok=True)

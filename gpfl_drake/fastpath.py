@@ -16,7 +16,8 @@ two fixed halves that run on two threads where numba has them; results do not de
 number of threads.
 
 Each call allocates its own (small) output arrays, so an evaluator holds no per-call state and may
-be used from several threads.
+be used from several threads at once (with numba's ``omp`` or ``tbb`` threading layer, the default
+where either is installed; its ``workqueue`` fallback refuses concurrent parallel calls).
 """
 
 from __future__ import annotations

@@ -133,10 +133,10 @@ class ModelBasedController(LeafSystem):
 
     Raises RuntimeError during simulation if the state or the computed torque is not finite.
 
-    The system holds only configuration; but the model object it calls may keep scratch memory
-    (Drake's exact model reuses one plant context, the GP fast path reuses buffers), so do not
-    evaluate two contexts of one controller concurrently from several threads: give each thread
-    its own controller and model.
+    The system holds only configuration. The GP models keep no per-call state (their fast
+    evaluators allocate their own small outputs), so one GP controller may serve several contexts
+    and threads (see :mod:`gpfl_drake.fastpath` for the one numba condition); Drake's exact model (:class:`gpfl_drake.plant.ExactInverseDynamics`) reuses one
+    plant context, so give each thread its own exact-model controller.
     """
 
     def __init__(self, model: InverseDynamicsModel, law="fl", kp=None, kd=None, joint_names=None, name=None):

@@ -268,3 +268,30 @@ def test_gip_pass_source_is_specialised_to_joint_types():
     assert "np.sin(q[0])" in src and "np.sin(q[1])" not in src  # the prismatic joint uses q itself
     with pytest.raises(ValueError, match="revolute"):
         compiled_pass(("revolute", "helical"))
+
+
+@pytest.mark.parametrize("kind", ["se", "gip"])
+def test_one_evaluator_serves_several_threads(trained, iiwa_data, kind):
+    import threading
+
+    import numba
+
+    fast = trained[kind, 1e-8].fast_evaluator()
+    q, v, a = query_states(iiwa_data, count=10, seed=9)
+    if numba.threading_layer() == "workqueue":
+        pytest.skip("numba's workqueue threading layer does not allow concurrent parallel calls")
+    want = [(fast.inverse_dynamics(*x), fast.components(*x[:2]).M) for x in zip(q, v, a)]
+    mismatches = []
+
+    def work():
+        for _ in range(5):
+            for x, (f, M) in zip(zip(q, v, a), want):
+                if not (np.array_equal(fast.inverse_dynamics(*x), f) and np.array_equal(fast.components(*x[:2]).M, M)):
+                    mismatches.append(x)
+
+    threads = [threading.Thread(target=work) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not mismatches
