@@ -130,6 +130,7 @@ def main(argv=None) -> int:
     parser.add_argument("--cache", type=Path, default=Path("cache"))
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--repeats", type=int, default=3, help="5 s runs per controller (steps pooled; RTF median)")
+    parser.add_argument("--numba-threads", type=int, default=None, help="numba.set_num_threads (default: numba's, the core count)")
     parser.add_argument("--baseline-calls", type=int, default=100, help="states at which the baselines are timed (3 passes each)")
     parser.add_argument("--json", type=Path, default=Path("benchmarks/results/control.json"))
     args = parser.parse_args(argv)
@@ -139,6 +140,8 @@ def main(argv=None) -> int:
     train = load_or_collect(learning, "train", args.cache)
     import numba
 
+    if args.numba_threads is not None:
+        numba.set_num_threads(args.numba_threads)
     report = {"torch_threads": torch.get_num_threads(), "numba_threads": numba.get_num_threads(), "N": len(train), "runs": []}
     rows = []
     report["repeats"] = args.repeats
