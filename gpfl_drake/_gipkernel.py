@@ -10,7 +10,7 @@ exactly as :meth:`~gpfl_drake.kernels.RevoluteFactor.features` forms them, and a
 
     acc[j, d]     = Σ_k P_jk A_kd          (d < n; B̂ before the weights ``wa``)
     acc[j, n]     = Σ_k P_jk               (ĝ before the offset ``σ0``)
-    acc[j, n + 1] = Σ_k P_jk (a1_j·V_k)(a2_j·V_k)    (the velocity part of n̂)
+    acc[j, n + 1] = Σ_k P_jk ((w1_j∘q̇)·V_k)((w2_j∘q̇)·V_k)    (the velocity part of n̂)
 
 in one pass, without intermediate arrays. The loop body is generated as source text for the
 joint types (every sum over joints written out), so LLVM vectorises it over training points;

@@ -150,6 +150,7 @@ class GIPEvaluator:
 
     def components(self, q, v):
         out = np.empty((CHUNKS, self.J, self.n + 2))  # per call: no state shared between calls
+        q, v = np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64)  # one compiled signature
         M, n, g = self._pass(q, v, self.W, self.S, self.Cc, self.AT, self.VT, self.alpha, self.w1, self.w2,
                              self.sigma0, self.wa, self.Fmat, out)
         return DynamicsComponents(M=M, n=n, g=g)
