@@ -35,6 +35,8 @@ from gpfl_drake.experiments import TrackingConfig, exact_model_controller, gp_co
 from gpfl_drake.pipeline import LearningConfig, load_or_collect, load_or_train
 from gpfl_drake.systems import ModelBasedController
 
+from _machine import machine_record  # benchmarks/_machine.py (this directory is on sys.path)
+
 
 class TimedController(ModelBasedController):
     """ModelBasedController that records the wall time of every output evaluation."""
@@ -142,7 +144,8 @@ def main(argv=None) -> int:
 
     if args.numba_threads is not None:
         numba.set_num_threads(args.numba_threads)
-    report = {"torch_threads": torch.get_num_threads(), "numba_threads": numba.get_num_threads(), "N": len(train), "runs": []}
+    report = {"command": " ".join(["python"] + sys.argv), "machine_before": machine_record(),
+              "torch_threads": torch.get_num_threads(), "numba_threads": numba.get_num_threads(), "N": len(train), "runs": []}
     rows = []
     report["repeats"] = args.repeats
 
@@ -158,6 +161,7 @@ def main(argv=None) -> int:
     entry, _ = run_entry("exact", "exact FL", lambda: exact_model_controller(config))
     report["runs"].append(entry)
     rows.append(entry)
+    exact_median = entry["step"]["median_ms"]
     for kernel in args.kernels:
         model = load_or_train(learning, kernel, train, args.cache)
         model.fast_evaluator()  # built (and its passes compiled) before timing
@@ -165,6 +169,7 @@ def main(argv=None) -> int:
         gpyt = gpytorch_predictor(model) if kernel == "se" else None
         for controller in ("GP-FL", "GP-FL-DCE"):
             entry, system = run_entry(kernel, controller, lambda: gp_controller(model, controller, config))
+            entry["step_median_over_exact_fl"] = entry["step"]["median_ms"] / exact_median  # same run, same machine
             states = system.states[: args.baseline_calls]
             n = model.num_joints
             kp, kd = system._kp, system._kd
@@ -195,12 +200,12 @@ def main(argv=None) -> int:
             report["runs"].append(entry)
             rows.append(entry)
 
-    print("| kernel | controller | step median [ms] | step p99 [ms] | step with inputs, median [ms] | 5 s run, real-time factor | "
+    print("| kernel | controller | step median [ms] | step p99 [ms] | step / exact FL step | step with inputs, median [ms] | 5 s run, real-time factor | "
           "fast call median [ms] | plain batched [ms] | speed-up vs plain | GPyTorch [ms] | speed-up vs GPyTorch | max |Δτ| fast vs plain [N·m] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for e in rows:
         head = (f"| {e['kernel'].upper() if e['kernel'] != 'exact' else 'exact'} | {e['controller']} | {e['step']['median_ms']:.3f} | "
-                f"{e['step']['p99_ms']:.3f} | {e['step_with_inputs']['median_ms']:.3f} | {e['realtime_factor']:.2f} | ")
+                f"{e['step']['p99_ms']:.3f} | {e.get('step_median_over_exact_fl', 1.0):.1f}× | {e['step_with_inputs']['median_ms']:.3f} | {e['realtime_factor']:.2f} | ")
         if e["kernel"] == "exact":
             print(head + "– | – | – | – | – | – |")
             continue
@@ -208,6 +213,10 @@ def main(argv=None) -> int:
         print(head + f"{e['fast_call']['median_ms']:.3f} | {e['plain_call']['median_ms']:.3f} | {e['plain_call']['median_ms'] / e['fast_call']['median_ms']:.1f}× | "
               + (f"{g['median_ms']:.2f} | {g['median_ms'] / e['fast_call']['median_ms']:.0f}× | " if g else "– | – | ")
               + f"{e['max_abs_torque_difference_fast_vs_plain']:.1e} |")
+    report["machine_after"] = machine_record()
+    m0, m1 = report["machine_before"], report["machine_after"]
+    print(f"\nmachine: {m0['cpu']}, {m0['cpu_count']} CPUs; speed probe {m0['speed_probe_ms']:.3f} ms before, "
+          f"{m1['speed_probe_ms']:.3f} ms after (benchmarks/_machine.py; larger = slower or busier machine)")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2))
     print(f"\nwrote {args.json}")

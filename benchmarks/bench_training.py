@@ -36,6 +36,8 @@ import gpytorch
 from gpfl_drake.gp import negative_log_marginal_likelihood
 from gpfl_drake.gp_model import make_kernel
 
+from _machine import cpu_name  # benchmarks/_machine.py (this directory is on sys.path)
+
 DTYPE = torch.float64
 JOINT_TYPES = ("revolute",) * 7
 NOISE_INIT = 1e-3  # noise variance init relative to mean(y^2), as in gp_model.train_inverse_dynamics
@@ -279,16 +281,6 @@ def markdown(results: list[dict], iterations: int) -> str:
             f"| {r['nll_rel_diff']:.1e} | {max(r['grad_rel_diff'].values()):.1e} |"
         )
     return "\n".join(lines)
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def main(argv=None) -> int:
