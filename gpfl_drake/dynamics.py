@@ -9,10 +9,22 @@ The dynamics are ``B(q) q̈ + n(q, q̇) = τ`` with ``n = c + g + F`` (paper eq.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+
+
+def all_finite(x: np.ndarray) -> bool:
+    """Whether every entry of the float vector ``x`` is finite, cheaply enough for a 1 kHz step.
+
+    ``x.sum()`` is finite exactly when every entry is, unless the sum overflows (entries near the
+    largest float, 1.8e308); only then, or when it is not finite, is the entrywise check run. One
+    reduction instead of an ``isfinite`` array and a reduction (1.8 µs against 3.8 µs per vector
+    on the slow CI machine).
+    """
+    return math.isfinite(x.sum()) or bool(np.isfinite(x).all())
 
 
 def check_vector(x, size: int, name: str) -> np.ndarray:
@@ -20,7 +32,7 @@ def check_vector(x, size: int, name: str) -> np.ndarray:
     arr = np.asarray(x, dtype=float)
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not all_finite(arr):
         raise ValueError(f"{name} has non-finite entries: {arr}")
     return arr
 

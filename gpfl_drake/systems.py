@@ -15,7 +15,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from gpfl_drake.dynamics import InverseDynamicsModel
+from gpfl_drake.dynamics import InverseDynamicsModel, all_finite
 
 
 def pd_gains(omega: float = 100.0, zeta: float = 2.0, num_joints: int = 7) -> tuple[np.ndarray, np.ndarray]:
@@ -170,12 +170,12 @@ class ModelBasedController(LeafSystem):
         x = self._x.Eval(context)
         xd = self._xd.Eval(context)
         rdd = self._ad.Eval(context)
-        if not (np.isfinite(x).all() and np.isfinite(xd).all() and np.isfinite(rdd).all()):
+        if not (all_finite(x) and all_finite(xd) and all_finite(rdd)):
             for port, value in (("estimated_state", x), ("desired_state", xd), ("desired_acceleration", rdd)):
-                if not np.isfinite(value).all():
+                if not all_finite(value):
                     raise RuntimeError(f"{self.get_name()}: input port {port} is not finite at t = {context.get_time()}: {value}")
         tau = self._law.torque(self._model, x[:n], x[n:], xd[:n], xd[n:], rdd, self._kp, self._kd)
-        if not np.isfinite(tau).all():
+        if not all_finite(tau):
             raise RuntimeError(f"{self.get_name()}: computed torque is not finite at t = {context.get_time()}: {tau}")
         output.SetFromVector(tau)
 
