@@ -30,16 +30,42 @@ DAMPING = 0.5  # viscous damping of every joint in the iiwa14 URDF [N·m·s/rad]
 EFFORT_LIMITS = np.array([320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0])
 IIWA_JOINTS = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
 
-#: Drake's upstream iiwa14 model (RobotLocomotion/models), beside the repository when available.
-REFERENCE_URDF = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "iiwa_description" / "urdf" / "iiwa14_no_collision.urdf"
+#: Drake's upstream iiwa models (RobotLocomotion/models), vendored unmodified as ground truth
+#: (tests/data/iiwa_description/README.md; licences beside them).
+REFERENCE_DIR = Path(__file__).resolve().parent / "data" / "iiwa_description"
+REFERENCE_URDF = REFERENCE_DIR / "urdf" / "iiwa14_no_collision.urdf"
+REFERENCE_IIWA7 = REFERENCE_DIR / "sdf" / "iiwa7_no_collision.sdf"
+#: The read-only reference set beside the repository (present on the team's machines, not in CI).
+SHARED_REFERENCE_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "iiwa_description"
 
 
 @pytest.fixture
 def reference_urdf():
-    """Path of the upstream reference model, or skip when this checkout lacks it (CI may)."""
-    if not REFERENCE_URDF.is_file():
-        pytest.skip(f"upstream reference model not available at {REFERENCE_URDF}")
     return REFERENCE_URDF
+
+
+def upstream_hashes() -> dict[str, str]:
+    """``{relative path: sha256}`` as SOURCE.txt records them for the upstream files."""
+    text = (REFERENCE_DIR / "SOURCE.txt").read_text()
+    return {m.group(1): m.group(2) for m in re.finditer(r"->\s+(\S+)\s+.*?sha256 ([0-9a-f]{64})", text)}
+
+
+@pytest.mark.parametrize("path", [REFERENCE_URDF, REFERENCE_IIWA7], ids=lambda p: p.name)
+def test_vendored_reference_files_are_the_upstream_files(path):
+    import hashlib
+
+    rel = path.relative_to(REFERENCE_DIR).as_posix()
+    assert upstream_hashes()[rel] == hashlib.sha256(path.read_bytes()).hexdigest(), f"{rel} differs from upstream"
+    for notice in ("LICENSE.TXT", "iiwa_stack.LICENSE.txt", "DRAKE_LICENSE.TXT"):
+        assert (REFERENCE_DIR / notice).is_file(), f"licence notice {notice} missing beside the vendored models"
+
+
+def test_vendored_reference_equals_the_shared_reference_set():
+    shared = SHARED_REFERENCE_DIR / "urdf" / "iiwa14_no_collision.urdf"
+    if not shared.is_file():
+        pytest.skip(f"the shared reference set is not beside this checkout ({SHARED_REFERENCE_DIR})")
+    for path in (REFERENCE_URDF, REFERENCE_IIWA7):
+        assert path.read_bytes() == (SHARED_REFERENCE_DIR / path.relative_to(REFERENCE_DIR)).read_bytes()
 
 
 def assert_rel_close(a, b, rtol=1e-9, what=""):
@@ -168,9 +194,8 @@ def test_model_needs_no_drake_models_package():
         parser.AddModels(str(path))
 
     load_without_drake_models(IIWA14_URDF)
-    if REFERENCE_URDF.is_file():
-        with pytest.raises(RuntimeError, match="drake_models"):
-            load_without_drake_models(REFERENCE_URDF)
+    with pytest.raises(RuntimeError, match="drake_models"):
+        load_without_drake_models(REFERENCE_URDF)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -357,11 +382,8 @@ def test_exact_inverse_dynamics_rejects_mismatched_batches(exact_model):
 
 def test_fingerprint_tells_iiwa7_from_iiwa14(controller_plant):
     """Same joint names and types, other masses: a model for one must not load for the other."""
-    path = REFERENCE_URDF.parents[1] / "sdf" / "iiwa7_no_collision.sdf"
-    if not path.is_file():
-        pytest.skip(f"upstream iiwa7 model not available at {path}")
     plant = MultibodyPlant(0.0)
-    Parser(plant).AddModels(str(path))
+    Parser(plant).AddModels(str(REFERENCE_IIWA7))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0"))
     plant.Finalize()
     assert joint_names(plant) == joint_names(controller_plant)
