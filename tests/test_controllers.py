@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.experiments import TrackingConfig, exact_model_controller, gp_controller, run_tracking
@@ -55,13 +55,21 @@ def random_inputs(rng):
 
 
 def test_gip_fl_and_fl_dce_agree_to_round_off(models, rng):
+    """The GIP mean is affine in q̈, so f̂(q, q̇, a) = B̂ a + n̂: GP-FL and GP-FL-DCE are one law.
+
+    Checked through independent code paths: GP-FL by one plain kernel evaluation at (q, q̇, a),
+    GP-FL-DCE by the n + 2 plain queries of eq. 8-10 (and the fast GP-FL against the latter). The
+    fast evaluator alone would not do: its GP-FL is B̂ a + n̂ by construction.
+    """
     model = models["gip"]
-    fl, dce = ModelBasedController(model, "fl"), ModelBasedController(model, "fl_dce")
+    plain = PlainPath(model)
+    fl_plain, dce_plain = ModelBasedController(plain, "fl"), ModelBasedController(plain, "fl_dce")
+    fl_fast = ModelBasedController(model, "fl")
     for _ in range(20):
         x, xd, rdd = random_inputs(rng)
-        a, b = torque_at(fl, x, xd, rdd), torque_at(dce, x, xd, rdd)
-        # Affine in q̈: the two laws are the same function; only summation order differs.
+        a, b, c = torque_at(fl_plain, x, xd, rdd), torque_at(dce_plain, x, xd, rdd), torque_at(fl_fast, x, xd, rdd)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * max(1.0, np.abs(a).max()))
+        np.testing.assert_allclose(c, b, rtol=0, atol=1e-9 * max(1.0, np.abs(a).max()))
 
 
 def test_se_fl_and_fl_dce_differ(models, rng):
@@ -160,22 +168,55 @@ def test_user_diagram_in_a_few_lines(models):
     assert stds.shape[0] == 7 and np.all(np.isfinite(stds)) and np.all(stds[:, -1] > 0)
 
 
-def test_dce_torque_std_matches_sampled_linear_combination(models, rng):
-    """std of B̂a + n̂ from the joint covariance equals the std of that linear combination of samples."""
+def test_gip_dce_torque_std_equals_the_point_std(models, rng):
+    """Closed form: every GIP sample function is affine in q̈ with no q̇-q̈ cross terms, so
+    ``B̂ a + n̂`` (from the n + 2 GP values, eq. 8-10) equals ``f(q, q̇, a)`` sample by sample, and the
+    std that GP-FL-DCE's uncertainty computes from the 9 × 9 joint covariance must equal the point
+    std of ``f(q, q̇, a)``. (The joint covariance itself is checked against scikit-learn in test_gp.)"""
     model = models["gip"]
-    x, _, _ = random_inputs(rng)
-    q, v = x[:7], x[7:]
-    a = rng.normal(0, 5, 7)
-    from gpfl_drake.dynamics import component_queries
+    for _ in range(5):
+        x, _, _ = random_inputs(rng)
+        q, v, a = x[:7], x[7:], rng.normal(0, 5, 7)
+        point = model.predict(q, v, a, return_std=True)[1]
+        # Each variance is a prior variance minus the explained part, through the Cholesky factor of
+        # a nearly noise-free K, so they agree only to 1e-11 - 7e-9 relative (measured); a wrong
+        # weight or query (a sign of Σa, a missing column) changes the combination itself.
+        np.testing.assert_allclose(model.dce_torque_std(q, v, a), point, rtol=1e-6)
+        np.testing.assert_array_equal(model.torque_std(q, v, a), point)
 
-    Q, V, A = component_queries(q, v)
-    mean, cov = model.posterior.mean_and_covariance(np.hstack([Q, V, A]))
-    w = np.concatenate([[-a.sum()], a, [1.0]])
-    draws = np.stack([rng.multivariate_normal(mean[:, j], cov[j] + 1e-12 * np.eye(9), size=4000, method="eigh") @ w for j in range(7)], axis=1)
-    expected = model.dce_torque_std(q, v, a)
-    np.testing.assert_allclose(draws.std(axis=0), expected, rtol=0.08)
-    # Also: the GP-FL std at one point equals predict's std.
-    np.testing.assert_array_equal(model.torque_std(q, v, a), model.predict(q, v, a, return_std=True)[1])
+
+def test_se_dce_torque_std_differs_from_the_point_std(models, rng):
+    """For SE the identity above does not hold (B̂ is a finite difference): a check that can fail."""
+    model = models["se"]
+    x, _, _ = random_inputs(rng)
+    q, v, a = x[:7], x[7:], rng.normal(0, 5, 7)
+    assert np.max(np.abs(model.dce_torque_std(q, v, a) / model.torque_std(q, v, a) - 1.0)) > 1e-3
+
+
+@pytest.mark.parametrize("law", ["fl", "fl_dce", "ff_pd"])
+def test_uncertainty_system_outputs_the_law_std_held_between_updates(models, law, rng):
+    """The output is zero before the first update, then the law's std at the inputs of the latest
+    update, held until the next one."""
+
+    model = models["gip"]
+    x, xd, rdd = random_inputs(rng)
+    builder = DiagramBuilder()
+    std = builder.AddSystem(TorqueUncertainty(model, law, period=0.01))
+    for port, value in (("estimated_state", x), ("desired_state", xd), ("desired_acceleration", rdd)):
+        builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), std.GetInputPort(port))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = std.GetMyContextFromRoot(simulator.get_context())
+    np.testing.assert_array_equal(std.GetOutputPort("torque_std").Eval(context), np.zeros(7))
+    simulator.AdvanceTo(0.015)  # updates at t = 0 and 0.01
+    q, v, r, rd = x[:7], x[7:], xd[:7], xd[7:]
+    kp, kd = pd_gains()
+    a = rdd + kp * (r - q) + kd * (rd - v)
+    expected = {"fl": lambda: model.torque_std(q, v, a), "fl_dce": lambda: model.dce_torque_std(q, v, a),
+                "ff_pd": lambda: model.torque_std(r, rd, rdd)}[law]()
+    got = std.GetOutputPort("torque_std").Eval(context)
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+    assert np.all(got > 0)
 
 
 def test_uncertainty_system_rejects_bad_settings(models, exact_model):

@@ -46,6 +46,9 @@ def test_se_posterior_matches_scikit_learn(se_problem):
     post = p["post"]
     mean, var = post.mean_and_variance(p["Xq"])
     mean_only = post.mean(p["Xq"])
+    mean_c, cov = post.mean_and_covariance(p["Xq"])
+    assert cov.shape == (J, 30, 30)
+    np.testing.assert_array_equal(mean_c, mean)
     lml = post.log_marginal_likelihood()
     assert mean.shape == var.shape == (30, J) and lml.shape == (J,)
     assert np.array_equal(mean, mean_only)
@@ -53,6 +56,8 @@ def test_se_posterior_matches_scikit_learn(se_problem):
         kern = ConstantKernel(p["lam"][j], "fixed") * RBF(p["ell"][j], "fixed")
         gpr = GaussianProcessRegressor(kernel=kern, alpha=p["noise"][j], optimizer=None, normalize_y=False).fit(p["X"], p["Y"][j])
         ref_mean, ref_std = gpr.predict(p["Xq"], return_std=True)
+        _, ref_cov = gpr.predict(p["Xq"], return_cov=True)
+        np.testing.assert_allclose(cov[j], ref_cov, rtol=1e-8, atol=1e-8 * p["lam"][j])  # the joint covariance
         ref_lml = gpr.log_marginal_likelihood_value_
         np.testing.assert_allclose(lml[j], ref_lml, rtol=1e-10)
         np.testing.assert_allclose(mean[:, j], ref_mean, rtol=1e-8, atol=1e-8 * np.abs(ref_mean).max())
