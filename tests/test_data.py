@@ -81,9 +81,11 @@ def test_collect_dataset_tracks_a_reference_inside_the_limits(collected, control
     if amplitude > 0.694:
         assert amp[3] == pytest.approx(0.6943951, abs=1e-6) and amp[3] < amplitude
     err = np.abs(ds.q - ref.r[raw_index])
-    assert err.max() <= ds.meta["max_abs_tracking_error"] + 1e-12
-    assert np.all(ds.q >= lower + config.limit_margin - ds.meta["max_abs_tracking_error"])
-    assert np.all(ds.q <= upper - config.limit_margin + ds.meta["max_abs_tracking_error"])
+    assert err.max() <= ds.meta["max_abs_tracking_error"] + 1e-12  # the recorded error covers the samples
+    # The arm itself (not only the reference) stays clear of the joint limits, so no sample carries
+    # joint-limit forces: measured clearance 0.56 rad (default) and 0.14 rad (clamped amplitude,
+    # where the PD without gravity compensation lags by up to 0.47 rad).
+    assert np.all(ds.q - lower >= 0.05) and np.all(upper - ds.q >= 0.05), (np.min(ds.q - lower), np.min(upper - ds.q))
     assert np.all(np.ptp(ds.q, axis=0) > 0.2)  # every joint is excited
 
 

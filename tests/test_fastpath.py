@@ -236,12 +236,14 @@ def test_compiled_exp_edges():
 def test_results_do_not_depend_on_thread_count(trained, iiwa_data, kind):
     import numba
 
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip(f"numba has {numba.config.NUMBA_NUM_THREADS} thread (NUMBA_NUM_THREADS); the comparison needs 2")
     fast = trained[kind, 1e-8].fast_evaluator()
     q, v, a = query_states(iiwa_data, count=3, seed=8)
     previous = numba.get_num_threads()
     results = []
     try:
-        for threads in (1, numba.config.NUMBA_NUM_THREADS):
+        for threads in (1, 2):
             numba.set_num_threads(threads)
             results.append([(fast.inverse_dynamics(*x), fast.components(*x[:2])) for x in zip(q, v, a)])
     finally:
