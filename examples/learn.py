@@ -33,8 +33,12 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/learn"))
     args = parser.parse_args(argv)
 
-    config = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, subset_size=args.subset,
-                            max_iterations=args.iterations, torque_noise_std=args.noise, amplitude=args.train_amplitude, friction=not args.no_friction)
+    try:  # every setting checked before any work: a bad value is a usage error, named
+        config = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, subset_size=args.subset,
+                                max_iterations=args.iterations, torque_noise_std=args.noise, amplitude=args.train_amplitude,
+                                friction=not args.no_friction)
+    except (TypeError, ValueError) as exc:
+        parser.error(str(exc))
     cache = None if args.no_cache else args.cache
     start = time.perf_counter()
     train = load_or_collect(config, "train", cache)

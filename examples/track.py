@@ -26,7 +26,7 @@ from gpfl_drake.experiments import EXPERIMENTS, GP_CONTROLLERS, TrackingConfig, 
 from gpfl_drake.metrics import tracking_metrics
 from gpfl_drake.paper import PAPER_TRACKING
 from gpfl_drake.pipeline import LearningConfig, load_or_collect, load_or_train
-from gpfl_drake.plant import ExactInverseDynamics, make_controller_plant
+from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
 from gpfl_drake.plotting import plot_tracking
 
 DEG = 180.0 / np.pi
@@ -85,11 +85,15 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     start = time.perf_counter()
-    base = TrackingConfig(duration=args.duration, seed=args.seed, omega=args.omega, zeta=args.zeta)
+    try:  # every setting checked before any work: a bad value is a usage error, named
+        base = TrackingConfig(duration=args.duration, seed=args.seed, omega=args.omega, zeta=args.zeta)
+        base.reference().check_limits(*joint_limits(make_controller_plant(base.plant)), base.duration)
+        learning = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, amplitude=args.train_amplitude)
+    except (TypeError, ValueError) as exc:
+        parser.error(str(exc))
     say(f"reference frequencies F_j = {np.round(base.reference().frequencies, 3)} Hz (seed {args.seed})")
     models = {}
     if not args.exact_only:
-        learning = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, amplitude=args.train_amplitude)
         cache = None if args.no_cache else args.cache
         train = load_or_collect(learning, "train", cache)
         for kernel in args.kernels:

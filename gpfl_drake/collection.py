@@ -27,6 +27,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from gpfl_drake.data import InverseDynamicsDataset, central_difference
 from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, add_iiwa, joint_limits, joint_names, plant_fingerprint
 from gpfl_drake.trajectories import filtered_noise_reference
+from gpfl_drake.validation import integer, real, real_vector
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,18 @@ class CollectionConfig:
     torque_noise_std: float = 0.0
     plant: PlantOptions = PlantOptions()
 
+    def __post_init__(self):
+        real(self.duration, "CollectionConfig.duration", positive=True)
+        integer(self.seed, "CollectionConfig.seed", minimum=0)
+        object.__setattr__(self, "center", real_vector(self.center, "CollectionConfig.center"))
+        for name in ("amplitude", "cutoff_hz", "kp", "kd"):
+            real(getattr(self, name), f"CollectionConfig.{name}", positive=True)
+        for name in ("limit_margin", "torque_noise_std"):
+            real(getattr(self, name), f"CollectionConfig.{name}", nonnegative=True)
+        integer(self.downsample, "CollectionConfig.downsample", minimum=1)
+        if not isinstance(self.plant, PlantOptions):
+            raise TypeError(f"CollectionConfig.plant must be a PlantOptions, got {self.plant!r}")
+
     def to_meta(self) -> dict:
         d = asdict(self)
         d["center"] = [float(x) for x in self.center]
@@ -83,12 +96,15 @@ def collect_dataset(config: CollectionConfig = CollectionConfig(), verbose: bool
     (the plant does not clamp it unless ``config.plant.enforce_effort_limits``; then the logged
     value is clipped the same way).
     """
-    if config.downsample < 1:
-        raise ValueError(f"downsample must be >= 1, got {config.downsample}")
     dt = config.plant.time_step
     builder = DiagramBuilder()
     plant, _, _ = add_iiwa(builder, config.plant)
     n = plant.num_positions()
+    if config.center.shape != (n,):
+        raise ValueError(f"CollectionConfig.center must have shape ({n},) for this plant, got {config.center.shape}")
+    if config.duration < 3 * config.downsample * dt:
+        raise ValueError(f"CollectionConfig.duration {config.duration} s is too short for one sample "
+                         f"(downsample {config.downsample} × time step {dt} s, and central differences)")
     lower, upper = joint_limits(plant)
     room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
     if np.any(room <= 0):

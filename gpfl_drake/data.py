@@ -5,6 +5,7 @@ Glossary: ``q, v, vdot, tau`` are ``[N, n]``; ``X = [q, v, vdot]`` is the GP inp
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,14 +49,31 @@ class InverseDynamicsDataset:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        for k in ("q", "v", "vdot", "tau"):
+            if np.iscomplexobj(getattr(self, k)):
+                raise TypeError(f"data set column {k} is complex; it must be real")
         arrays = {k: np.ascontiguousarray(getattr(self, k), dtype=float) for k in ("q", "v", "vdot", "tau")}
         shapes = {k: a.shape for k, a in arrays.items()}
         if len(set(shapes.values())) != 1 or arrays["q"].ndim != 2:
             raise ValueError(f"q, v, vdot, tau must share one shape [N, n]; got {shapes}")
-        if not (isinstance(self.dt, (int, float, np.floating)) and np.isfinite(self.dt) and self.dt > 0):
+        if isinstance(self.dt, (bool, np.bool_)) or not (isinstance(self.dt, (int, float, np.floating, np.integer))
+                                                        and np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt must be a positive finite number of seconds, got {self.dt!r}")
+        self.dt = float(self.dt)
+        if arrays["q"].shape[0] < 1:
+            raise ValueError("the data set has no samples")
+        if isinstance(self.joint_names, str) or not all(isinstance(name, str) for name in self.joint_names):
+            raise TypeError(f"joint_names must be a sequence of str, got {self.joint_names!r}")
+        if len(set(self.joint_names)) != len(self.joint_names):
+            raise ValueError(f"joint_names must be distinct, got {tuple(self.joint_names)}")
         if arrays["q"].shape[1] != len(self.joint_names):
             raise ValueError(f"{len(self.joint_names)} joint names for {arrays['q'].shape[1]} columns")
+        if not isinstance(self.meta, dict):
+            raise TypeError(f"meta must be a dict, got {type(self.meta).__name__}")
+        try:
+            json.dumps(self.meta, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"meta must be JSON-serializable (it is stored in the file header): {exc}") from None
         for k, a in arrays.items():
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"data set column {k} has non-finite entries")

@@ -29,6 +29,8 @@ def all_finite(x: np.ndarray) -> bool:
 
 def check_vector(x, size: int, name: str) -> np.ndarray:
     """``x`` as a float64 vector of ``size`` finite entries, or a ValueError naming ``name``."""
+    if np.iscomplexobj(x):
+        raise TypeError(f"{name} is complex; it must be real")
     arr = np.asarray(x, dtype=float)
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")

@@ -12,8 +12,10 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from gpfl_drake.plant import NOMINAL_Q0, ExactInverseDynamics, PlantOptions, add_iiwa, joint_limits, joint_names, make_controller_plant
+from gpfl_drake import plant as _plant
 from gpfl_drake.systems import ModelBasedController, ReferenceSource, pd_gains
 from gpfl_drake.trajectories import PaperReference
+from gpfl_drake.validation import integer, real, real_vector
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,22 @@ class TrackingConfig:
     zeta: float = 2.0
     q0: np.ndarray = field(default_factory=lambda: NOMINAL_Q0.copy())
     plant: PlantOptions = PlantOptions()
+
+    def __post_init__(self):
+        real(self.duration, "TrackingConfig.duration", positive=True)
+        e0 = np.asarray(self.initial_error)
+        if e0.ndim == 0:
+            real(self.initial_error, "TrackingConfig.initial_error")
+        else:
+            real_vector(self.initial_error, "TrackingConfig.initial_error")
+        integer(self.seed, "TrackingConfig.seed", minimum=0)
+        real(self.omega, "TrackingConfig.omega", positive=True)
+        real(self.zeta, "TrackingConfig.zeta", positive=True)
+        object.__setattr__(self, "q0", real_vector(self.q0, "TrackingConfig.q0"))
+        if not isinstance(self.plant, PlantOptions):
+            raise TypeError(f"TrackingConfig.plant must be a PlantOptions, got {self.plant!r}")
+        if self.duration < self.plant.time_step:
+            raise ValueError(f"TrackingConfig.duration {self.duration} s is shorter than one plant step ({self.plant.time_step} s)")
 
     def reference(self) -> PaperReference:
         return PaperReference.from_seed(self.q0, self.seed)
@@ -124,6 +142,8 @@ def run_tracking(
     dt = config.plant.time_step
     x_log = LogVectorOutput(plant.get_state_output_port(), builder, dt)
     u_log = LogVectorOutput(system.GetOutputPort("generalized_force"), builder, dt)
+    r_log = LogVectorOutput(source.GetOutputPort("desired_state"), builder, dt)
+    a_log = LogVectorOutput(source.GetOutputPort("desired_acceleration"), builder, dt)
     if meshcat is not None:
         from pydrake.geometry import MeshcatVisualizer
 
@@ -136,6 +156,9 @@ def run_tracking(
     n = plant.num_positions()
     r0, rd0, _ = reference.evaluate(0.0)
     e0 = np.broadcast_to(np.asarray(config.initial_error, dtype=float), (n,))
+    if np.any(r0 - e0 < lower) or np.any(r0 - e0 > upper):
+        raise ValueError(f"TrackingConfig.initial_error {config.initial_error!r} starts the arm at q(0) = r(0) − e0 = {r0 - e0}, "
+                         f"outside the joint limits [{lower}, {upper}]")
     plant_context = plant.GetMyMutableContextFromRoot(context)
     plant.SetPositions(plant_context, r0 - e0)
     plant.SetVelocities(plant_context, rd0)
@@ -149,7 +172,8 @@ def run_tracking(
     x = x_log.FindLog(context)
     u = u_log.FindLog(context)
     t = x.sample_times()
-    r, rd, rdd = reference.evaluate(t)
+    xd, rdd = r_log.FindLog(context).data(), a_log.FindLog(context).data()  # what the controller was given
+    r, rd, rdd = xd[:n].T.copy(), xd[n:].T.copy(), rdd.T.copy()
     return TrackingResult(
         name=name or system.get_name(),
         t=t,
@@ -172,14 +196,25 @@ FF_PD_GAINS = (1500.0, 80.0)
 EXPERIMENTS = {"no_error": 0.0, "initial_error": 0.1}
 
 
-def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfig(), joint_names=None) -> ModelBasedController:
-    """A GP controller by display name (``"GP-FL"``, ``"GP-FL-DCE"`` or ``"FF-PD"``)."""
+def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfig(), joint_names=None,
+                  plant_fingerprint=None) -> ModelBasedController:
+    """A GP controller by display name (``"GP-FL"``, ``"GP-FL-DCE"`` or ``"FF-PD"``).
+
+    A model for another robot than the one ``config`` simulates (other joints, or another
+    :func:`~gpfl_drake.plant.plant_fingerprint`) is refused; ``joint_names`` and
+    ``plant_fingerprint`` default to those of that plant.
+    """
     if controller not in GP_CONTROLLERS:
         raise ValueError(f"unknown controller {controller!r}; choose from {sorted(GP_CONTROLLERS)}")
     law = GP_CONTROLLERS[controller]
     kp, kd = FF_PD_GAINS if law == "ff_pd" else config.gains()
     kernel = getattr(model, "kernel_name", "model").upper()
-    return ModelBasedController(model, law, kp, kd, joint_names=joint_names, name=f"{controller} ({kernel})")
+    if joint_names is None or plant_fingerprint is None:  # the plant that run_tracking simulates for this config
+        plant = make_controller_plant(config.plant)
+        joint_names = _plant.joint_names(plant) if joint_names is None else joint_names
+        plant_fingerprint = _plant.plant_fingerprint(plant) if plant_fingerprint is None else plant_fingerprint
+    return ModelBasedController(model, law, kp, kd, joint_names=joint_names, plant_fingerprint=plant_fingerprint,
+                                name=f"{controller} ({kernel})")
 
 
 def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple(EXPERIMENTS), base: TrackingConfig = TrackingConfig(),
@@ -193,6 +228,12 @@ def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple
     from dataclasses import replace
 
     say = progress or (lambda msg: None)
+    for what, names, known in (("controllers", controllers, GP_CONTROLLERS), ("experiments", experiments, EXPERIMENTS)):
+        if isinstance(names, str) or not all(isinstance(x, str) for x in names):
+            raise TypeError(f"{what} must be a sequence of names (e.g. {tuple(known)}), got {names!r}")
+        unknown = [x for x in names if x not in known]
+        if unknown:
+            raise ValueError(f"unknown {what[:-1]} {unknown[0]!r}; choose from {sorted(known)}")
     out = {}
     for experiment in experiments:
         if experiment not in EXPERIMENTS:

@@ -6,7 +6,8 @@ with a leading axis ``J``. Zero prior mean (paper eq. 5):
     f̂_j(x*) = K_j(x*, X) α_j,     α_j = (K_j(X, X) + σ_j² I)⁻¹ y_j
 
 Training maximizes the log marginal likelihood (type-II ML) with L-BFGS on the unconstrained
-hyperparameters, gradients by torch autograd; optionally on a random subset of the data, after
+hyperparameters, with the analytic gradient ∂(−log p)/∂K = ½(C⁻¹ − ααᵀ) (autograd only through
+the kernel); optionally on a random subset of the data, after
 which the exact posterior is formed on all N points.
 """
 
@@ -23,6 +24,7 @@ import torch
 from scipy import optimize
 
 from gpfl_drake.kernels import DTYPE, Kernel
+from gpfl_drake.validation import boolean, integer, real
 
 
 class NotPositiveDefiniteError(np.linalg.LinAlgError):
@@ -124,6 +126,14 @@ class TrainingOptions:
     seed: int = 0
     noise_floor: float = 1e-8
     verbose: bool = True
+
+    def __post_init__(self):
+        if self.subset_size is not None:
+            integer(self.subset_size, "TrainingOptions.subset_size", minimum=2)
+        integer(self.max_iterations, "TrainingOptions.max_iterations", minimum=1)
+        integer(self.seed, "TrainingOptions.seed", minimum=0)
+        real(self.noise_floor, "TrainingOptions.noise_floor", nonnegative=True)
+        boolean(self.verbose, "TrainingOptions.verbose")
 
 
 class _Objective:

@@ -17,6 +17,7 @@ from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.dynamics import DynamicsComponents, check_vector, component_queries, estimate_components
 from gpfl_drake.gp import GPPosterior, TrainingOptions, fit_hyperparameters
 from gpfl_drake.kernels import GIP, Kernel, SquaredExponential, kernel_from_spec
+from gpfl_drake.validation import boolean
 
 INPUT_ORDER = ("q", "v", "vdot")
 FORMAT = "gpfl_drake.gp_model"
@@ -100,6 +101,9 @@ class GPInverseDynamics:
 
     # -- prediction ------------------------------------------------------------------------------
     def _inputs(self, q, v, vdot) -> tuple[np.ndarray, bool]:
+        for name, x in (("q", q), ("v", v), ("vdot", vdot)):
+            if np.iscomplexobj(x):
+                raise TypeError(f"{name} is complex; it must be real")
         q, v, vdot = (np.asarray(x, dtype=float) for x in (q, v, vdot))
         single = q.ndim == 1
         q, v, vdot = (np.atleast_2d(x) for x in (q, v, vdot))
@@ -167,7 +171,8 @@ class GPInverseDynamics:
 
     def components_plain(self, q, v) -> DynamicsComponents:
         """ĝ, B̂, n̂ from the n + 2 plain GP queries of eq. 8-10."""
-        return estimate_components(self.predict, q, v)
+        n = self.num_joints
+        return estimate_components(self.predict, check_vector(q, n, "q"), check_vector(v, n, "v"))
 
     # -- files -----------------------------------------------------------------------------------
     def save(self, path) -> Path:
@@ -199,6 +204,18 @@ class GPInverseDynamics:
         header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, ModelFileError, "GP model file")
         try:
             X, Y, alpha, noise_var = (arrays[k] for k in ("X", "Y", "alpha", "noise_var"))
+            not_real = [k for k, a in arrays.items() if a.dtype.kind != "f"]
+            if not_real:
+                raise ModelFileError(f"{path}: arrays {not_real} are not real floating-point numbers")
+            if header.get("kernel_name") not in KERNELS:
+                raise ModelFileError(f"{path}: unknown kernel name {header.get('kernel_name')!r}; this version knows {KERNELS}")
+            names, types = header.get("joint_names"), header.get("joint_types")
+            if not (isinstance(names, list) and all(isinstance(x, str) for x in names) and len(set(names)) == len(names)):
+                raise ModelFileError(f"{path}: joint_names must be a list of distinct strings, got {names!r}")
+            if not (isinstance(types, list) and len(types) == len(names) and all(x in ("revolute", "prismatic") for x in types)):
+                raise ModelFileError(f"{path}: joint_types must list 'revolute'/'prismatic' for each of the {len(names)} joints, got {types!r}")
+            if X.ndim != 2 or X.shape[1] != 3 * len(names):
+                raise ModelFileError(f"{path}: inputs X of shape {X.shape} do not fit {len(names)} joints (3 inputs per joint)")
             J = Y.shape[0]
             kernel = kernel_from_spec(header["kernel_spec"], J)
             expected_type = {"se": "SquaredExponential", "gip": "GIP"}.get(header["kernel_name"])
@@ -209,8 +226,15 @@ class GPInverseDynamics:
             if unknown:
                 raise ModelFileError(f"{path}: hyperparameters {unknown} do not belong to the kernel {header['kernel_spec'].get('type')}")
             kernel.load_parameters(params)
+            if isinstance(kernel, GIP) and tuple(kernel.joint_types) != tuple(types):
+                raise ModelFileError(f"{path}: the kernel's joint types {list(kernel.joint_types)} differ from the header's {types}")
             posterior = GPPosterior(kernel, X, Y, noise_var, alpha=alpha)
             model = cls(posterior, header["kernel_name"], header["joint_names"], header["joint_types"], header.get("fingerprint", ""), header.get("info"))
+            # The hyperparameters are stored as logs: a finite raw value can still mean a zero
+            # lengthscale or an infinite weight. The model must give finite predictions at its own data.
+            probe = posterior.mean(X[: min(4, X.shape[0])])
+            if not np.all(np.isfinite(probe)):
+                raise ModelFileError(f"{path}: the stored hyperparameters give non-finite predictions (values out of range)")
         except ModelFileError:
             raise
         except Exception as exc:
@@ -250,6 +274,15 @@ def train_inverse_dynamics(
     """
     if kernel not in KERNELS:
         raise ValueError(f"unknown kernel {kernel!r}; choose one of {KERNELS}")
+    if not isinstance(dataset, InverseDynamicsDataset):
+        raise TypeError(f"dataset must be an InverseDynamicsDataset, got {type(dataset).__name__}")
+    if not isinstance(options, TrainingOptions):
+        raise TypeError(f"options must be a TrainingOptions, got {type(options).__name__}")
+    boolean(friction, "friction")
+    if len(dataset) < 2:
+        raise ValueError(f"training needs at least 2 samples, the data set has {len(dataset)}")
+    if not np.any(dataset.tau):
+        raise ValueError("every torque in the data set is zero: there is nothing to learn (wrong column?)")
     n = dataset.num_joints
     if joint_types is None:
         joint_types = dataset.meta.get("joint_types", ("revolute",) * n)

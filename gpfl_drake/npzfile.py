@@ -41,7 +41,9 @@ def read(path, fmt: str, version: int, error: type[Exception], what: str) -> tup
             header = json.loads(str(z["header"]))
             if header.get("format") != fmt:
                 raise error(f"{path}: not a gpfl_drake {what} (format {header.get('format')!r})")
-            found = int(header.get("format_version", -1))
+            found = header.get("format_version")
+            if isinstance(found, bool) or not isinstance(found, int) or found < 1:
+                raise error(f"{path}: {what} has no valid format_version (got {found!r}; expected an integer 1..{version})")
             if found > version:
                 raise error(f"{path}: {what} format version {found} is newer than this gpfl_drake {__version__} reads "
                             f"(up to {version}); upgrade gpfl_drake")

@@ -53,6 +53,18 @@ class LearningConfig:
     friction: bool = True
     plant: PlantOptions = PlantOptions()
 
+    def __post_init__(self):
+        # Build what the settings feed, so that a bad value is refused now, by name, not after minutes
+        # of data collection.
+        for seed in (self.train_seed, self.test_seed):
+            self.collection(seed)
+        self.training_options()
+        if not isinstance(self.friction, bool):
+            raise TypeError(f"LearningConfig.friction must be True or False, got {self.friction!r}")
+
+    def training_options(self) -> TrainingOptions:
+        return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed)
+
     def collection(self, seed: int) -> CollectionConfig:
         return CollectionConfig(duration=self.duration, seed=seed, amplitude=self.amplitude, torque_noise_std=self.torque_noise_std, plant=self.plant)
 
@@ -105,8 +117,7 @@ def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDat
             _say(f"cached model unusable, training anew: {exc}")
     _say(f"training the {kernel.upper()} model ({len(train)} points; hyperparameters on {config.subset_size})")
     start = time.perf_counter()
-    options = TrainingOptions(subset_size=config.subset_size, max_iterations=config.max_iterations, seed=config.train_seed)
-    model = train_inverse_dynamics(train, kernel, options=options, friction=config.friction)
+    model = train_inverse_dynamics(train, kernel, options=config.training_options(), friction=config.friction)
     model.info["train_seconds"] = time.perf_counter() - start
     _say(f"  {kernel.upper()} trained in {model.info['train_seconds']:.1f} s")
     if path is not None:

@@ -16,12 +16,13 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from gpfl_drake.dynamics import InverseDynamicsModel, all_finite
+from gpfl_drake.validation import integer, real
 
 
 def pd_gains(omega: float = 100.0, zeta: float = 2.0, num_joints: int = 7) -> tuple[np.ndarray, np.ndarray]:
     """``Kp = ω² I`` and ``Kd = 2 ζ ω I`` as diagonal vectors (paper Section II-A)."""
-    if not (np.isfinite(omega) and omega > 0 and np.isfinite(zeta) and zeta > 0):
-        raise ValueError(f"omega and zeta must be positive and finite, got omega={omega!r}, zeta={zeta!r}")
+    omega, zeta = real(omega, "omega", positive=True), real(zeta, "zeta", positive=True)
+    num_joints = integer(num_joints, "num_joints", minimum=1)
     return np.full(num_joints, omega**2), np.full(num_joints, 2.0 * zeta * omega)
 
 
@@ -34,14 +35,34 @@ def _resolve_gains(kp, kd, n: int) -> tuple[np.ndarray, np.ndarray]:
     return _check_gains(kp, kd, n)
 
 
-def _check_joint_names(model, joint_names) -> None:
+def _check_robot(model, joint_names, plant_fingerprint) -> None:
+    """Refuse a model for another robot: other joints, or another plant fingerprint (when both the
+    caller and the model know one; see :func:`gpfl_drake.plant.plant_fingerprint`)."""
     if joint_names is not None and tuple(joint_names) != tuple(model.joint_names):
         raise ValueError(f"the model's joints {tuple(model.joint_names)} do not match the plant's joints {tuple(joint_names)}")
+    if plant_fingerprint is not None:
+        if not isinstance(plant_fingerprint, str):
+            raise TypeError(f"plant_fingerprint must be a str (gpfl_drake.plant.plant_fingerprint(plant)), got {plant_fingerprint!r}")
+        theirs = getattr(model, "fingerprint", "")
+        if theirs and theirs != plant_fingerprint:
+            raise ValueError(f"the model was trained on another robot or plant configuration (fingerprint {theirs[:12]}…, "
+                             f"this plant's {plant_fingerprint[:12]}…): other masses, damping or rotor-inertia options")
+
+
+def _law(law):
+    if isinstance(law, str):
+        return make_law(law)
+    if not (hasattr(law, "torque") and hasattr(law, "name")):
+        raise TypeError(f"law must be one of {sorted(LAWS)} or a law object with torque() and name; got {law!r}")
+    return law
 
 
 def _check_gains(kp, kd, n: int) -> tuple[np.ndarray, np.ndarray]:
     out = []
     for name, k in (("kp", kp), ("kd", kd)):
+        dtype = np.asarray(k).dtype
+        if dtype == bool or not (np.issubdtype(dtype, np.integer) or np.issubdtype(dtype, np.floating)):
+            raise TypeError(f"{name} must be a number or a vector of numbers, got {k!r}")
         k = np.broadcast_to(np.asarray(k, dtype=float), (n,)).copy() if np.ndim(k) == 0 else np.asarray(k, dtype=float)
         if k.shape != (n,):
             raise ValueError(f"{name} must be a scalar or have shape ({n},), got {k.shape}")
@@ -130,6 +151,9 @@ class ModelBasedController(LeafSystem):
     joint_names : sequence of str, optional
         The plant's joints (``gpfl_drake.plant.joint_names(plant)``); a model for other joints is
         refused here, when the system is built.
+    plant_fingerprint : str, optional
+        ``gpfl_drake.plant.plant_fingerprint(plant)``; a GP model trained on a plant with another
+        fingerprint (an iiwa7 has the iiwa14's joint names) is refused here too.
 
     Raises RuntimeError during simulation if the state or the computed torque is not finite.
 
@@ -139,13 +163,14 @@ class ModelBasedController(LeafSystem):
     plant context, so give each thread its own exact-model controller.
     """
 
-    def __init__(self, model: InverseDynamicsModel, law="fl", kp=None, kd=None, joint_names=None, name=None):
+    def __init__(self, model: InverseDynamicsModel, law="fl", kp=None, kd=None, joint_names=None, name=None,
+                 plant_fingerprint=None):
         super().__init__()
         if not isinstance(model, InverseDynamicsModel):
-            raise TypeError(f"model must provide inverse_dynamics() and components(); got {type(model).__name__}")
+            raise TypeError(f"model must provide inverse_dynamics(), components(), num_joints and joint_names; got {type(model).__name__}")
         n = model.num_joints
-        _check_joint_names(model, joint_names)
-        self._law = make_law(law) if isinstance(law, str) else law
+        _check_robot(model, joint_names, plant_fingerprint)
+        self._law = _law(law)
         self._kp, self._kd = _resolve_gains(kp, kd, n)
         self._model = model
         if hasattr(model, "fast_evaluator"):
@@ -190,8 +215,10 @@ class ReferenceSource(LeafSystem):
 
     def __init__(self, trajectory, name: str = "reference"):
         super().__init__()
+        if not (callable(getattr(trajectory, "evaluate", None)) and hasattr(trajectory, "num_joints")):
+            raise TypeError(f"trajectory must have evaluate(t) -> (r, ṙ, r̈) and num_joints; got {trajectory!r}")
         self._trajectory = trajectory
-        n = trajectory.num_joints
+        n = integer(trajectory.num_joints, "trajectory.num_joints", minimum=1)
         self.set_name(name)
         self._sample = self.DeclareCacheEntry(
             "reference sample [r, ṙ, r̈]",
@@ -208,7 +235,13 @@ class ReferenceSource(LeafSystem):
         return self._trajectory
 
     def _CalcSample(self, context, value):
-        value.set_value(np.concatenate(self._trajectory.evaluate(context.get_time())))
+        t = context.get_time()
+        parts = self._trajectory.evaluate(t)
+        shape = (self._n,)
+        if len(parts) != 3 or any(np.shape(p) != shape for p in parts):
+            raise RuntimeError(f"{self.get_name()}: trajectory.evaluate({t}) must return (r, ṙ, r̈), each of shape {shape}; "
+                               f"got shapes {[np.shape(p) for p in parts]}")
+        value.set_value(np.concatenate(parts))
 
     def _CalcState(self, context, output):
         output.SetFromVector(self._sample.Eval(context)[: 2 * self._n])
@@ -230,16 +263,16 @@ class TorqueUncertainty(LeafSystem):
     to the same input signals.
     """
 
-    def __init__(self, model, law="fl", kp=None, kd=None, period: float = 0.02, joint_names=None, name=None):
+    def __init__(self, model, law="fl", kp=None, kd=None, period: float = 0.02, joint_names=None, name=None,
+                 plant_fingerprint=None):
         super().__init__()
-        self._law = make_law(law) if isinstance(law, str) else law
+        self._law = _law(law)
         needs = "dce_torque_std" if isinstance(self._law, FeedbackLinearizationDCE) else "torque_std"
         if not hasattr(model, needs):
             raise TypeError(f"{type(model).__name__} has no predictive uncertainty ({needs}); it needs a GP model")
-        if not (np.isfinite(period) and period > 0):
-            raise ValueError(f"period must be positive and finite, got {period!r}")
+        real(period, "period", positive=True)
         n = model.num_joints
-        _check_joint_names(model, joint_names)
+        _check_robot(model, joint_names, plant_fingerprint)
         self._kp, self._kd = _resolve_gains(kp, kd, n)
         self._model, self._n = model, n
         if hasattr(model, "posterior"):

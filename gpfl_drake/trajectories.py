@@ -11,6 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
+from gpfl_drake.dynamics import all_finite
+from gpfl_drake.validation import integer, real, real_vector
+
 
 @dataclass(frozen=True)
 class PaperReference:
@@ -59,6 +62,8 @@ class PaperReference:
     def evaluate(self, t):
         """``(r, rdot, rddot)`` at time ``t`` (a scalar → [n] each; an array [T] → [T, n] each)."""
         t = np.asarray(t, dtype=float)[..., None]
+        if not all_finite(t):  # once per control step: the cheap check
+            raise ValueError(f"PaperReference.evaluate: time must be finite, got {t[..., 0]}")
         A, w = self.amplitude_rate, 2 * np.pi * self.frequencies
         s, c = np.sin(w * t), np.cos(w * t)
         r = self.q0 + A * t * s
@@ -71,9 +76,13 @@ class PaperReference:
 
         Checked on a grid of step ``dt``; between grid points r moves by at most max|ṙ| dt / 2.
         """
+        n = self.num_joints
+        lower, upper = real_vector(lower, "lower", n), real_vector(upper, "upper", n)
+        horizon, dt = real(horizon, "horizon", nonnegative=True), real(dt, "dt", positive=True)
+        margin = real(margin, "margin", nonnegative=True)
         t = np.arange(0.0, horizon + dt / 2, dt)
         r, _, _ = self.evaluate(t)
-        lo, hi = np.asarray(lower) + margin, np.asarray(upper) - margin
+        lo, hi = lower + margin, upper - margin
         bad_lo, bad_hi = r < lo, r > hi
         bad = np.flatnonzero(np.any(bad_lo | bad_hi, axis=0))
         if bad.size:
@@ -96,6 +105,17 @@ class SampledTrajectory:
     rd: np.ndarray
     rdd: np.ndarray
 
+    def __post_init__(self):
+        object.__setattr__(self, "dt", real(self.dt, "SampledTrajectory.dt", positive=True))
+        arrays = {k: np.asarray(getattr(self, k), dtype=float) for k in ("r", "rd", "rdd")}
+        shapes = {k: a.shape for k, a in arrays.items()}
+        if len(set(shapes.values())) != 1 or arrays["r"].ndim != 2 or arrays["r"].shape[0] < 1:
+            raise ValueError(f"SampledTrajectory r, rd, rdd must share one shape [T ≥ 1, n]; got {shapes}")
+        for k, a in arrays.items():
+            if not np.isfinite(a).all():
+                raise ValueError(f"SampledTrajectory.{k} has non-finite entries")
+            object.__setattr__(self, k, a)
+
     @property
     def num_joints(self) -> int:
         return self.r.shape[1]
@@ -105,7 +125,10 @@ class SampledTrajectory:
         return (self.r.shape[0] - 1) * self.dt
 
     def evaluate(self, t):
-        k = np.clip(np.round(np.asarray(t) / self.dt).astype(int), 0, self.r.shape[0] - 1)
+        t = np.asarray(t, dtype=float)
+        if not all_finite(t):
+            raise ValueError(f"SampledTrajectory.evaluate: time must be finite, got {t}")
+        k = np.clip(np.round(t / self.dt).astype(int), 0, self.r.shape[0] - 1)
         return self.r[k], self.rd[k], self.rdd[k]
 
 
@@ -129,11 +152,18 @@ def filtered_noise_reference(
     center, amplitude : array_like [n]
         The reference stays in ``[center − amplitude, center + amplitude]``.
     """
-    center = np.asarray(center, dtype=float)
+    center = real_vector(center, "center")
     amplitude = np.broadcast_to(np.asarray(amplitude, dtype=float), center.shape)
     if np.any(amplitude <= 0) or not np.all(np.isfinite(amplitude)):
         raise ValueError(f"amplitude must be positive and finite, got {amplitude}")
+    duration, dt = real(duration, "duration", positive=True), real(dt, "dt", positive=True)
+    cutoff_hz = real(cutoff_hz, "cutoff_hz", positive=True)
+    integer(seed, "seed", minimum=0)
     steps = int(round(duration / dt))
+    if steps < 2:
+        raise ValueError(f"duration {duration} s must span at least 2 steps of dt = {dt} s")
+    if cutoff_hz >= 0.5 / dt:
+        raise ValueError(f"cutoff_hz {cutoff_hz} must be below the Nyquist frequency {0.5 / dt} Hz of dt = {dt} s")
     pad = int(round(5.0 / (cutoff_hz * dt)))  # discard filter start-up at both ends
     rng = np.random.default_rng(seed)
     noise = rng.standard_normal((steps + 1 + 2 * pad, center.shape[0]))

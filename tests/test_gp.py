@@ -295,4 +295,7 @@ def test_noise_floor_bounds_noise_from_below():
     Y = np.sin(X.T)  # noise-free
     floor = 1e-3
     _, noise_var, _ = fit_hyperparameters(SquaredExponential([0], 1), X, Y, [1e-2], TrainingOptions(subset_size=None, max_iterations=20, noise_floor=floor, verbose=False))
-    assert noise_var[0] >= floor * np.mean(Y**2)
+    assert noise_var[0] >= floor * np.mean(Y**2)  # holds by construction (σ² = exp(raw) + floor · mean(y²)) ...
+    # ... and on noise-free data the search drives the free part to ~0, so the floor is what binds
+    # (measured: 1.00001 × the floor); a floor that were ignored would leave σ² near its 1e-2 start
+    assert noise_var[0] <= 1.01 * floor * np.mean(Y**2), noise_var[0] / (floor * np.mean(Y**2))

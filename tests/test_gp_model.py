@@ -436,3 +436,58 @@ def test_model_file_with_foreign_hyperparameters_or_mismatched_kernel_is_refused
     np.savez(renamed, **dict(arrays, header=np.array(json.dumps(header))))
     with pytest.raises(ModelFileError, match="does not match its structure"):
         GPInverseDynamics.load(renamed)
+
+
+HEADER_PROBLEMS = {
+    "no_version": ({"format_version": None}, "format_version"),
+    "string_version": ({"format_version": "1"}, "format_version"),
+    "fractional_version": ({"format_version": 0.9}, "format_version"),
+    "zero_version": ({"format_version": 0}, "format_version"),
+    "bool_version": ({"format_version": True}, "format_version"),
+    "unknown_kernel": ({"kernel_name": "bogus"}, "unknown kernel name"),
+    "joint_names_string": ({"joint_names": "ab"}, "joint_names"),
+    "duplicate_joint_names": ({"joint_names": ["a", "a"]}, "joint_names"),
+    "bogus_joint_types": ({"joint_types": ["revolute", "hinge"]}, "joint_types"),
+    "short_joint_types": ({"joint_types": ["revolute"]}, "joint_types"),
+    "too_many_joints": ({"joint_names": ["a", "b", "c"], "joint_types": ["revolute"] * 3}, "do not fit 3 joints"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HEADER_PROBLEMS))
+def test_model_file_with_a_bad_header_is_refused(model_file, tmp_path, case):
+    changes, message = HEADER_PROBLEMS[case]
+    _, good = model_file
+    bad = tmp_path / f"{case}.npz"
+    rewrite_header(good.read_bytes(), bad, **changes)
+    with pytest.raises(ModelFileError, match=message) as err:
+        GPInverseDynamics.load(bad)
+    assert str(bad) in str(err.value)
+
+
+def test_model_file_whose_hyperparameters_are_out_of_range_is_refused(model_file, tmp_path):
+    """Hyperparameters are stored as logs: finite raw values can still mean a zero lengthscale or an
+    infinite variance, which would give NaN torques in the control loop."""
+    _, path = model_file
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    for name, shift in (("param:lengthscale", -800.0), ("param:variance", 800.0)):
+        bad = tmp_path / f"{name[6:]}.npz"
+        np.savez(bad, **dict(arrays, **{name: arrays[name] + shift}))
+        with pytest.raises(ModelFileError, match="non-finite predictions"):
+            GPInverseDynamics.load(bad)
+    header = json.loads(str(arrays["header"]))
+    header["kernel_spec"]["dims"] = list(range(100, 100 + len(header["kernel_spec"]["dims"])))
+    bad = tmp_path / "dims.npz"
+    np.savez(bad, **dict(arrays, header=np.array(json.dumps(header))))
+    with pytest.raises(ModelFileError, match=str(bad)):
+        GPInverseDynamics.load(bad)
+
+
+def test_model_file_with_complex_arrays_is_refused(model_file, tmp_path):
+    _, path = model_file
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    bad = tmp_path / "complex.npz"
+    np.savez(bad, **dict(arrays, X=arrays["X"] + 0j))
+    with pytest.raises(ModelFileError, match=r"\['X'\] are not real"):
+        GPInverseDynamics.load(bad)

@@ -165,7 +165,7 @@ def test_kernel_equals_naive_loop_reference(any_kernel):
     ref = np.array([[[naive(k, x, y, j) for y in X2] for x in X1] for j in range(J)])
     got = k(X1, X2).numpy()
     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max(), err_msg=name)
-    # and on coincident points (the SE clamp / diag path)
+    # and on coincident points (the diag path)
     ref_d = np.array([[naive(k, x, x, j) for x in X1] for j in range(J)])
     np.testing.assert_allclose(k.diag(X1).numpy(), ref_d, rtol=1e-11, atol=1e-12 * np.abs(ref_d).max(), err_msg=name)
 
