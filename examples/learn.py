@@ -23,6 +23,7 @@ def main(argv=None) -> int:
     parser.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
     parser.add_argument("--train-seed", type=int, default=1)
     parser.add_argument("--test-seed", type=int, default=2)
+    parser.add_argument("--data-duration", type=float, default=50.0, help="seconds of data per set (50 → 5,000 samples)")
     parser.add_argument("--subset", type=int, default=500, help="points for the hyperparameter search")
     parser.add_argument("--iterations", type=int, default=200, help="L-BFGS iterations")
     parser.add_argument("--train-amplitude", type=float, default=0.3, help="largest excursion of the data references from q0 [rad]")
@@ -36,6 +37,7 @@ def main(argv=None) -> int:
     try:  # every setting checked before any work: a bad value is a usage error, named
         config = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, subset_size=args.subset,
                                 max_iterations=args.iterations, torque_noise_std=args.noise, amplitude=args.train_amplitude,
+                                duration=args.data_duration,
                                 friction=not args.no_friction)
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))

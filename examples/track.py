@@ -78,6 +78,9 @@ def main(argv=None) -> int:
     parser.add_argument("--test-seed", type=int, default=2)
     parser.add_argument("--train-amplitude", type=float, default=0.3,
                         help="largest excursion of the training reference from q0 [rad] (data coverage)")
+    parser.add_argument("--data-duration", type=float, default=50.0, help="seconds of data per set (50 → 5,000 samples)")
+    parser.add_argument("--subset", type=int, default=500, help="points for the hyperparameter search")
+    parser.add_argument("--iterations", type=int, default=200, help="L-BFGS iterations")
     parser.add_argument("--cache", type=Path, default=Path("cache"), help="folder for data sets and model files")
     parser.add_argument("--no-cache", action="store_true", help="collect and train anew, write nothing to the cache")
     parser.add_argument("--out", type=Path, default=Path("out/track"))
@@ -88,7 +91,8 @@ def main(argv=None) -> int:
     try:  # every setting checked before any work: a bad value is a usage error, named
         base = TrackingConfig(duration=args.duration, seed=args.seed, omega=args.omega, zeta=args.zeta)
         base.reference().check_limits(*joint_limits(make_controller_plant(base.plant)), base.duration)
-        learning = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, amplitude=args.train_amplitude)
+        learning = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, amplitude=args.train_amplitude,
+                                  duration=args.data_duration, subset_size=args.subset, max_iterations=args.iterations)
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))
     say(f"reference frequencies F_j = {np.round(base.reference().frequencies, 3)} Hz (seed {args.seed})")

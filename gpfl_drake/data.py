@@ -104,7 +104,9 @@ class InverseDynamicsDataset:
         """Read a file written by :meth:`save`; any unreadable or invalid content raises DataFileError."""
         header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, DataFileError, "data set")
         try:
-            return cls(dt=float(header["dt"]), joint_names=tuple(header["joint_names"]), meta=header.get("meta", {}),
+            if not isinstance(header["joint_names"], list):
+                raise TypeError(f"joint_names must be a list of names, got {header['joint_names']!r}")
+            return cls(dt=header["dt"], joint_names=tuple(header["joint_names"]), meta=header.get("meta", {}),
                        **{k: arrays[k] for k in ("q", "v", "vdot", "tau")})
         except (KeyError, TypeError, ValueError) as exc:
             raise DataFileError(f"{path}: invalid data set ({type(exc).__name__}: {exc})") from exc

@@ -388,3 +388,29 @@ def test_fingerprint_tells_iiwa7_from_iiwa14(controller_plant):
     plant.Finalize()
     assert joint_names(plant) == joint_names(controller_plant)
     assert plant_fingerprint(plant) != plant_fingerprint(controller_plant)
+
+
+def test_enforced_effort_limits_clamp_the_applied_torque_in_simulation():
+    """With ``enforce_effort_limits`` the simulated arm feels the command clamped to ±limit: one step
+    with a command of 10 × the limits equals one step of an unclamped plant given the limits; without
+    the option the two differ."""
+    from pydrake.systems.analysis import Simulator
+
+    def one_step(options, tau):
+        builder = DiagramBuilder()
+        plant, _, _ = add_iiwa(builder, options)
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+        plant.SetPositions(context, np.array([0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0]))
+        plant.get_actuation_input_port().FixValue(context, tau)
+        simulator.AdvanceTo(options.time_step)
+        return plant.GetVelocities(context)
+
+    limits = EFFORT_LIMITS
+    command = 10.0 * limits * np.array([1, -1, 1, -1, 1, -1, 1])
+    clamped = one_step(PlantOptions(enforce_effort_limits=True), command)
+    at_limit = one_step(PlantOptions(), np.clip(command, -limits, limits))
+    unclamped = one_step(PlantOptions(), command)
+    np.testing.assert_allclose(clamped, at_limit, rtol=1e-12, atol=1e-12)
+    assert np.abs(unclamped - at_limit).max() > 0.5  # rad/s after one step (measured 0.72): the option matters

@@ -154,6 +154,29 @@ def test_non_finite_input_raises_naming_the_port(port, exact_model):
         controller.GetOutputPort("generalized_force").Eval(context)
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_computed_torque_raises(bad, exact_model):
+    """A model that returns a non-finite torque (a GP far outside its data can overflow) stops the
+    simulation with an error naming the controller and the time, instead of driving the plant."""
+
+    class Overflowing:
+        num_joints, joint_names = exact_model.num_joints, exact_model.joint_names
+
+        def inverse_dynamics(self, q, v, vdot):
+            tau = exact_model.inverse_dynamics(q, v, vdot)
+            tau[2] = bad
+            return tau
+
+        def components(self, q, v):
+            return exact_model.components(q, v)
+
+    controller = ModelBasedController(Overflowing(), "fl", name="overflowing FL")
+    context = controller.CreateDefaultContext()
+    fix_inputs(controller, context, NOMINAL_Q0, np.zeros(N), NOMINAL_Q0, np.zeros(N), np.zeros(N))
+    with pytest.raises(RuntimeError, match="overflowing FL: computed torque is not finite at t = 0"):
+        controller.GetOutputPort("generalized_force").Eval(context)
+
+
 @pytest.mark.parametrize(
     "kp, kd",
     [(0.0, 400.0), (1e4, -1.0), (np.nan, 400.0), (1e4, np.inf), (np.r_[KP[:6], 0.0], KD), (KP[:6], KD)],

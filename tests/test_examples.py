@@ -1,0 +1,60 @@
+"""The example scripts end to end, on short settings: they run, print their tables, and write the
+figures and JSON they promise (the full runs are the README's commands)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+QUICK = ["--data-duration", "1", "--subset", "40", "--iterations", "3", "--no-cache"]
+
+
+def test_track_runs_every_controller_and_writes_its_outputs(tmp_path, capsys):
+    out = tmp_path / "track"
+    assert load("track").main(["--duration", "0.05", "--kernels", "gip", "--out", str(out), *QUICK]) == 0
+    printed = capsys.readouterr().out
+    assert "Results (failure" in printed and "GP-FL-DCE (GIP)" in printed and "Diagnostics" in printed
+    report = json.loads((out / "metrics.json").read_text())
+    for experiment in ("no_error", "initial_error"):
+        assert set(report["metrics"][experiment]) == {"exact FL", "GP-FL (GIP)", "GP-FL-DCE (GIP)", "FF-PD (GIP)"}
+        assert set(report["diagnostics"][experiment]) == {"GP-FL (GIP)", "GP-FL-DCE (GIP)", "FF-PD (GIP)"}
+        for kind in ("joints", "torques", "errors"):
+            assert (out / f"{experiment}_{kind}.png").stat().st_size > 10_000
+    assert (out / "paper_initial_error_error.png").is_file()
+    assert report["config"]["duration"] == 0.05 and len(report["config"]["frequencies"]) == 7
+
+
+def test_learn_scores_both_kernels_and_writes_its_outputs(tmp_path, capsys):
+    out = tmp_path / "learn"
+    assert load("learn").main(["--out", str(out), *QUICK]) == 0
+    printed = capsys.readouterr().out
+    assert "| SE (ours) |" in printed and "| GIP (paper) |" in printed
+    report = json.loads((out / "nmse.json").read_text())
+    assert set(report["models"]) == {"se", "gip"}
+    assert all(len(m["nmse_percent"]) == 7 for m in report["models"].values())
+    assert (out / "abs_errors_boxplot.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("script, argv, message", [
+    ("track", ["--omega", "-1"], "omega must be > 0"),
+    ("track", ["--duration", "nan"], "duration must be finite"),
+    ("learn", ["--subset", "-5"], "subset_size must be >= 2"),
+    ("learn", ["--noise", "-1"], "torque_noise_std must be >= 0"),
+])
+def test_bad_options_are_usage_errors_before_any_work(script, argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        load(script).main(argv + ["--no-cache"])
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err

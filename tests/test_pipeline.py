@@ -1,0 +1,83 @@
+"""gpfl_drake.pipeline: the file cache of data sets and models (keys, reuse, recovery)."""
+
+import numpy as np
+import pytest
+
+from gpfl_drake import pipeline
+from gpfl_drake.data import InverseDynamicsDataset
+from gpfl_drake.gp_model import GPInverseDynamics
+from gpfl_drake.pipeline import LearningConfig, evaluate_model, load_or_collect, load_or_train
+
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+
+SMALL = LearningConfig(duration=1.0, subset_size=40, max_iterations=3)
+
+
+def forbid(monkeypatch, name):
+    def fail(*args, **kwargs):
+        raise AssertionError(f"{name} was called although the cache holds the result")
+
+    monkeypatch.setattr(pipeline, name, fail)
+
+
+def test_keys_change_with_what_changes_the_result():
+    base = SMALL
+    # a data set depends on how it was collected, not on how a model is trained on it
+    assert base.data_key("train") == LearningConfig(duration=1.0, subset_size=80, max_iterations=9).data_key("train")
+    assert base.data_key("train") != base.data_key("test")
+    for other in (LearningConfig(duration=1.0, subset_size=40, max_iterations=3, train_seed=5),
+                  LearningConfig(duration=1.0, subset_size=40, max_iterations=3, amplitude=0.2),
+                  LearningConfig(duration=1.0, subset_size=40, max_iterations=3, torque_noise_std=0.1)):
+        assert other.data_key("train") != base.data_key("train")
+    # a model depends on everything, and on the robot
+    assert base.model_key("gip", "fp") != LearningConfig(duration=1.0, subset_size=80, max_iterations=3).model_key("gip", "fp")
+    assert base.model_key("gip", "fp") != base.model_key("se", "fp") != base.model_key("se", "other")
+
+
+def test_data_set_is_cached_reused_and_recollected_when_unusable(tmp_path, monkeypatch, capsys):
+    first = load_or_collect(SMALL, "train", tmp_path)
+    (path,) = tmp_path.glob("data-train-*.npz")
+    assert first.meta["joint_types"] == ["revolute"] * 7
+    with monkeypatch.context() as m:
+        forbid(m, "collect_dataset")
+        again = load_or_collect(SMALL, "train", tmp_path)
+    np.testing.assert_array_equal(again.X, first.X)
+    np.testing.assert_array_equal(again.tau, first.tau)
+    path.write_bytes(path.read_bytes()[:100])  # truncated: unusable
+    recollected = load_or_collect(SMALL, "train", tmp_path)
+    assert "cached data set unusable" in capsys.readouterr().err
+    np.testing.assert_array_equal(recollected.tau, first.tau)  # seeded: the same data again
+    assert InverseDynamicsDataset.load(path).X.shape == first.X.shape  # and the file was rewritten
+
+
+def test_model_is_cached_reused_and_retrained_when_unusable(tmp_path, monkeypatch, capsys):
+    train = load_or_collect(SMALL, "train", tmp_path)
+    model = load_or_train(SMALL, "gip", train, tmp_path)
+    (path,) = tmp_path.glob("model-gip-*.npz")
+    with monkeypatch.context() as m:
+        forbid(m, "train_inverse_dynamics")
+        cached = load_or_train(SMALL, "gip", train, tmp_path)
+    np.testing.assert_array_equal(cached.posterior.alpha, model.posterior.alpha)
+    # a file in the model's place that was trained for another robot is not used
+    alien = GPInverseDynamics(model.posterior, "gip", model.joint_names, model.joint_types, fingerprint="0" * 64)
+    alien.save(path)
+    capsys.readouterr()
+    retrained = load_or_train(SMALL, "gip", train, tmp_path)
+    err = capsys.readouterr().err
+    assert "cached model unusable" in err and "another robot" in err, err
+    assert retrained.fingerprint == model.fingerprint
+    assert GPInverseDynamics.load(path).fingerprint == model.fingerprint
+    with pytest.raises(ValueError, match="unknown kernel"):
+        load_or_train(SMALL, "rbf", train, tmp_path)
+
+
+def test_evaluate_model_scores_the_test_set(tmp_path):
+    train = load_or_collect(SMALL, "train", None)
+    test = load_or_collect(SMALL, "test", None)
+    assert list(tmp_path.iterdir()) == []  # no cache: nothing written
+    model = load_or_train(SMALL, "gip", train, None)
+    scores = evaluate_model(model, test)
+    assert scores["nmse"].shape == (7,) and scores["abs_error"].shape == test.tau.shape
+    prediction = model.predict(test.q, test.v, test.vdot)
+    expected = 100 * np.mean((prediction - test.tau) ** 2, axis=0) / np.var(test.tau, axis=0)
+    np.testing.assert_allclose(scores["nmse"], expected, rtol=1e-12)
