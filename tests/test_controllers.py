@@ -252,7 +252,7 @@ def _se_mean_longdouble(model, Xq):
     return out
 
 
-def test_se_fast_inertia_is_at_least_as_accurate_as_the_plain_difference(models, rng):
+def test_se_fast_inertia_is_more_accurate_than_the_plain_difference(models, rng):
     """The SE posterior mean is a sum of large cancelling terms (Σ|α k| ≫ |f|); B̂ from two such
     sums (plain, eq. 9) loses digits that the structured evaluator's folded weights
     λα E_v(0) E_a(0) (e^{Δ} − 1) keep. Judge both against extended precision."""
@@ -268,4 +268,5 @@ def test_se_fast_inertia_is_at_least_as_accurate_as_the_plain_difference(models,
     M_ref = (ref[1:8] - ref[0]).T
     err_fast = np.abs(model.components(q, v).M - M_ref).max()
     err_plain = np.abs(model.components_plain(q, v).M - M_ref).max()
-    assert err_fast <= err_plain * 1.5 + 1e-12
+    # measured on 10 states: fast 3e-11 - 8e-11, plain 1e-7 - 4e-7 (2000-7000× less accurate)
+    assert err_fast <= 0.01 * err_plain, (err_fast, err_plain)

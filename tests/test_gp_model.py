@@ -124,7 +124,7 @@ def test_plant_joint_types(small_plant):
 def test_gip_predicts_held_out_torques(small_plant):
     scores = small_plant["nmse"]["gip"]
     assert scores.shape == (2,)
-    assert np.all(scores < 0.1), scores  # percent
+    assert np.all(scores < 1e-6), scores  # percent (measured ~1e-13 %: the GIP kernel represents these dynamics exactly)
 
 
 def test_se_is_weaker_than_gip(small_plant):
