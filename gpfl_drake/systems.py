@@ -260,7 +260,8 @@ class TorqueUncertainty(LeafSystem):
     held in between (zero before the first update at t = 0), so it never runs inside the
     controller's output evaluation. Each update costs O(N²) per joint (see the README); the O(N³)
     factorization it needs is done here, when the system is built. Wire it beside the controller,
-    to the same input signals.
+    to the same input signals. ``joint_names`` and ``plant_fingerprint`` refuse a model for another
+    robot, as in :class:`ModelBasedController`.
     """
 
     def __init__(self, model, law="fl", kp=None, kd=None, period: float = 0.02, joint_names=None, name=None,
