@@ -32,8 +32,12 @@ import numpy as np
 #: Fixed number of training-point chunks (summed in order; run in parallel when threads allow).
 CHUNKS = 2
 
-_REVOLUTE = "(k{i}_2 + s * (k{i}_0 + k{i}_3 * s + k{i}_4 * c) + c * (k{i}_1 + k{i}_5 * c))"
-_PRISMATIC = "(k{i}_1 + s * (k{i}_0 + k{i}_2 * s))"
+#: Outputs per loop over the training points: each training point's features, loaded once, serve
+#: two outputs (measured on the 2-core CI machine: 6-19 % faster than one output per loop).
+GROUP = 2
+
+_REVOLUTE = "(k{g}_{i}_2 + s{i} * (k{g}_{i}_0 + k{g}_{i}_3 * s{i} + k{g}_{i}_4 * c{i}) + c{i} * (k{g}_{i}_1 + k{g}_{i}_5 * c{i}))"
+_PRISMATIC = "(k{g}_{i}_1 + s{i} * (k{g}_{i}_0 + k{g}_{i}_2 * s{i}))"
 
 
 def kernel_source(kinds: tuple[str, ...]) -> str:
@@ -47,28 +51,40 @@ def kernel_source(kinds: tuple[str, ...]) -> str:
             w(f"    f{i}_0 = s; f{i}_1 = c; f{i}_2 = 1.0; f{i}_3 = s * s; f{i}_4 = s * c; f{i}_5 = c * c")
         else:
             w(f"    f{i}_0 = q[{i}]; f{i}_1 = 1.0; f{i}_2 = q[{i}] * q[{i}]")
-    w("    for j in range(alpha.shape[0]):")
-    for i, kind in enumerate(kinds):
-        width = 6 if kind == "revolute" else 3
-        w("        " + "; ".join(f"k{i}_{f} = W[{i}, j, {f}] * f{i}_{f}" for f in range(width)))
-    w("        " + "; ".join(f"p{d} = w1[j, {d}] * v[{d}]; r{d} = w2[j, {d}] * v[{d}]" for d in range(n)))
-    w("        al = alpha[j, lo:hi]")
-    for i, kind in enumerate(kinds):
-        cos = f"; C{i} = Cc[{i}, lo:hi]" if kind == "revolute" else ""
-        w(f"        S{i} = S[{i}, lo:hi]{cos}; A{i} = A[{i}, lo:hi]; V{i} = V[{i}, lo:hi]")
-    w("        " + "; ".join(f"t{d} = 0.0" for d in range(n + 2)))
-    w("        for k in range(hi - lo):")
-    for i, kind in enumerate(kinds):
-        w(f"            s = S{i}[k]" + (f"; c = C{i}[k]" if kind == "revolute" else ""))
-        factor = (_REVOLUTE if kind == "revolute" else _PRISMATIC).format(i=i)
-        w(f"            P = al[k] * {factor}" if i == 0 else f"            P *= {factor}")
-    for d in range(n):
-        w(f"            t{d} += P * A{d}[k]")
-    w(f"            t{n} += P")
-    w("            u1 = " + " + ".join(f"p{d} * V{d}[k]" for d in range(n)))
-    w("            u2 = " + " + ".join(f"r{d} * V{d}[k]" for d in range(n)))
-    w(f"            t{n + 1} += P * u1 * u2")
-    w("        " + "; ".join(f"acc[j, {d}] = t{d}" for d in range(n + 2)))
+
+    def emit(G):  # outputs j0 .. j0 + G − 1 in one loop over the training points
+        for g in range(G):
+            for i, kind in enumerate(kinds):
+                width = 6 if kind == "revolute" else 3
+                w("        " + "; ".join(f"k{g}_{i}_{f} = W[{i}, j0 + {g}, {f}] * f{i}_{f}" for f in range(width)))
+            w("        " + "; ".join(f"p{g}_{d} = w1[j0 + {g}, {d}] * v[{d}]; r{g}_{d} = w2[j0 + {g}, {d}] * v[{d}]" for d in range(n)))
+            w(f"        al{g} = alpha[j0 + {g}, lo:hi]")
+            w("        " + "; ".join(f"t{g}_{d} = 0.0" for d in range(n + 2)))
+        for i, kind in enumerate(kinds):
+            cos = f"; C{i} = Cc[{i}, lo:hi]" if kind == "revolute" else ""
+            w(f"        S{i} = S[{i}, lo:hi]{cos}; A{i} = A[{i}, lo:hi]; V{i} = V[{i}, lo:hi]")
+        w("        for k in range(hi - lo):")
+        for i, kind in enumerate(kinds):
+            w(f"            s{i} = S{i}[k]" + (f"; c{i} = C{i}[k]" if kind == "revolute" else ""))
+        w("            " + "; ".join(f"a{d} = A{d}[k]; x{d} = V{d}[k]" for d in range(n)))
+        for g in range(G):
+            for i, kind in enumerate(kinds):
+                factor = (_REVOLUTE if kind == "revolute" else _PRISMATIC).format(g=g, i=i)
+                w(f"            P{g} = al{g}[k] * {factor}" if i == 0 else f"            P{g} *= {factor}")
+            for d in range(n):
+                w(f"            t{g}_{d} += P{g} * a{d}")
+            w(f"            t{g}_{n} += P{g}")
+            w("            u1 = " + " + ".join(f"p{g}_{d} * x{d}" for d in range(n)))
+            w("            u2 = " + " + ".join(f"r{g}_{d} * x{d}" for d in range(n)))
+            w(f"            t{g}_{n + 1} += P{g} * u1 * u2")
+        for g in range(G):
+            w("        " + "; ".join(f"acc[j0 + {g}, {d}] = t{g}_{d}" for d in range(n + 2)))
+
+    w("    J = alpha.shape[0]")
+    w(f"    for j0 in range(0, J - J % {GROUP}, {GROUP}):")
+    emit(GROUP)
+    w(f"    for j0 in range(J - J % {GROUP}, J):")  # an odd last output alone
+    emit(1)
     return "\n".join(lines) + "\n"
 
 

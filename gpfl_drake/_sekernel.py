@@ -13,7 +13,8 @@ with no intermediate arrays:
   velocities (n̂, against ``Pn``).
 
 The sums over inputs are written out in generated source, so that LLVM vectorises over training
-points. The exponential is :func:`exp`, written here so that it vectorises too (numba's own
+points, and each loop serves two outputs (:data:`GROUP`), so that every training input it loads
+feeds two exponents. The exponential is :func:`exp`, written here so that it vectorises too (numba's own
 ``math.exp`` is a scalar libm call, 3× slower than the whole rest of the pass): Cody-Waite
 reduction by ln 2 and a degree-13 Taylor polynomial, within 1 ulp of ``numpy.exp`` over
 ``[−700, 709]`` (tested). Exponents below −700 are raised to −700 (e^−700 ≈ 1e−304 is still a
@@ -92,16 +93,38 @@ def _sum(terms: list[str]) -> str:
     return " + ".join(terms)
 
 
+#: Outputs per loop over the training points: each training input loaded once serves the
+#: exponents of two outputs (measured on the 2-core CI machine, one thread: GP-FL 22-38 % and
+#: GP-FL-DCE ~20 % faster than one output per loop; three per loop was slower than two).
+GROUP = 2
+
+
+def _groups(lines: list[str], emit) -> None:
+    """Outputs ``j0 .. j0 + G − 1`` per loop: pairs, then an odd last output alone."""
+    lines.append("    J = z.shape[0]")
+    lines.append(f"    for j0 in range(0, J - J % {GROUP}, {GROUP}):")
+    emit(GROUP)
+    lines.append(f"    for j0 in range(J - J % {GROUP}, J):")
+    emit(1)
+
+
 def fl_source(D: int) -> str:
     """``span(z, c, U, C, la, lo, hi, acc)``: ``acc[j] = Σ_k exp(C_jk + c_j + Σ_d z_jd U_dk) la_jk``."""
-    L = ["def span(z, c, U, C, la, lo, hi, acc):", "    for j in range(z.shape[0]):"]
+    L = ["def span(z, c, U, C, la, lo, hi, acc):"]
     w = L.append
-    w("        " + "; ".join(f"z{d} = z[j, {d}]" for d in range(D)))
-    w("        " + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(D)))
-    w("        cj = c[j]; Cj = C[j, lo:hi]; lj = la[j, lo:hi]; t = 0.0")
-    w("        for k in range(hi - lo):")
-    w(f"            t += exp(Cj[k] + cj + {_sum([f'z{d} * U{d}[k]' for d in range(D)])}) * lj[k]")
-    w("        acc[j] = t")
+
+    def emit(G):
+        for g in range(G):
+            w("        " + "; ".join(f"z{g}_{d} = z[j0 + {g}, {d}]" for d in range(D)))
+            w(f"        c{g} = c[j0 + {g}]; C{g} = C[j0 + {g}, lo:hi]; l{g} = la[j0 + {g}, lo:hi]; t{g} = 0.0")
+        w("        " + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(D)))
+        w("        for k in range(hi - lo):")
+        w("            " + "; ".join(f"u{d} = U{d}[k]" for d in range(D)))
+        for g in range(G):
+            w(f"            t{g} += exp(C{g}[k] + c{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(D)])}) * l{g}[k]")
+        w("        " + "; ".join(f"acc[j0 + {g}] = t{g}" for g in range(G)))
+
+    _groups(L, emit)
     return "\n".join(L) + "\n"
 
 
@@ -109,21 +132,30 @@ def dce_source(n: int) -> str:
     """``span(z, c, U, C, H, Pn, lo, hi, acc)``: with ``e_q`` over the n positions and ``e_qv`` over
     positions and velocities, ``acc[j, i] = Σ_k exp(e_q) H[j, i, k]`` (i ≤ n) and
     ``acc[j, n + 1] = Σ_k exp(e_qv) Pn[j, k]``."""
-    L = ["def span(z, c, U, C, H, Pn, lo, hi, acc):", "    for j in range(z.shape[0]):"]
+    L = ["def span(z, c, U, C, H, Pn, lo, hi, acc):"]
     w = L.append
-    w("        " + "; ".join(f"z{d} = z[j, {d}]" for d in range(2 * n)))
-    w("        " + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(2 * n)))
-    w("        cq = c[0, j]; cv = c[1, j]; Cq = C[0, j, lo:hi]; Cv = C[1, j, lo:hi]; p = Pn[j, lo:hi]")
-    w("        " + "; ".join(f"H{i} = H[j, {i}, lo:hi]" for i in range(n + 1)))
-    w("        " + "; ".join(f"t{i} = 0.0" for i in range(n + 2)))
-    w("        for k in range(hi - lo):")
-    w(f"            e = Cq[k] + cq + {_sum([f'z{d} * U{d}[k]' for d in range(n)])}")
-    w(f"            f = e + Cv[k] + cv + {_sum([f'z{d} * U{d}[k]' for d in range(n, 2 * n)])}")
-    w("            a = exp(e)")
-    for i in range(n + 1):
-        w(f"            t{i} += a * H{i}[k]")
-    w(f"            t{n + 1} += exp(f) * p[k]")
-    w("        " + "; ".join(f"acc[j, {i}] = t{i}" for i in range(n + 2)))
+
+    def emit(G):
+        for g in range(G):
+            w("        " + "; ".join(f"z{g}_{d} = z[j0 + {g}, {d}]" for d in range(2 * n)))
+            w(f"        cq{g} = c[0, j0 + {g}]; cv{g} = c[1, j0 + {g}]; Cq{g} = C[0, j0 + {g}, lo:hi]; "
+              f"Cv{g} = C[1, j0 + {g}, lo:hi]; p{g} = Pn[j0 + {g}, lo:hi]")
+            w("        " + "; ".join(f"H{g}_{i} = H[j0 + {g}, {i}, lo:hi]" for i in range(n + 1)))
+            w("        " + "; ".join(f"t{g}_{i} = 0.0" for i in range(n + 2)))
+        w("        " + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(2 * n)))
+        w("        for k in range(hi - lo):")
+        w("            " + "; ".join(f"u{d} = U{d}[k]" for d in range(2 * n)))
+        for g in range(G):
+            w(f"            e{g} = Cq{g}[k] + cq{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n)])}")
+            w(f"            f{g} = e{g} + Cv{g}[k] + cv{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n, 2 * n)])}")
+            w(f"            a{g} = exp(e{g})")
+            for i in range(n + 1):
+                w(f"            t{g}_{i} += a{g} * H{g}_{i}[k]")
+            w(f"            t{g}_{n + 1} += exp(f{g}) * p{g}[k]")
+        for g in range(G):
+            w("        " + "; ".join(f"acc[j0 + {g}, {i}] = t{g}_{i}" for i in range(n + 2)))
+
+    _groups(L, emit)
     return "\n".join(L) + "\n"
 
 

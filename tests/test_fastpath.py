@@ -160,23 +160,29 @@ def randomize(kernel, seed):
     return kernel
 
 
+# Joint counts odd and even: the passes take outputs in pairs, an odd last one alone.
+GIP_TYPES = [("prismatic", "revolute", "revolute"), ("revolute", "prismatic"), ("revolute",)]
+
+
 @pytest.mark.parametrize("friction", [True, False])
-def test_gip_fast_path_mixed_joints_random_hyperparameters(friction):
-    types = ("prismatic", "revolute", "revolute")
-    model = synthetic_model(randomize(GIP(types, 3, friction=friction), 3), types, seed=4)
+@pytest.mark.parametrize("types", GIP_TYPES, ids=lambda t: "-".join(x[0] for x in t))
+def test_gip_fast_path_mixed_joints_random_hyperparameters(friction, types):
+    n = len(types)
+    model = synthetic_model(randomize(GIP(types, n, friction=friction), 3), types, seed=4)
     assert isinstance(model.fast_evaluator(), GIPEvaluator)
     rng = np.random.default_rng(8)
-    q = np.hstack([rng.uniform(-1, 1, (20, 1)), rng.uniform(-3, 3, (20, 2))])
-    worst, _ = check_against_plain(model, q, rng.normal(0, 1, (20, 3)), rng.normal(0, 2, (20, 3)))
+    q = np.where(np.array(types) == "revolute", rng.uniform(-3, 3, (20, n)), rng.uniform(-1, 1, (20, n)))
+    worst, _ = check_against_plain(model, q, rng.normal(0, 1, (20, n)), rng.normal(0, 2, (20, n)))
     assert worst < C
 
 
-def test_se_fast_path_random_hyperparameters():
-    types = ("revolute", "revolute")
-    model = synthetic_model(randomize(SquaredExponential(range(6), 2), 9), types, seed=10)
+@pytest.mark.parametrize("n", [1, 2])  # and 7 (odd) on the iiwa models above
+def test_se_fast_path_random_hyperparameters(n):
+    types = ("revolute",) * n
+    model = synthetic_model(randomize(SquaredExponential(range(3 * n), n), 9), types, seed=10)
     assert isinstance(model.fast_evaluator(), SEEvaluator)
     rng = np.random.default_rng(11)
-    worst, _ = check_against_plain(model, rng.uniform(-3, 3, (20, 2)), rng.normal(0, 1, (20, 2)), rng.normal(0, 2, (20, 2)))
+    worst, _ = check_against_plain(model, rng.uniform(-3, 3, (20, n)), rng.normal(0, 1, (20, n)), rng.normal(0, 2, (20, n)))
     assert worst < C
 
 
