@@ -22,7 +22,9 @@ normal float; subnormal results would slow every later operation 100×); a NaN i
 
 Each pass splits the training points into ``CHUNKS`` fixed halves, on two threads when numba has
 them; the chunk sums are added in a fixed order, so results do not depend on the number of
-threads. Compilation: once per joint count and process (a few seconds).
+threads. Compilation: once per joint count (about 20 s on the slow CI machine); the generated
+module is a file in the kernel cache (:mod:`gpfl_drake._kernelcache`), so later processes load
+numba's machine code instead (about 1 s).
 """
 
 from __future__ import annotations
@@ -30,63 +32,66 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 
+from gpfl_drake import _kernelcache
+
 CHUNKS = 2
 #: Exponents below this are raised to it before ``exp`` (see the module docstring).
 MIN_EXPONENT = -700.0
 _MAX_EXPONENT = 709.0  # e^709.78 overflows; above this the result is +inf
 
 
+_HEADER = """import math
+
+import numba
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+CACHE = globals().get("CACHE", True)  # set False by gpfl_drake._kernelcache for in-memory builds
+"""
+
+
+def exp_source() -> str:
+    """Source of the vectorisable ``exp`` (and the int64 → float64 bitcast it needs)."""
+    log2e, ln2_hi, ln2_lo = 1.4426950408889634, 6.93147180369123816490e-01, 1.90821492927058770002e-10
+    inv = [1.0 / math.factorial(i) for i in range(14)]
+    horner = "\n".join(f"    p = p * r + {c!r}" for c in inv[12:1:-1])
+    # Only "contract" (FMA): reassociation would undo the two-part reduction by ln 2. The flags are
+    # per instruction, so they hold where LLVM inlines this into the passes.
+    return f"""
+@intrinsic
+def as_float(typingctx, bits):
+    \"\"\"Reinterpret int64 bits as a float64 (LLVM bitcast; vectorises).\"\"\"
+    if bits != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
+@numba.njit(fastmath={{"contract"}}, error_model="numpy", cache=CACHE)
+def exp(x):
+    if x != x:
+        return x
+    y = {MIN_EXPONENT!r} if x < {MIN_EXPONENT!r} else x
+    if y > {_MAX_EXPONENT!r}:
+        return math.inf
+    kf = math.floor(y * {log2e!r} + 0.5)
+    r = (y - kf * {ln2_hi!r}) - kf * {ln2_lo!r}  # |r| <= ln2 / 2 (+ rounding)
+    p = {inv[13]!r}
+{horner}
+    p = p * r + 1.0
+    p = p * r + 1.0
+    return p * as_float((numba.int64(kf) + 1023) << 52)  # 2^k, k in [-1010, 1023]: a normal float
+"""
+
+
 @lru_cache(maxsize=None)
 def _exp():
-    """The vectorisable ``exp`` (compiled on first use)."""
-    import numba
-    from llvmlite import ir
-    from numba import types
-    from numba.extending import intrinsic
-
-    @intrinsic
-    def as_float(typingctx, bits):
-        """Reinterpret int64 bits as a float64 (LLVM bitcast; vectorises)."""
-        if bits != types.int64:
-            return None
-
-        def codegen(context, builder, signature, args):
-            return builder.bitcast(args[0], ir.DoubleType())
-
-        return types.float64(types.int64), codegen
-
-    log2e, ln2_hi, ln2_lo = 1.4426950408889634, 6.93147180369123816490e-01, 1.90821492927058770002e-10
-    inv = tuple(1.0 / math.factorial(i) for i in range(14))
-    lo, hi = MIN_EXPONENT, _MAX_EXPONENT
-
-    # Only "contract" (FMA): reassociation would undo the two-part reduction by ln 2. The flags are
-    # per instruction, so they hold where LLVM inlines this into the passes below.
-    @numba.njit(fastmath={"contract"}, error_model="numpy")
-    def exp(x):
-        if x != x:
-            return x
-        y = lo if x < lo else x
-        if y > hi:
-            return math.inf
-        kf = math.floor(y * log2e + 0.5)
-        r = (y - kf * ln2_hi) - kf * ln2_lo  # |r| ≤ ln2 / 2 (+ rounding)
-        p = inv[13]
-        p = p * r + inv[12]
-        p = p * r + inv[11]
-        p = p * r + inv[10]
-        p = p * r + inv[9]
-        p = p * r + inv[8]
-        p = p * r + inv[7]
-        p = p * r + inv[6]
-        p = p * r + inv[5]
-        p = p * r + inv[4]
-        p = p * r + inv[3]
-        p = p * r + inv[2]
-        p = p * r + 1.0
-        p = p * r + 1.0
-        return p * as_float((numba.int64(kf) + 1023) << 52)  # 2^k, k ∈ [−1010, 1023]: a normal float
-
-    return exp
+    """The vectorisable ``exp``, compiled (for tests and callers outside the passes)."""
+    return _kernelcache.load("se_exp", _HEADER + exp_source()).exp
 
 
 def _sum(terms: list[str]) -> str:
@@ -159,53 +164,55 @@ def dce_source(n: int) -> str:
     return "\n".join(L) + "\n"
 
 
-def _compile(source: str, label: str):
-    import numba
+# "reassoc" lets LLVM vectorise the sums over training points (round-off-level changes only);
+# never nnan/ninf, so a NaN reaches the caller's finiteness checks.
+_SPAN = '@numba.njit(fastmath={"reassoc", "contract", "nsz"}, boundscheck=False, nogil=True, error_model="numpy", cache=CACHE)'
+_WRAPPERS = """
 
-    namespace: dict = {"exp": _exp()}
-    exec(compile(source, f"<gpfl_drake SE {label}>", "exec"), namespace)  # our own generated text
-    # "reassoc" lets LLVM vectorise the sums over training points (round-off-level changes only);
-    # never nnan/ninf, so a NaN reaches the caller's finiteness checks.
-    return numba.njit(fastmath={"reassoc", "contract", "nsz"}, boundscheck=False, nogil=True, error_model="numpy")(namespace["span"])
+@numba.njit(parallel=True, nogil=True, error_model="numpy", cache=CACHE)
+def fl(z, c, U, C, la, out):
+    N = U.shape[1]
+    size = (N + CHUNKS - 1) // CHUNKS
+    for i in numba.prange(CHUNKS):
+        lo = min(i * size, N)
+        fl_span(z, c, U, C, la, lo, min(lo + size, N), out[i])
+    total = out[0].copy()
+    for i in range(1, CHUNKS):
+        total += out[i]
+    return total
+
+
+@numba.njit(parallel=True, nogil=True, error_model="numpy", cache=CACHE)
+def dce(z, c, U, C, H, Pn, out):
+    N = U.shape[1]
+    size = (N + CHUNKS - 1) // CHUNKS
+    for i in numba.prange(CHUNKS):
+        lo = min(i * size, N)
+        dce_span(z, c, U, C, H, Pn, lo, min(lo + size, N), out[i])
+    total = out[0].copy()
+    for i in range(1, CHUNKS):
+        total += out[i]
+    return total
+"""
+
+
+def module_source(n: int) -> str:
+    """The whole generated module for ``n`` joints: ``exp``, the two spans and their parallel wrappers."""
+    fl_span = fl_source(3 * n).replace("def span(", "def fl_span(", 1)
+    dce_span = dce_source(n).replace("def span(", "def dce_span(", 1)
+    return (f'"""gpfl_drake SE posterior-mean passes for n = {n} joints (generated by gpfl_drake._sekernel; do not edit)."""\n'
+            + _HEADER + f"CHUNKS = {CHUNKS}\n" + exp_source() + "\n\n" + _SPAN + "\n" + fl_span + "\n\n" + _SPAN + "\n" + dce_span + _WRAPPERS)
 
 
 @lru_cache(maxsize=None)
 def compiled_passes(n: int):
-    """``(fl, dce)`` for ``n`` joints, compiled:
+    """``(fl, dce)`` for ``n`` joints, compiled (machine code cached on disk, :mod:`gpfl_drake._kernelcache`):
 
     - ``fl(z [J, 3n], c [J], U [3n, N], C [J, N], la [J, N], out [CHUNKS, J]) -> f̂ [J]``
     - ``dce(z [J, 2n], c [2, J], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N], out [CHUNKS, J, n + 2])
       -> [J, n + 2]`` (ĝ, B̂ columns, n̂)
     """
-    import numba
-
-    if n < 1:
-        raise ValueError(f"need at least one joint, got n={n}")
-    fl_span = _compile(fl_source(3 * n), f"FL pass n={n}")
-    dce_span = _compile(dce_source(n), f"DCE pass n={n}")
-
-    @numba.njit(parallel=True, nogil=True, error_model="numpy")
-    def fl(z, c, U, C, la, out):
-        N = U.shape[1]
-        size = (N + CHUNKS - 1) // CHUNKS
-        for i in numba.prange(CHUNKS):
-            lo = min(i * size, N)
-            fl_span(z, c, U, C, la, lo, min(lo + size, N), out[i])
-        total = out[0].copy()
-        for i in range(1, CHUNKS):
-            total += out[i]
-        return total
-
-    @numba.njit(parallel=True, nogil=True, error_model="numpy")
-    def dce(z, c, U, C, H, Pn, out):
-        N = U.shape[1]
-        size = (N + CHUNKS - 1) // CHUNKS
-        for i in numba.prange(CHUNKS):
-            lo = min(i * size, N)
-            dce_span(z, c, U, C, H, Pn, lo, min(lo + size, N), out[i])
-        total = out[0].copy()
-        for i in range(1, CHUNKS):
-            total += out[i]
-        return total
-
-    return fl, dce
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"need a positive number of joints, got n={n!r}")
+    module = _kernelcache.load(f"se_n{n}", module_source(n))
+    return module.fl, module.dce
