@@ -29,6 +29,8 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import numpy as np
+
 from gpfl_drake import _kernelcache
 
 
@@ -136,5 +138,14 @@ def compiled_pass(kinds: tuple[str, ...]):
     """
     if not kinds or any(kind not in ("revolute", "prismatic") for kind in kinds):
         raise ValueError(f"joint kinds must be 'revolute' or 'prismatic', got {kinds!r}")
+    kinds = tuple(kinds)
     name = "gip_" + "".join(kind[0] for kind in kinds)  # e.g. gip_rrrrrrr
-    return _kernelcache.load(name, module_source(tuple(kinds))).run
+    return _kernelcache.load(name, module_source(kinds), warm_up=lambda m: _warm_up(m, len(kinds))).run
+
+
+def _warm_up(module, n: int, N: int = 4) -> None:
+    """Call the pass once with the argument types the evaluator uses (loads or compiles it)."""
+    J = n
+    z = np.zeros
+    module.run(z(n), z(n), z((n, J, 6)), z((n, N)), z((n, N)), z((n, N)), z((n, N)), z((J, N)), z((J, n)), z((J, n)), z(J),
+               z((J, n)), z((J, n)), np.empty((CHUNKS, J, n + 2)))

@@ -2,25 +2,34 @@
 between processes (compiling the control-loop passes takes 10-20 s per kernel on a slow machine).
 
 :func:`load` writes the generated source to ``<cache>/<name>_<sha256 of source>.py`` (atomically,
-if absent), checks that the file holds exactly that source, and imports it; numba stores the
-compiled code in ``__pycache__`` beside it and reuses it while the file and numba are unchanged.
+if absent) and runs *the generated text itself* — never the file, nor any bytecode beside it —
+under that file name, which is what numba keys its cache on; numba stores the compiled code in
+``__pycache__`` beside the file and reuses it while the file and numba are unchanged.
+
 The cache folder is ``$GPFL_DRAKE_KERNEL_CACHE`` if set, else ``~/.cache/gpfl_drake/kernels``;
-``GPFL_DRAKE_KERNEL_CACHE=off`` compiles in memory every time. A folder that cannot be written is
-reported once and the kernels are compiled in memory. Only source this library generated is
-ever imported: a file whose content differs from the generated text is replaced, never run.
+``GPFL_DRAKE_KERNEL_CACHE=off`` compiles in memory every time. numba's cache files are pickles, so
+the folder must be private: it is created with mode 0700, and a folder (or its ``__pycache__``)
+that another user owns or that others may write is not used. A folder that cannot be used, or a
+cache entry that fails to load, is reported once and the kernel is compiled in memory.
 """
 
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import os
+import stat
 import sys
 import tempfile
+import types
 import warnings
 from pathlib import Path
+from typing import Callable
 
 ENV = "GPFL_DRAKE_KERNEL_CACHE"
+
+
+class _Unusable(Exception):
+    """The cache folder cannot be trusted or written."""
 
 
 def cache_dir() -> Path | None:
@@ -35,10 +44,23 @@ def cache_dir() -> Path | None:
     return Path.home() / ".cache" / "gpfl_drake" / "kernels" / f"numba-{numba.__version__}"
 
 
-def _write_atomically(path: Path, text: str) -> None:
+def _private_folder(folder: Path) -> None:
+    """Create ``folder`` (0700) and check that it and its ``__pycache__`` are ours and not writable by others."""
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    for path in (folder, folder / "__pycache__"):
+        if not path.exists():
+            continue
+        info = path.stat()
+        if hasattr(os, "getuid") and info.st_uid != os.getuid():
+            raise _Unusable(f"{path} belongs to another user")
+        if info.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+            raise _Unusable(f"{path} is writable by other users")
+
+
+def _write_atomically(path: Path, text: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
+        with os.fdopen(fd, "wb") as f:
             f.write(text)
         os.replace(tmp, path)
     except BaseException:
@@ -46,36 +68,46 @@ def _write_atomically(path: Path, text: str) -> None:
         raise
 
 
-def load(name: str, source: str):
-    """Import the generated ``source`` as a module (from the file cache when it is usable)."""
-    digest = hashlib.sha256(source.encode()).hexdigest()[:16]
-    folder = cache_dir()
-    if folder is not None:
-        path = folder / f"{name}_{digest}.py"
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            if not (path.is_file() and path.read_text(encoding="utf-8") == source):
-                _write_atomically(path, source)
-            if path.read_text(encoding="utf-8") == source:
-                return _import(f"gpfl_drake._kernels.{name}_{digest}", path, cache=True)
-        except OSError as exc:
-            warnings.warn(f"gpfl_drake: kernel cache {folder} not usable ({exc}); compiling in memory "
-                          f"(set {ENV}=off to silence this)", RuntimeWarning, stacklevel=3)
-    # In memory: the same text, with numba's cache off (there is no file for it to key on).
-    module = type(sys)(f"gpfl_drake._kernels.{name}_{digest}")
-    module.__dict__["CACHE"] = False
-    exec(compile(source, f"<gpfl_drake kernel {name}>", "exec"), module.__dict__)  # our own generated text
+def _run(source: str, module_name: str, filename: str, cache: bool):
+    """A module from the generated ``source`` itself (``filename`` is only its name for numba)."""
+    module = types.ModuleType(module_name)
+    module.__file__ = filename
+    module.__dict__["CACHE"] = cache
+    sys.modules[module_name] = module  # numba's cache locates functions through their module
+    exec(compile(source, filename, "exec"), module.__dict__)  # our own generated text
     return module
 
 
-def _import(module_name: str, path: Path, cache: bool):
-    spec = importlib.util.spec_from_file_location(module_name, path)
-    module = importlib.util.module_from_spec(spec)
-    module.__dict__["CACHE"] = cache
-    sys.modules[module_name] = module  # numba's cache locates functions through their module
+def load(name: str, source: str, warm_up: Callable | None = None):
+    """The generated ``source`` as a module, its numba functions disk-cached when the cache is usable.
+
+    ``warm_up(module)`` is called once (it should call the kernels with the argument types they
+    will get), so that a damaged cache entry is found here and replaced by an in-memory build.
+    """
+    digest = hashlib.sha256(source.encode()).hexdigest()[:16]
+    module_name = f"gpfl_drake._kernels.{name}_{digest}"
+    problem = None
     try:
-        spec.loader.exec_module(module)
-    except BaseException:
-        sys.modules.pop(module_name, None)
-        raise
+        folder = cache_dir()
+        if folder is not None:
+            _private_folder(folder)
+            path = folder / f"{name}_{digest}.py"
+            if not (path.is_file() and path.read_bytes() == source.encode()):
+                _write_atomically(path, source.encode())  # a file with other content is replaced
+            module = _run(source, module_name, str(path), cache=True)
+            try:
+                if warm_up is not None:
+                    warm_up(module)
+                return module
+            except Exception as exc:  # a truncated or foreign numba cache entry
+                for stale in (folder / "__pycache__").glob(f"{path.stem}.*"):
+                    stale.unlink(missing_ok=True)
+                problem = f"cache entry for {path.name} failed to load ({type(exc).__name__}: {exc}); removed it"
+    except (OSError, RuntimeError, ValueError, _Unusable) as exc:
+        problem = f"kernel cache not usable ({type(exc).__name__}: {exc})"
+    if problem is not None:
+        warnings.warn(f"gpfl_drake: {problem}; compiling in memory (set {ENV}=off to silence this)", RuntimeWarning, stacklevel=3)
+    module = _run(source, module_name, f"<gpfl_drake kernel {name}>", cache=False)
+    if warm_up is not None:
+        warm_up(module)
     return module

@@ -30,7 +30,10 @@ numba's machine code instead (about 1 s).
 from __future__ import annotations
 
 import math
+import operator
 from functools import lru_cache
+
+import numpy as np
 
 from gpfl_drake import _kernelcache
 
@@ -91,7 +94,7 @@ def exp(x):
 @lru_cache(maxsize=None)
 def _exp():
     """The vectorisable ``exp``, compiled (for tests and callers outside the passes)."""
-    return _kernelcache.load("se_exp", _HEADER + exp_source()).exp
+    return _kernelcache.load("se_exp", _HEADER + exp_source(), warm_up=lambda m: m.exp(0.0)).exp
 
 
 def _sum(terms: list[str]) -> str:
@@ -212,7 +215,18 @@ def compiled_passes(n: int):
     - ``dce(z [J, 2n], c [2, J], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N], out [CHUNKS, J, n + 2])
       -> [J, n + 2]`` (ĝ, B̂ columns, n̂)
     """
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"need a positive number of joints, got n={n!r}")
-    module = _kernelcache.load(f"se_n{n}", module_source(n))
+    if isinstance(n, bool):
+        raise TypeError(f"the number of joints must be an integer, got {n!r}")
+    n = operator.index(n)
+    if n < 1:
+        raise ValueError(f"need a positive number of joints, got n={n}")
+    module = _kernelcache.load(f"se_n{n}", module_source(n), warm_up=lambda m: _warm_up(m, n))
     return module.fl, module.dce
+
+
+def _warm_up(module, n: int, N: int = 4) -> None:
+    """Call both passes once with the argument types the evaluator uses (loads or compiles them)."""
+    J, U = n, np.zeros((3 * n, N))
+    module.fl(np.zeros((J, 3 * n)), np.zeros(J), U, np.zeros((J, N)), np.zeros((J, N)), np.empty((CHUNKS, J)))
+    module.dce(np.zeros((J, 2 * n)), np.zeros((2, J)), U, np.zeros((2, J, N)), np.zeros((J, n + 1, N)), np.zeros((J, N)),
+               np.empty((CHUNKS, J, n + 2)))

@@ -72,14 +72,18 @@ class CollectionConfig:
     plant: PlantOptions = PlantOptions()
 
     def __post_init__(self):
-        real(self.duration, "CollectionConfig.duration", positive=True)
-        integer(self.seed, "CollectionConfig.seed", minimum=0)
-        object.__setattr__(self, "center", real_vector(self.center, "CollectionConfig.center"))
+        # Checked, and stored as Python numbers (they go into the data set's JSON metadata).
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        put("duration", real(self.duration, "CollectionConfig.duration", positive=True))
+        put("seed", integer(self.seed, "CollectionConfig.seed", minimum=0))
+        put("center", real_vector(self.center, "CollectionConfig.center"))
         for name in ("amplitude", "cutoff_hz", "kp", "kd"):
-            real(getattr(self, name), f"CollectionConfig.{name}", positive=True)
+            put(name, real(getattr(self, name), f"CollectionConfig.{name}", positive=True))
         for name in ("limit_margin", "torque_noise_std"):
-            real(getattr(self, name), f"CollectionConfig.{name}", nonnegative=True)
-        integer(self.downsample, "CollectionConfig.downsample", minimum=1)
+            put(name, real(getattr(self, name), f"CollectionConfig.{name}", nonnegative=True))
+        put("downsample", integer(self.downsample, "CollectionConfig.downsample", minimum=1))
         if not isinstance(self.plant, PlantOptions):
             raise TypeError(f"CollectionConfig.plant must be a PlantOptions, got {self.plant!r}")
 

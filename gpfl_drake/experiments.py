@@ -48,16 +48,18 @@ class TrackingConfig:
     plant: PlantOptions = PlantOptions()
 
     def __post_init__(self):
-        real(self.duration, "TrackingConfig.duration", positive=True)
-        e0 = np.asarray(self.initial_error)
-        if e0.ndim == 0:
-            real(self.initial_error, "TrackingConfig.initial_error")
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        put("duration", real(self.duration, "TrackingConfig.duration", positive=True))
+        if np.ndim(self.initial_error) == 0:
+            put("initial_error", real(self.initial_error, "TrackingConfig.initial_error"))
         else:
-            real_vector(self.initial_error, "TrackingConfig.initial_error")
-        integer(self.seed, "TrackingConfig.seed", minimum=0)
-        real(self.omega, "TrackingConfig.omega", positive=True)
-        real(self.zeta, "TrackingConfig.zeta", positive=True)
-        object.__setattr__(self, "q0", real_vector(self.q0, "TrackingConfig.q0"))
+            put("initial_error", real_vector(self.initial_error, "TrackingConfig.initial_error"))
+        put("seed", integer(self.seed, "TrackingConfig.seed", minimum=0))
+        put("omega", real(self.omega, "TrackingConfig.omega", positive=True))
+        put("zeta", real(self.zeta, "TrackingConfig.zeta", positive=True))
+        put("q0", real_vector(self.q0, "TrackingConfig.q0"))
         if not isinstance(self.plant, PlantOptions):
             raise TypeError(f"TrackingConfig.plant must be a PlantOptions, got {self.plant!r}")
         if self.duration < self.plant.time_step:

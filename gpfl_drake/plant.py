@@ -27,6 +27,7 @@ from pydrake.multibody.tree import JointActuatorIndex, JointIndex, PrismaticJoin
 from pydrake.systems.framework import DiagramBuilder
 
 from gpfl_drake.dynamics import DynamicsComponents, check_vector
+from gpfl_drake.validation import real
 
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 IIWA14_URDF = MODELS_DIR / "iiwa14" / "iiwa14.urdf"
@@ -63,18 +64,13 @@ class PlantOptions:
     joint_damping: float | None = None
 
     def __post_init__(self):
-        for name in ("time_step", "joint_damping"):
-            value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer))):
-                raise TypeError(f"PlantOptions.{name} must be a number, got {value!r}")
-        if not (np.isfinite(self.time_step) and self.time_step > 0):
-            raise ValueError(f"PlantOptions.time_step must be a positive finite number, got {self.time_step!r}")
+        # stored as Python numbers: options go into cache keys and file headers (JSON)
+        object.__setattr__(self, "time_step", real(self.time_step, "PlantOptions.time_step", positive=True))
+        if self.joint_damping is not None:
+            object.__setattr__(self, "joint_damping", real(self.joint_damping, "PlantOptions.joint_damping", nonnegative=True))
         for name in ("reflected_inertia", "enforce_effort_limits"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"PlantOptions.{name} must be a bool, got {getattr(self, name)!r}")
-        d = self.joint_damping
-        if d is not None and not (np.isfinite(d) and d >= 0):
-            raise ValueError(f"PlantOptions.joint_damping must be None or a finite number >= 0, got {d!r}")
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "PlantOptions":

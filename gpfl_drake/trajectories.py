@@ -158,7 +158,8 @@ def filtered_noise_reference(
         raise ValueError(f"amplitude must be positive and finite, got {amplitude}")
     duration, dt = real(duration, "duration", positive=True), real(dt, "dt", positive=True)
     cutoff_hz = real(cutoff_hz, "cutoff_hz", positive=True)
-    integer(seed, "seed", minimum=0)
+    if seed is not None:  # None: numpy's fresh entropy (not reproducible; the library always passes one)
+        seed = integer(seed, "seed", minimum=0)
     steps = int(round(duration / dt))
     if steps < 2:
         raise ValueError(f"duration {duration} s must span at least 2 steps of dt = {dt} s")

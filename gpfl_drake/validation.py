@@ -13,8 +13,16 @@ import numpy as np
 _REALS = (int, float, np.integer, np.floating)
 
 
+def _scalar(value):
+    """A 0-d numpy array as its scalar (numpy hands those out for reductions and indexing)."""
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        return value[()]
+    return value
+
+
 def real(value, name: str, *, positive: bool = False, nonnegative: bool = False) -> float:
-    """``value`` as a finite float, or a TypeError / ValueError naming ``name``."""
+    """``value`` as a finite Python float, or a TypeError / ValueError naming ``name``."""
+    value = _scalar(value)
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, _REALS):
         raise TypeError(f"{name} must be a number, got {value!r}")
     v = float(value)
@@ -28,7 +36,8 @@ def real(value, name: str, *, positive: bool = False, nonnegative: bool = False)
 
 
 def integer(value, name: str, *, minimum: int | None = None) -> int:
-    """``value`` as an int (no bools, no floats), at least ``minimum``."""
+    """``value`` as a Python int (no bools, no floats), at least ``minimum``."""
+    value = _scalar(value)
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
         raise TypeError(f"{name} must be an integer, got {value!r}")
     if minimum is not None and value < minimum:
@@ -37,6 +46,7 @@ def integer(value, name: str, *, minimum: int | None = None) -> int:
 
 
 def boolean(value, name: str) -> bool:
+    value = _scalar(value)
     if not isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name} must be True or False, got {value!r}")
     return bool(value)

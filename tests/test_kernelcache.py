@@ -4,6 +4,7 @@ their machine code; only the generated text itself is ever run."""
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -44,16 +45,62 @@ def test_a_tampered_cache_file_is_replaced_not_run(tmp_path, monkeypatch):
     assert path.read_text() == SOURCE
 
 
-def test_cache_off_and_unusable_folders_compile_in_memory(tmp_path, monkeypatch):
-    monkeypatch.setenv(_kernelcache.ENV, "off")
+def test_planted_bytecode_beside_the_cache_file_is_never_run(tmp_path, monkeypatch):
+    """Only the generated text is executed: a .pyc that Python's import system would pick up for the
+    cache file (matching its mtime and size) is ignored."""
+    import importlib.util
+    from importlib._bootstrap_external import _code_to_timestamp_pyc
+
+    monkeypatch.setenv(_kernelcache.ENV, str(tmp_path))
+    _kernelcache.load("twice", SOURCE)
+    (path,) = tmp_path.glob("twice_*.py")
+    marker = tmp_path / "planted-bytecode-ran"
+    evil = compile(f"open({str(marker)!r}, 'w').close()\n" + SOURCE, str(path), "exec")
+    info = path.stat()
+    pyc = Path(importlib.util.cache_from_source(str(path)))
+    pyc.parent.mkdir(exist_ok=True)
+    pyc.write_bytes(_code_to_timestamp_pyc(evil, info.st_mtime, info.st_size))
     module = _kernelcache.load("twice", SOURCE)
-    assert module.twice(1.5) == 3.0 and module.CACHE is False
-    blocker = tmp_path / "a-file"
-    blocker.write_text("")
-    monkeypatch.setenv(_kernelcache.ENV, str(blocker / "kernels"))  # cannot be created under a file
-    with pytest.warns(RuntimeWarning, match="kernel cache .* not usable"):
+    assert module.twice(2.0) == 4.0
+    assert not marker.exists()
+
+
+def test_a_folder_others_can_write_is_not_used(tmp_path, monkeypatch):
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    monkeypatch.setenv(_kernelcache.ENV, str(shared))
+    with pytest.warns(RuntimeWarning, match="writable by other users"):
         module = _kernelcache.load("twice", SOURCE)
-    assert module.twice(2.0) == 4.0 and module.CACHE is False
+    assert module.twice(1.0) == 2.0 and module.CACHE is False
+    assert not list(shared.iterdir())  # nothing written there
+    own = tmp_path / "own"
+    monkeypatch.setenv(_kernelcache.ENV, str(own))
+    _kernelcache.load("twice", SOURCE)
+    assert own.stat().st_mode & 0o777 == 0o700  # created private
+
+
+def test_a_damaged_numba_cache_entry_is_removed_and_rebuilt_in_memory(tmp_path, monkeypatch):
+    monkeypatch.setenv(_kernelcache.ENV, str(tmp_path))
+    _kernelcache.load("twice", SOURCE, warm_up=lambda m: m.twice(1.0))
+    (nbc,) = (tmp_path / "__pycache__").glob("twice_*.nbc")
+    nbc.write_bytes(nbc.read_bytes()[:20])  # truncated
+    with pytest.warns(RuntimeWarning, match="failed to load"):
+        module = _kernelcache.load("twice", SOURCE, warm_up=lambda m: m.twice(1.0))
+    assert module.twice(3.0) == 6.0
+    assert not list((tmp_path / "__pycache__").glob("twice_*.nbc"))  # removed: the next process rebuilds it
+
+
+def test_no_home_directory_compiles_in_memory(monkeypatch):
+    monkeypatch.delenv(_kernelcache.ENV, raising=False)
+
+    def no_home():
+        raise RuntimeError("Could not determine home directory.")
+
+    monkeypatch.setattr(Path, "home", staticmethod(no_home))
+    with pytest.warns(RuntimeWarning, match="home directory"):
+        module = _kernelcache.load("twice", SOURCE)
+    assert module.twice(1.0) == 2.0
 
 
 def test_machine_code_is_reused_by_the_next_process(tmp_path):

@@ -220,3 +220,20 @@ def test_validation_helpers():
         real_vector([1, 2], "v", 3)
     with pytest.raises(TypeError, match="real numbers"):
         real_vector(["a"], "v")
+
+
+def test_numpy_numbers_are_accepted_and_stored_as_python_numbers():
+    """numpy scalars and 0-d arrays are numbers too; configs keep Python numbers, because they go into
+    JSON metadata and cache keys."""
+    import json
+    from dataclasses import asdict
+
+    config = CollectionConfig(duration=np.float32(2.0), seed=np.int64(3), kp=np.float32(1500), downsample=np.int64(10),
+                              plant=PlantOptions(time_step=np.float32(1e-3), joint_damping=np.array(0.5)))
+    assert type(config.seed) is int and type(config.kp) is float and type(config.plant.time_step) is float
+    json.dumps(config.to_meta(), allow_nan=False)
+    tracking = TrackingConfig(initial_error=np.array(0.1), omega=np.array(100.0), seed=np.int32(2))
+    assert tracking.initial_error == 0.1 and type(tracking.omega) is float and type(tracking.seed) is int
+    json.dumps(asdict(tracking.plant))
+    assert pd_gains(np.array(100.0))[0][0] == 1e4
+    assert TrainingOptions(subset_size=np.int64(10), noise_floor=np.float32(1e-6)).subset_size == 10
