@@ -238,8 +238,6 @@ def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple
             raise ValueError(f"unknown {what[:-1]} {unknown[0]!r}; choose from {sorted(known)}")
     out = {}
     for experiment in experiments:
-        if experiment not in EXPERIMENTS:
-            raise ValueError(f"unknown experiment {experiment!r}; choose from {sorted(EXPERIMENTS)}")
         config = replace(base, initial_error=EXPERIMENTS[experiment])
         runs = {}
         result = run_tracking(exact_model_controller(config), config, name="exact FL", meshcat=meshcat)
