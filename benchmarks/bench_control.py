@@ -31,8 +31,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gpfl_drake.experiments import TrackingConfig, exact_model_controller, gp_controller, run_tracking
-from gpfl_drake.pipeline import LearningConfig, load_or_collect, load_or_train
+from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
+from gpfl_drake.paper.study import gp_controller
+from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
 from gpfl_drake.systems import ModelBasedController
 
 from _machine import machine_record  # benchmarks/_machine.py (this directory is on sys.path)
@@ -164,7 +165,7 @@ def main(argv=None) -> int:
     exact_median = entry["step"]["median_ms"]
     for kernel in args.kernels:
         model = load_or_train(learning, kernel, train, args.cache)
-        model.fast_evaluator()  # built (and its passes compiled) before timing
+        model.evaluator()  # built (and its passes compiled) before timing
         report.setdefault("numba_threading_layer", numba.threading_layer())
         gpyt = gpytorch_predictor(model) if kernel == "se" else None
         for controller in ("GP-FL", "GP-FL-DCE"):
@@ -180,13 +181,13 @@ def main(argv=None) -> int:
                 queries.append((q, v, a))
             if controller == "GP-FL":
                 plain = time_calls(lambda q, v, a: model.predict(q, v, a), queries)
-                fast = time_calls(lambda q, v, a: model.fast_evaluator().inverse_dynamics(q, v, a), queries)
-                diffs = [np.max(np.abs(model.fast_evaluator().inverse_dynamics(*qq) - model.predict(*qq))) for qq in queries]
+                fast = time_calls(lambda q, v, a: model.evaluator().inverse_dynamics(q, v, a), queries)
+                diffs = [np.max(np.abs(model.evaluator().inverse_dynamics(*qq) - model.predict(*qq))) for qq in queries]
                 gq = [(np.concatenate(qq)[None],) for qq in queries]
             else:
                 plain = time_calls(lambda q, v, a: model.components_plain(q, v).torque(a), queries)
-                fast = time_calls(lambda q, v, a: model.fast_evaluator().components(q, v).torque(a), queries)
-                diffs = [np.max(np.abs(model.fast_evaluator().components(q, v).torque(a) - model.components_plain(q, v).torque(a))) for q, v, a in queries]
+                fast = time_calls(lambda q, v, a: model.evaluator().components(q, v).torque(a), queries)
+                diffs = [np.max(np.abs(model.evaluator().components(q, v).torque(a) - model.components_plain(q, v).torque(a))) for q, v, a in queries]
                 from gpfl_drake.dynamics import component_queries
 
                 gq = [(np.hstack(component_queries(q, v)),) for q, v, _ in queries]

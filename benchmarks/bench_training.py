@@ -56,7 +56,7 @@ def load_data(path: str | None) -> tuple[np.ndarray, np.ndarray, dict]:
         from gpfl_drake.collection import CollectionConfig, collect_dataset
 
         start = time.perf_counter()
-        ds = collect_dataset(CollectionConfig(seed=1), verbose=False)
+        ds = collect_dataset(CollectionConfig(seed=1), progress=False)
         seconds = time.perf_counter() - start
         say(f"collected {len(ds)} samples with collect_dataset(CollectionConfig(seed=1)) in {seconds:.1f} s")
         return ds.X, ds.tau.T.copy(), {"source": "collect_dataset(CollectionConfig(seed=1))", "samples": len(ds), "seconds": seconds}

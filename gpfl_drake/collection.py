@@ -13,8 +13,6 @@ any sensor-based data set has too. We follow the paper.
 
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -25,6 +23,7 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from gpfl_drake.data import InverseDynamicsDataset, central_difference
+from gpfl_drake.progress import advance
 from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, add_iiwa, joint_limits, joint_names, plant_fingerprint
 from gpfl_drake.trajectories import filtered_noise_reference
 from gpfl_drake.validation import integer, real, real_vector
@@ -93,8 +92,10 @@ class CollectionConfig:
         return d
 
 
-def collect_dataset(config: CollectionConfig = CollectionConfig(), verbose: bool = True) -> InverseDynamicsDataset:
+def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: bool | None = None) -> InverseDynamicsDataset:
     """Run the PD data-collection experiment and return the down-sampled data set.
+
+    ``progress``: a bar over simulated time (None: on a terminal only).
 
     The torque of each sample is the one applied over the step that starts at that sample's state
     (the plant does not clamp it unless ``config.plant.enforce_effort_limits``; then the logged
@@ -132,14 +133,7 @@ def collect_dataset(config: CollectionConfig = CollectionConfig(), verbose: bool
     plant.SetPositions(plant_context, ref.r[0])
     plant.SetVelocities(plant_context, ref.rd[0])
     simulator.Initialize()
-    start = time.perf_counter()
-    chunk = max(config.duration / 5, dt)
-    t = 0.0
-    while t < config.duration - 1e-12:
-        t = min(t + chunk, config.duration)
-        simulator.AdvanceTo(t)
-        if verbose:
-            print(f"  collecting (seed {config.seed}): {t:5.1f} / {config.duration:.1f} s simulated, {time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
+    advance(simulator, config.duration, f"collecting (seed {config.seed})", progress, steps=min(50, round(config.duration / dt)))
     x = x_log.FindLog(context).data().T
     tau = u_log.FindLog(context).data().T
     if config.plant.enforce_effort_limits:

@@ -67,22 +67,104 @@ class DynamicsComponents:
         return self.M @ vdot + self.n
 
 
+class StepEvaluator(Protocol):
+    """The hot path of a model: what a controller calls once per control step.
+
+    Inputs are single float64 vectors ``[n]`` that the caller has already checked (finite, right
+    size): an evaluator checks nothing again. It holds no per-call state unless its model says so.
+    """
+
+    def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
+        ...
+
+    def components(self, q, v) -> "DynamicsComponents":
+        ...
+
+
 @runtime_checkable
 class InverseDynamicsModel(Protocol):
-    """What a controller needs of a model: ``f(q, q̇, q̈) → τ`` and its components.
+    """What a controller needs of a model: ``f(q, q̇, q̈) → τ``, its components, and its step evaluator.
 
     Implemented by :class:`gpfl_drake.gp_model.GPInverseDynamics` (a fitted GP) and by
     :class:`gpfl_drake.plant.ExactInverseDynamics` (Drake's rigid-body dynamics).
+
+    Attributes
+    ----------
+    joint_names : tuple of str
+        The joints the model is for, in velocity order.
+    num_joints : int
+    fingerprint : str
+        :func:`gpfl_drake.plant.plant_fingerprint` of the robot the model describes ("" if unknown).
+
+    Methods
+    -------
+    inverse_dynamics(q, v, vdot), components(q, v)
+        Checked entry points for users (one point or, for ``inverse_dynamics``, a batch).
+    evaluator()
+        The one seam between a model and a controller: a :class:`StepEvaluator` for the control
+        loop, built (and compiled, for the GP fast path) when called, so a controller calls it
+        once, at construction. Its results equal ``inverse_dynamics`` and ``components``.
     """
 
     joint_names: tuple[str, ...]
     num_joints: int
+    fingerprint: str
 
     def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
         ...
 
     def components(self, q, v) -> DynamicsComponents:
         ...
+
+    def evaluator(self) -> StepEvaluator:
+        ...
+
+
+@runtime_checkable
+class ProbabilisticInverseDynamicsModel(InverseDynamicsModel, Protocol):
+    """A model with a posterior: the predictive uncertainty that :class:`~gpfl_drake.systems.TorqueUncertainty` reports.
+
+    ``torque_std(q, v, vdot)`` is the posterior std of ``f`` at one point ``[n]``;
+    ``joint_covariance(Q, V, A)`` the posterior covariance of ``f`` over a batch of ``M`` points,
+    per output ``[n, M, M]``; ``prepare_uncertainty()`` does the one-time work both need (the
+    O(N³) factorization of a GP), so that it is not done inside a simulation.
+    """
+
+    def torque_std(self, q, v, vdot) -> np.ndarray:
+        ...
+
+    def joint_covariance(self, Q, V, A) -> np.ndarray:
+        ...
+
+    def prepare_uncertainty(self) -> None:
+        ...
+
+
+class IncompatibleModelError(ValueError):
+    """A model for another robot: other joints, or another plant fingerprint."""
+
+
+def check_compatible(model, joint_names=None, plant_fingerprint: str | None = None, require_fingerprint: bool = False) -> None:
+    """Refuse a model for another robot: the one robot-compatibility check of the library.
+
+    ``joint_names`` must equal the model's joints (when given); ``plant_fingerprint`` the model's
+    fingerprint, when both are known (a model with ``fingerprint == ""`` describes an unknown plant
+    and is not compared, unless ``require_fingerprint``, as when a model file is loaded for a
+    known robot). Raises :class:`IncompatibleModelError`, naming what differs.
+    """
+    if joint_names is not None and tuple(joint_names) != tuple(model.joint_names):
+        raise IncompatibleModelError(f"the model's joints {tuple(model.joint_names)} do not match the plant's joints {tuple(joint_names)}")
+    if plant_fingerprint is not None:
+        if not isinstance(plant_fingerprint, str):
+            raise TypeError(f"plant_fingerprint must be a str (gpfl_drake.plant.plant_fingerprint(plant)), got {plant_fingerprint!r}")
+        theirs = model.fingerprint
+        if require_fingerprint and not theirs:
+            raise IncompatibleModelError(f"the model does not record the robot it was made for (no fingerprint; this robot's "
+                                         f"{plant_fingerprint[:12]}…)")
+        if theirs and plant_fingerprint and theirs != plant_fingerprint:
+            raise IncompatibleModelError(
+                f"the model was trained on another robot or plant configuration (fingerprint {theirs[:12]}…, "
+                f"this robot's {plant_fingerprint[:12]}…): other masses, damping or rotor-inertia options")
 
 
 def component_queries(q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

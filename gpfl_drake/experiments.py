@@ -1,9 +1,13 @@
-"""Tracking experiments (paper Section V-B/C): build the diagram, simulate, return plain results."""
+"""One tracking experiment (paper Section V-B/C): build the diagram, simulate, return plain results.
+
+The paper's study of every controller in both experiments is :mod:`gpfl_drake.paper.study`.
+"""
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -11,9 +15,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from gpfl_drake.laws import pd_gains
 from gpfl_drake.plant import NOMINAL_Q0, ExactInverseDynamics, PlantOptions, add_iiwa, joint_limits, joint_names, make_controller_plant
-from gpfl_drake import plant as _plant
-from gpfl_drake.systems import ModelBasedController, ReferenceSource, pd_gains
+from gpfl_drake.progress import advance
+from gpfl_drake.systems import ModelBasedController, ReferenceSource
 from gpfl_drake.trajectories import PaperReference
 from gpfl_drake.validation import integer, real, real_vector
 
@@ -77,9 +82,12 @@ class TrackingResult:
     """What one simulation produced. Arrays are sampled every plant step, ``t[k] = k dt``.
 
     ``q, v, r, rd, rdd, tau`` are [T, n]; ``tau[k]`` is the torque applied from ``t[k]`` to ``t[k+1]``.
+    ``controller`` names the control scheme (``"exact FL"``, ``"GP-FL"``, ``"GP-FL-DCE"``, ``"FF-PD"``,
+    or the system's name), ``kernel`` the GP kernel (``"se"``, ``"gip"``) or None for a model without one.
     """
 
-    name: str
+    controller: str
+    kernel: str | None
     t: np.ndarray
     q: np.ndarray
     v: np.ndarray
@@ -89,6 +97,11 @@ class TrackingResult:
     tau: np.ndarray
     joint_names: tuple[str, ...]
     wall_time: float
+
+    @property
+    def label(self) -> str:
+        """Display name: ``"GP-FL (SE)"``, or the controller alone without a kernel."""
+        return f"{self.controller} ({self.kernel.upper()})" if self.kernel else self.controller
 
     @property
     def error(self) -> np.ndarray:
@@ -101,19 +114,27 @@ class TrackingResult:
         return float(self.t[-1] / self.wall_time) if self.wall_time > 0 else float("inf")
 
 
-def exact_model_controller(config: TrackingConfig = TrackingConfig(), law: str = "fl") -> ModelBasedController:
-    """The true-model feedback-linearization baseline (Drake's exact inverse dynamics)."""
-    plant = make_controller_plant(config.plant)
+def exact_model_controller(config: TrackingConfig = TrackingConfig(), law: str = "fl", model: ExactInverseDynamics | None = None) -> ModelBasedController:
+    """The true-model feedback-linearization baseline (Drake's exact inverse dynamics).
+
+    ``model`` reuses an :class:`~gpfl_drake.plant.ExactInverseDynamics` (one per thread); by
+    default a new one is made for ``config.plant``.
+    """
+    model = model if model is not None else ExactInverseDynamics(make_controller_plant(config.plant))
     kp, kd = config.gains()
     name = {"fl": "exact FL controller", "fl_dce": "exact FL-DCE controller", "ff_pd": "exact FF-PD controller"}.get(law)
-    return ModelBasedController(ExactInverseDynamics(plant), law, kp, kd, joint_names=joint_names(plant), name=name)
+    return ModelBasedController(model, law, kp, kd, joint_names=model.joint_names, plant_fingerprint=model.fingerprint, name=name)
 
 
 def run_tracking(
     controller: ModelBasedController | Callable,
     config: TrackingConfig = TrackingConfig(),
-    name: str | None = None,
+    label: str | None = None,
+    kernel: str | None = None,
     meshcat=None,
+    recording: str | Path | None = None,
+    reference=None,
+    progress: bool | None = False,
 ) -> TrackingResult:
     """Simulate reference → controller → iiwa for ``config.duration`` seconds.
 
@@ -121,9 +142,22 @@ def run_tracking(
     ----------
     controller : System or callable
         A not-yet-used system with the ``ModelBasedController`` ports, or ``f(plant) -> system``.
+    label : str, optional
+        The result's ``controller`` (default: the system's name); ``kernel`` its kernel.
     meshcat : pydrake.geometry.Meshcat, optional
-        Visualize live (never needed headless).
+        Visualize live, at real-time rate (never needed headless).
+    recording : path, optional
+        With ``meshcat``: save the run as a self-contained HTML replay (``Meshcat.StaticHtml``) that
+        opens in a browser without a running server.
+    reference : PaperReference, optional
+        The reference to track, already checked against the plant's joint limits over the horizon
+        (as :func:`gpfl_drake.paper.study.run_study` does once per study); default
+        ``config.reference()``, checked here.
+    progress : bool or None
+        A bar over simulated time (None: on a terminal only).
     """
+    if recording is not None and meshcat is None:
+        raise ValueError("recording needs a meshcat to record from")
     builder = DiagramBuilder()
     plant, scene_graph, _ = add_iiwa(builder, config.plant)
     n = plant.num_positions()
@@ -131,9 +165,10 @@ def run_tracking(
         raise ValueError(f"TrackingConfig.q0 must have shape ({n},) for this plant, got {np.shape(config.q0)}")
     if np.ndim(config.initial_error) not in (0, 1) or np.size(config.initial_error) not in (1, n):
         raise ValueError(f"TrackingConfig.initial_error must be a scalar or have {n} entries, got {config.initial_error!r}")
-    reference = config.reference()
     lower, upper = joint_limits(plant)
-    reference.check_limits(lower, upper, config.duration)
+    if reference is None:
+        reference = config.reference()
+        reference.check_limits(lower, upper, config.duration)
     system = controller(plant) if callable(controller) and not hasattr(controller, "get_input_port") else controller
     builder.AddSystem(system)
     source = builder.AddSystem(ReferenceSource(reference))
@@ -146,16 +181,16 @@ def run_tracking(
     u_log = LogVectorOutput(system.GetOutputPort("generalized_force"), builder, dt)
     r_log = LogVectorOutput(source.GetOutputPort("desired_state"), builder, dt)
     a_log = LogVectorOutput(source.GetOutputPort("desired_acceleration"), builder, dt)
+    visualizer = None
     if meshcat is not None:
         from pydrake.geometry import MeshcatVisualizer
 
-        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
+        visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
     diagram = builder.Build()
     diagram.set_name("tracking")
 
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
-    n = plant.num_positions()
     r0, rd0, _ = reference.evaluate(0.0)
     e0 = np.broadcast_to(np.asarray(config.initial_error, dtype=float), (n,))
     if np.any(r0 - e0 < lower) or np.any(r0 - e0 > upper):
@@ -166,10 +201,18 @@ def run_tracking(
     plant.SetVelocities(plant_context, rd0)
     if meshcat is not None:
         simulator.set_target_realtime_rate(1.0)
+        if recording is not None:
+            visualizer.StartRecording()
     simulator.Initialize()
     start = time.perf_counter()
-    simulator.AdvanceTo(config.duration)
+    advance(simulator, config.duration, f"simulating {label or system.get_name()}", progress, steps=min(50, round(config.duration / dt)))
     wall = time.perf_counter() - start
+    if recording is not None:
+        visualizer.StopRecording()
+        visualizer.PublishRecording()
+        path = Path(recording)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(meshcat.StaticHtml())
 
     x = x_log.FindLog(context)
     u = u_log.FindLog(context)
@@ -177,7 +220,8 @@ def run_tracking(
     xd, rdd = r_log.FindLog(context).data(), a_log.FindLog(context).data()  # what the controller was given
     r, rd, rdd = xd[:n].T.copy(), xd[n:].T.copy(), rdd.T.copy()
     return TrackingResult(
-        name=name or system.get_name(),
+        controller=label or system.get_name(),
+        kernel=kernel,
         t=t,
         q=x.data()[:n].T.copy(),
         v=x.data()[n:].T.copy(),
@@ -188,67 +232,3 @@ def run_tracking(
         joint_names=joint_names(plant),
         wall_time=wall,
     )
-
-
-#: Controllers of the study: display name → control law.
-GP_CONTROLLERS = {"GP-FL": "fl", "GP-FL-DCE": "fl_dce", "FF-PD": "ff_pd"}
-#: Joint-space PD gains of the feed-forward + PD comparison [N·m/rad], [N·m·s/rad]: those of the
-#: hand-tuned data-collection controller.
-FF_PD_GAINS = (1500.0, 80.0)
-EXPERIMENTS = {"no_error": 0.0, "initial_error": 0.1}
-
-
-def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfig(), joint_names=None,
-                  plant_fingerprint=None) -> ModelBasedController:
-    """A GP controller by display name (``"GP-FL"``, ``"GP-FL-DCE"`` or ``"FF-PD"``).
-
-    A model for another robot than the one ``config`` simulates (other joints, or another
-    :func:`~gpfl_drake.plant.plant_fingerprint`) is refused; ``joint_names`` and
-    ``plant_fingerprint`` default to those of that plant.
-    """
-    if controller not in GP_CONTROLLERS:
-        raise ValueError(f"unknown controller {controller!r}; choose from {sorted(GP_CONTROLLERS)}")
-    law = GP_CONTROLLERS[controller]
-    kp, kd = FF_PD_GAINS if law == "ff_pd" else config.gains()
-    kernel = getattr(model, "kernel_name", "model").upper()
-    if joint_names is None or plant_fingerprint is None:  # the plant that run_tracking simulates for this config
-        plant = make_controller_plant(config.plant)
-        joint_names = _plant.joint_names(plant) if joint_names is None else joint_names
-        plant_fingerprint = _plant.plant_fingerprint(plant) if plant_fingerprint is None else plant_fingerprint
-    return ModelBasedController(model, law, kp, kd, joint_names=joint_names, plant_fingerprint=plant_fingerprint,
-                                name=f"{controller} ({kernel})")
-
-
-def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple(EXPERIMENTS), base: TrackingConfig = TrackingConfig(),
-              progress=None, meshcat=None):
-    """Every controller with every model in every experiment, plus the exact-model baseline.
-
-    ``models`` maps a kernel name to a fitted model (empty: the baseline only). Returns
-    ``{experiment: {run name: TrackingResult}}`` with run names like ``"GP-FL (SE)"`` and
-    ``"exact FL"``. With ``meshcat``, every run is shown live (at real-time rate).
-    """
-    from dataclasses import replace
-
-    say = progress or (lambda msg: None)
-    for what, names, known in (("controllers", controllers, GP_CONTROLLERS), ("experiments", experiments, EXPERIMENTS)):
-        if isinstance(names, str) or not all(isinstance(x, str) for x in names):
-            raise TypeError(f"{what} must be a sequence of names (e.g. {tuple(known)}), got {names!r}")
-        unknown = [x for x in names if x not in known]
-        if unknown:
-            raise ValueError(f"unknown {what[:-1]} {unknown[0]!r}; choose from {sorted(known)}")
-    out = {}
-    for experiment in experiments:
-        config = replace(base, initial_error=EXPERIMENTS[experiment])
-        runs = {}
-        result = run_tracking(exact_model_controller(config), config, name="exact FL", meshcat=meshcat)
-        runs[result.name] = result
-        say(f"  [{experiment}] exact FL: {result.wall_time:.1f} s wall (×{result.realtime_factor:.1f} real time)")
-        for kernel, model in models.items():
-            for controller in controllers:
-                name = f"{controller} ({kernel.upper()})"
-                system = gp_controller(model, controller, config)
-                result = run_tracking(system, config, name=name, meshcat=meshcat)
-                runs[name] = result
-                say(f"  [{experiment}] {name}: {result.wall_time:.1f} s wall (×{result.realtime_factor:.1f} real time)")
-        out[experiment] = runs
-    return out

@@ -14,7 +14,6 @@ which the exact posterior is formed on all N points.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -24,6 +23,7 @@ import torch
 from scipy import optimize
 
 from gpfl_drake.kernels import DTYPE, Kernel
+from gpfl_drake.progress import bar
 from gpfl_drake.validation import boolean, integer, real
 
 
@@ -118,7 +118,7 @@ class TrainingOptions:
         Lower bound of each noise variance, relative to the mean square of that output
         (σ² = exp(raw) + floor · mean(y²)); keeps noise-free data well conditioned.
     verbose : bool
-        Print progress to stderr while training.
+        Show a progress bar over the iterations while training (on a terminal only; False: never).
     """
 
     subset_size: int | None = 1000
@@ -200,14 +200,17 @@ def fit_hyperparameters(
     init = torch.as_tensor(np.asarray(noise_var_init, dtype=float)) - floor
     raw_noise = torch.log(init.clamp_min(1e-300))
     objective = _Objective(kernel, Xs, Ys, raw_noise, floor)
-    say = progress or ((lambda msg: print(msg, file=sys.stderr, flush=True)) if options.verbose else (lambda msg: None))
+    say = progress or (lambda msg: None)
     start = time.perf_counter()
     iteration = [0]
+    shown = bar(options.max_iterations, "marginal-likelihood search", None if options.verbose else False, unit="iter")
 
     def callback(xk):
         iteration[0] += 1
+        shown.update(1)
         if iteration[0] % 10 == 0 or iteration[0] == 1:
             nll = objective.last
+            shown.set_postfix_str(f"mean -log p(y)/N {float(np.mean(nll)):.3f}")
             say(f"  iter {iteration[0]:4d}  -log p(y)/N per joint: {np.array2string(nll, precision=3)}  ({time.perf_counter() - start:.1f} s)")
 
     say(f"  marginal-likelihood search on {len(idx)} of {N} points, {len(objective.x0)} hyperparameters")
@@ -215,8 +218,9 @@ def fit_hyperparameters(
     if value0 >= 1e10:
         raise NotPositiveDefiniteError("the initial hyperparameters give a covariance that is not positive definite; "
                                        "check the data for non-finite or duplicated inputs, or raise the initial noise")
-    result = optimize.minimize(objective, objective.x0, jac=True, method="L-BFGS-B", callback=callback,
-                               options={"maxiter": options.max_iterations})
+    with shown:
+        result = optimize.minimize(objective, objective.x0, jac=True, method="L-BFGS-B", callback=callback,
+                                   options={"maxiter": options.max_iterations})
     final_value, _ = objective(result.x)  # also sets objective.last to the values at the optimum
     tensors = objective.unpack(result.x)
     kernel.load_parameters(dict(zip(objective.names, tensors[:-1])))

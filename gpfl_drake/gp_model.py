@@ -14,7 +14,7 @@ import torch
 
 from gpfl_drake import __version__, npzfile
 from gpfl_drake.data import InverseDynamicsDataset
-from gpfl_drake.dynamics import DynamicsComponents, check_vector, component_queries, estimate_components
+from gpfl_drake.dynamics import DynamicsComponents, IncompatibleModelError, check_compatible, check_vector, estimate_components
 from gpfl_drake.gp import GPPosterior, TrainingOptions, fit_hyperparameters
 from gpfl_drake.kernels import GIP, Kernel, SquaredExponential, kernel_from_spec
 from gpfl_drake.validation import boolean
@@ -99,6 +99,13 @@ class GPInverseDynamics:
             raise ValueError("posterior sizes do not match the number of joints")
         self._fast = None
 
+    @property
+    def training_inputs(self) -> np.ndarray:
+        """The training inputs ``X = [q, q̇, q̈]`` [N, 3n] (read-only view)."""
+        X = self.posterior.X.view()
+        X.flags.writeable = False
+        return X
+
     # -- prediction ------------------------------------------------------------------------------
     def _inputs(self, q, v, vdot) -> tuple[np.ndarray, bool]:
         for name, x in (("q", q), ("v", v), ("vdot", vdot)):
@@ -135,39 +142,38 @@ class GPInverseDynamics:
         """
         return self.predict(q, v, vdot, return_std=True)[1]
 
-    def dce_torque_std(self, q, v, a) -> np.ndarray:
-        """Posterior std of the GP-FL-DCE torque ``B̂(q) a + n̂(q, q̇)`` ``[n]``.
+    def joint_covariance(self, Q, V, A) -> np.ndarray:
+        """Posterior covariance of ``f`` over the ``M`` points ``(Q, V, A)`` [M, n] each, per joint ``[n, M, M]``.
 
-        The torque is the linear combination ``Σ_j a_j (f(q,0,1_j) − f(q,0,0)) + f(q,q̇,0)`` of
-        ``n + 2`` correlated GP values; its variance is ``wᵀ Σ w`` with their joint posterior
-        covariance ``Σ``.
+        O(M N²) per joint; the first call factors ``K + σ²I`` (:meth:`prepare_uncertainty`).
         """
-        n = self.num_joints
-        Q, V, A = component_queries(check_vector(q, n, "q"), check_vector(v, n, "v"))
-        a = check_vector(a, n, "a")
-        w = np.concatenate([[-a.sum()], a, [1.0]])
-        _, cov = self.posterior.mean_and_covariance(np.hstack([Q, V, A]))
-        return np.sqrt(np.clip(np.einsum("m,jmk,k->j", w, cov, w), 0.0, None))
+        X, _ = self._inputs(Q, V, A)
+        return self.posterior.mean_and_covariance(X)[1]
 
-    def fast_evaluator(self):
-        """The structured evaluator for the control loop (built once, on first use)."""
+    def prepare_uncertainty(self) -> None:
+        """Factor ``K + σ²I`` now (O(N³), seconds at N = 5000), so that no later call pays for it."""
+        self.posterior.factor()
+
+    def evaluator(self):
+        """The step evaluator for the control loop (:mod:`gpfl_drake.fastpath`; built and compiled
+        once, on first call): the exact structured posterior mean, unchecked inputs."""
         if self._fast is None:
             from gpfl_drake.fastpath import make_fast_evaluator
 
-            self._fast = make_fast_evaluator(self)
+            self._fast = make_fast_evaluator(self.posterior, self.num_joints, plain=self)
         return self._fast
 
     def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
-        """Posterior mean ``f̂(q, q̇, q̈)``; one point goes through the fast evaluator."""
+        """Posterior mean ``f̂(q, q̇, q̈)``; one point goes through the step evaluator, a batch through :meth:`predict`."""
         if np.ndim(q) == 1:
             n = self.num_joints
-            return self.fast_evaluator().inverse_dynamics(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
+            return self.evaluator().inverse_dynamics(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
         return self.predict(q, v, vdot)
 
     def components(self, q, v) -> DynamicsComponents:
-        """ĝ, B̂, n̂ of eq. 8-10 at ``(q, q̇)`` through the fast evaluator."""
+        """ĝ, B̂, n̂ of eq. 8-10 at ``(q, q̇)`` through the step evaluator."""
         n = self.num_joints
-        return self.fast_evaluator().components(check_vector(q, n, "q"), check_vector(v, n, "v"))
+        return self.evaluator().components(check_vector(q, n, "q"), check_vector(v, n, "v"))
 
     def components_plain(self, q, v) -> DynamicsComponents:
         """ĝ, B̂, n̂ from the n + 2 plain GP queries of eq. 8-10."""
@@ -244,13 +250,10 @@ class GPInverseDynamics:
             raise ModelFileError(f"{path}: model file holds non-finite numbers in {bad}")
         if not np.all(noise_var > 0):
             raise ModelFileError(f"{path}: noise variances must be positive, got {noise_var}")
-        if expected_fingerprint is not None and model.fingerprint != expected_fingerprint:
-            raise ModelFileError(
-                f"{path}: model was trained on another robot (joints {model.joint_names}, fingerprint "
-                f"{model.fingerprint[:12]}…; expected {expected_fingerprint[:12]}…)"
-            )
-        if joint_names is not None and tuple(joint_names) != model.joint_names:
-            raise ModelFileError(f"{path}: model joints {model.joint_names} differ from the robot's {tuple(joint_names)}")
+        try:
+            check_compatible(model, joint_names, expected_fingerprint, require_fingerprint=expected_fingerprint is not None)
+        except IncompatibleModelError as exc:
+            raise ModelFileError(f"{path}: {exc}") from None
         return model
 
 

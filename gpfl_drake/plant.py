@@ -199,7 +199,8 @@ class ExactInverseDynamics:
     """Drake's exact rigid-body inverse dynamics, as an :class:`InverseDynamicsModel`.
 
     ``τ = M(q) q̈ + C(q, q̇) q̇ − τ_g(q) + D q̇`` (damping and gravity from the plant's force
-    elements). Owns its plant reference and one context, reused across calls.
+    elements). Owns its plant reference and one context, reused across calls, so one instance
+    serves one thread; its :meth:`evaluator` shares that context.
     """
 
     def __init__(self, plant: MultibodyPlant):
@@ -210,28 +211,41 @@ class ExactInverseDynamics:
         self._forces = MultibodyForces(plant)
         self.joint_names = joint_names(plant)
         self.num_joints = plant.num_velocities()
-
-    def _set_state(self, q, v):
-        n = self.num_joints
-        self.plant.SetPositions(self._context, check_vector(q, n, "q"))
-        self.plant.SetVelocities(self._context, check_vector(v, n, "v"))
+        self.fingerprint = plant_fingerprint(plant)
+        self._zeros = np.zeros(self.num_joints)
 
     def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
         """τ for one state ``q, v, vdot`` (each [n]) or a batch (each [B, n])."""
         q, v, vdot = (np.asarray(x, dtype=float) for x in (q, v, vdot))
+        n = self.num_joints
         if q.ndim == 2:
-            if not (q.shape == v.shape == vdot.shape and q.shape[1] == self.num_joints):
-                raise ValueError(f"batched q, v, vdot must share shape (B, {self.num_joints}); got {q.shape}, {v.shape}, {vdot.shape}")
+            if not (q.shape == v.shape == vdot.shape and q.shape[1] == n):
+                raise ValueError(f"batched q, v, vdot must share shape (B, {n}); got {q.shape}, {v.shape}, {vdot.shape}")
             return np.stack([self.inverse_dynamics(*row) for row in zip(q, v, vdot)])
-        self._set_state(q, v)
-        vdot = check_vector(vdot, self.num_joints, "vdot")
-        self.plant.CalcForceElementsContribution(self._context, self._forces)
-        return self.plant.CalcInverseDynamics(self._context, vdot, self._forces)
+        return self._tau(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
 
     def components(self, q, v) -> DynamicsComponents:
         """Exact ``M(q)``, ``n(q, q̇) = C q̇ − τ_g + D q̇`` and ``g(q) = −τ_g``."""
-        self._set_state(q, v)
+        n = self.num_joints
+        return self._components(check_vector(q, n, "q"), check_vector(v, n, "v"))
+
+    def evaluator(self) -> "ExactInverseDynamics._Step":
+        """The unchecked step evaluator (inputs checked by the caller, once per step)."""
+        return ExactInverseDynamics._Step(self)
+
+    def _tau(self, q, v, vdot):
+        self.plant.SetPositions(self._context, q)
+        self.plant.SetVelocities(self._context, v)
+        self.plant.CalcForceElementsContribution(self._context, self._forces)
+        return self.plant.CalcInverseDynamics(self._context, vdot, self._forces)
+
+    def _components(self, q, v):
+        n = self._tau(q, v, self._zeros)  # also sets the state for the two calls below
         M = self.plant.CalcMassMatrix(self._context)
         g = -self.plant.CalcGravityGeneralizedForces(self._context)
-        n = self.inverse_dynamics(q, v, np.zeros(self.num_joints))
         return DynamicsComponents(M=M, n=n, g=g)
+
+    class _Step:
+        def __init__(self, model: "ExactInverseDynamics"):
+            self.inverse_dynamics = model._tau
+            self.components = model._components

@@ -68,7 +68,7 @@ def plot_tracking(results: Sequence, path, quantity: str = "q", title: str = "",
             ax.plot(results[0].t, results[0].r[:, j] * scale, "k--", lw=1.2, label="reference")
         for k, res in enumerate(results):
             y = {"q": res.q, "tau": res.tau, "error": res.error}[quantity][:, j] * scale
-            ax.plot(res.t, y, color=f"C{k}", lw=1.0, label=res.name)
+            ax.plot(res.t, y, color=f"C{k}", lw=1.0, label=res.label)
         ax.set_title(f"joint {j + 1}")
         ax.set_ylabel(unit)
         ax.grid(alpha=0.3)

@@ -7,12 +7,14 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from gpfl_drake.collection import CollectionConfig, collect_dataset
-from gpfl_drake.experiments import TrackingConfig, exact_model_controller, gp_controller, run_tracking
+from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
+from gpfl_drake.paper.study import gp_controller
 from gpfl_drake.gp import TrainingOptions
 from gpfl_drake.gp_model import train_inverse_dynamics
 from gpfl_drake.metrics import tracking_metrics
 from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, add_iiwa, joint_names, joint_types, make_controller_plant
-from gpfl_drake.systems import ModelBasedController, ReferenceSource, TorqueUncertainty, pd_gains
+from gpfl_drake.laws import FeedbackLinearizationDCE, pd_gains
+from gpfl_drake.systems import ModelBasedController, ReferenceSource, TorqueUncertainty
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
@@ -20,7 +22,7 @@ pytestmark = pytest.mark.usefixtures("single_thread_math")
 @pytest.fixture(scope="module")
 def models():
     """SE and GIP models of the iiwa from 10 s of PD data (1000 samples; 300 for hyperparameters)."""
-    data = collect_dataset(CollectionConfig(duration=10.0, seed=5), verbose=False)
+    data = collect_dataset(CollectionConfig(duration=10.0, seed=5), progress=False)
     data.meta["joint_types"] = list(joint_types(make_controller_plant()))
     options = TrainingOptions(subset_size=300, max_iterations=60, seed=0, verbose=False)
     return {k: train_inverse_dynamics(data, k, options=options) for k in ("se", "gip")}
@@ -31,13 +33,21 @@ class PlainPath:
 
     def __init__(self, model):
         self._m = model
-        self.joint_names, self.num_joints = model.joint_names, model.num_joints
+        self.joint_names, self.num_joints, self.fingerprint = model.joint_names, model.num_joints, model.fingerprint
 
     def inverse_dynamics(self, q, v, vdot):
         return self._m.predict(q, v, vdot)
 
     def components(self, q, v):
         return self._m.components_plain(q, v)
+
+    def evaluator(self):
+        return self
+
+
+def dce_std(model, q, v, a):
+    """Std of ``B̂ a + n̂`` through GP-FL-DCE's law, with r = q, ṙ = q̇ so that it commands ``a``."""
+    return FeedbackLinearizationDCE().torque_std(model, q, v, q, v, a, 0.0, 0.0)
 
 
 def torque_at(system, x, xd, rdd):
@@ -181,7 +191,7 @@ def test_gip_dce_torque_std_equals_the_point_std(models, rng):
         # Each variance is a prior variance minus the explained part, through the Cholesky factor of
         # a nearly noise-free K, so they agree only to 1e-11 - 7e-9 relative (measured); a wrong
         # weight or query (a sign of Σa, a missing column) changes the combination itself.
-        np.testing.assert_allclose(model.dce_torque_std(q, v, a), point, rtol=1e-6)
+        np.testing.assert_allclose(dce_std(model, q, v, a), point, rtol=1e-6)
         np.testing.assert_array_equal(model.torque_std(q, v, a), point)
 
 
@@ -190,7 +200,7 @@ def test_se_dce_torque_std_differs_from_the_point_std(models, rng):
     model = models["se"]
     x, _, _ = random_inputs(rng)
     q, v, a = x[:7], x[7:], rng.normal(0, 5, 7)
-    assert np.max(np.abs(model.dce_torque_std(q, v, a) / model.torque_std(q, v, a) - 1.0)) > 1e-3
+    assert np.max(np.abs(dce_std(model, q, v, a) / model.torque_std(q, v, a) - 1.0)) > 1e-3
 
 
 @pytest.mark.parametrize("law", ["fl", "fl_dce", "ff_pd"])
@@ -212,7 +222,7 @@ def test_uncertainty_system_outputs_the_law_std_held_between_updates(models, law
     q, v, r, rd = x[:7], x[7:], xd[:7], xd[7:]
     kp, kd = pd_gains()
     a = rdd + kp * (r - q) + kd * (rd - v)
-    expected = {"fl": lambda: model.torque_std(q, v, a), "fl_dce": lambda: model.dce_torque_std(q, v, a),
+    expected = {"fl": lambda: model.torque_std(q, v, a), "fl_dce": lambda: dce_std(model, q, v, a),
                 "ff_pd": lambda: model.torque_std(r, rd, rdd)}[law]()
     got = std.GetOutputPort("torque_std").Eval(context)
     np.testing.assert_allclose(got, expected, rtol=1e-12)
@@ -227,9 +237,9 @@ def test_uncertainty_system_rejects_bad_settings(models, exact_model):
         def torque_std(self, q, v, vdot):
             return np.zeros(7)
 
-    TorqueUncertainty(OnlyPointStd(models["gip"]), "fl")
-    with pytest.raises(TypeError, match="dce_torque_std"):
-        TorqueUncertainty(OnlyPointStd(models["gip"]), "fl_dce")
+    for law in ("fl", "fl_dce"):
+        with pytest.raises(TypeError, match="joint_covariance"):
+            TorqueUncertainty(OnlyPointStd(models["gip"]), law)
     with pytest.raises(ValueError, match="period"):
         TorqueUncertainty(models["gip"], period=0.0)
     with pytest.raises(ValueError, match="give both kp and kd"):

@@ -37,7 +37,7 @@ def test_central_difference_second_order_accuracy():
 @pytest.fixture(scope="module")
 def collected():
     config = CollectionConfig(duration=2.0, seed=3)
-    return config, collect_dataset(config, verbose=False)
+    return config, collect_dataset(config, progress=False)
 
 
 def test_collect_dataset_size_and_metadata(collected, controller_plant):
@@ -63,7 +63,7 @@ def test_collect_dataset_tracks_a_reference_inside_the_limits(collected, control
     config, ds = collected
     if amplitude != config.amplitude:
         config = CollectionConfig(duration=1.0, seed=5, amplitude=amplitude)
-        ds = collect_dataset(config, verbose=False)
+        ds = collect_dataset(config, progress=False)
     lower, upper = joint_limits(controller_plant)
     room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
     amp = np.minimum(config.amplitude, room)
@@ -114,8 +114,8 @@ def test_collect_dataset_consistent_with_drake_dynamics(collected, exact_model):
 
 def test_torque_noise_option(collected):
     config, clean = collected
-    noisy = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), verbose=False)
-    again = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), verbose=False)
+    noisy = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), progress=False)
+    again = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), progress=False)
     for k in ("q", "v", "vdot"):
         assert np.array_equal(getattr(noisy, k), getattr(clean, k))  # noise only on the logged torque
     assert np.array_equal(noisy.tau, again.tau)
@@ -127,15 +127,15 @@ def test_torque_noise_option(collected):
     D = (noisy.tau - clean.tau)
     assert np.max(np.abs(np.corrcoef(D.T) - np.eye(7))) < 0.2
     assert abs(np.corrcoef(D[1:].ravel(), D[:-1].ravel())[0, 1]) < 0.1
-    other = collect_dataset(CollectionConfig(duration=2.0, seed=4, torque_noise_std=1.0), verbose=False)
+    other = collect_dataset(CollectionConfig(duration=2.0, seed=4, torque_noise_std=1.0), progress=False)
     assert not np.allclose(other.tau, noisy.tau)
 
 
 def test_collect_dataset_rejects_bad_config():
     with pytest.raises(ValueError, match="downsample"):
-        collect_dataset(CollectionConfig(duration=0.1, downsample=0), verbose=False)
+        collect_dataset(CollectionConfig(duration=0.1, downsample=0), progress=False)
     with pytest.raises(ValueError, match="limit_margin"):
-        collect_dataset(CollectionConfig(duration=0.1, limit_margin=3.0), verbose=False)
+        collect_dataset(CollectionConfig(duration=0.1, limit_margin=3.0), progress=False)
 
 
 # -- the filtered-noise reference -------------------------------------------------------------------

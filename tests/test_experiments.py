@@ -135,7 +135,7 @@ def test_tracking_result_shapes_and_timing(step_response):
     assert result.t[0] == 0.0
     np.testing.assert_allclose(result.t, np.arange(steps + 1) * config.plant.time_step, rtol=0, atol=1e-12)
     assert result.joint_names == tuple(f"iiwa_joint_{i}" for i in range(1, 8))
-    assert result.name == "exact FL controller"
+    assert result.controller == "exact FL controller" and result.kernel is None and result.label == "exact FL controller"
     assert result.wall_time > 0 and result.realtime_factor > 0
     assert result.realtime_factor == pytest.approx(result.t[-1] / result.wall_time)
     # The logged reference is the configured one, and the run starts from r(0) − e0 at rest.
@@ -189,8 +189,8 @@ def test_run_tracking_accepts_a_controller_factory(step_response):
         seen.append(plant.num_positions())
         return exact_model_controller(short)
 
-    other = run_tracking(factory, short, name="factory run")
-    assert seen == [N] and other.name == "factory run"
+    other = run_tracking(factory, short, label="factory run", kernel="se")
+    assert seen == [N] and other.controller == "factory run" and other.label == "factory run (SE)"
     rows = other.t.shape[0]
     assert rows == 51
     np.testing.assert_array_equal(other.q, result.q[:rows])

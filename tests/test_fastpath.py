@@ -32,7 +32,7 @@ C = 100.0
 
 @pytest.fixture(scope="module")
 def iiwa_data(single_thread_math):
-    return collect_dataset(CollectionConfig(duration=5.0, seed=1), verbose=False)
+    return collect_dataset(CollectionConfig(duration=5.0, seed=1), progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def cancellation_scale(model, X):
 
 def check_against_plain(model, q, v, a):
     """Assert fast == plain within C · eps · S; return the measured (ratio, max abs, max abs / |tau| scale)."""
-    fast = model.fast_evaluator()
+    fast = model.evaluator()
     worst, max_abs = 0.0, 0.0
     for qi, vi, ai in zip(q, v, a):
         f, p = fast.inverse_dynamics(qi, vi, ai), model.predict(qi, vi, ai)
@@ -105,9 +105,9 @@ def check_against_plain(model, q, v, a):
 @pytest.mark.parametrize("kind", ["se", "gip"])
 def test_fast_evaluator_equals_plain_evaluation(trained, iiwa_data, kind):
     model = trained[kind, 1e-8]
-    fast = model.fast_evaluator()
+    fast = model.evaluator()
     assert isinstance(fast, {"se": SEEvaluator, "gip": GIPEvaluator}[kind])
-    assert model.fast_evaluator() is fast  # built once
+    assert model.evaluator() is fast  # built once
     worst, max_abs = check_against_plain(model, *query_states(iiwa_data))
     assert worst < C
     # the bound is not vacuous: it is far below the torques themselves
@@ -121,7 +121,7 @@ def test_fast_evaluator_within_1e10_of_torque_scale_with_noise_floor(trained, ii
     model = trained[kind, 1e-4]
     scale = np.abs(iiwa_data.tau).max(axis=0)
     q, v, a = query_states(iiwa_data, seed=6)
-    fast = model.fast_evaluator()
+    fast = model.evaluator()
     for qi, vi, ai in zip(q, v, a):
         assert np.all(np.abs(fast.inverse_dynamics(qi, vi, ai) - model.predict(qi, vi, ai)) <= 1e-10 * scale)
         comp, plain = fast.components(qi, vi), model.components_plain(qi, vi)
@@ -135,10 +135,10 @@ def test_model_inverse_dynamics_dispatch(trained, iiwa_data):
     model = trained["gip", 1e-8]
     q, v, a = query_states(iiwa_data, count=4, seed=7)
     # one point → fast evaluator (bit-identical to calling it); a batch → plain predict
-    assert np.array_equal(model.inverse_dynamics(q[0], v[0], a[0]), model.fast_evaluator().inverse_dynamics(q[0], v[0], a[0]))
+    assert np.array_equal(model.inverse_dynamics(q[0], v[0], a[0]), model.evaluator().inverse_dynamics(q[0], v[0], a[0]))
     assert np.array_equal(model.inverse_dynamics(q, v, a), model.predict(q, v, a))
     c = model.components(q[0], v[0])
-    c2 = model.fast_evaluator().components(q[0], v[0])
+    c2 = model.evaluator().components(q[0], v[0])
     assert np.array_equal(c.M, c2.M) and np.array_equal(c.n, c2.n) and np.array_equal(c.g, c2.g)
 
 
@@ -169,7 +169,7 @@ GIP_TYPES = [("prismatic", "revolute", "revolute"), ("revolute", "prismatic"), (
 def test_gip_fast_path_mixed_joints_random_hyperparameters(friction, types):
     n = len(types)
     model = synthetic_model(randomize(GIP(types, n, friction=friction), 3), types, seed=4)
-    assert isinstance(model.fast_evaluator(), GIPEvaluator)
+    assert isinstance(model.evaluator(), GIPEvaluator)
     rng = np.random.default_rng(8)
     q = np.where(np.array(types) == "revolute", rng.uniform(-3, 3, (20, n)), rng.uniform(-1, 1, (20, n)))
     worst, _ = check_against_plain(model, q, rng.normal(0, 1, (20, n)), rng.normal(0, 2, (20, n)))
@@ -180,7 +180,7 @@ def test_gip_fast_path_mixed_joints_random_hyperparameters(friction, types):
 def test_se_fast_path_random_hyperparameters(n):
     types = ("revolute",) * n
     model = synthetic_model(randomize(SquaredExponential(range(3 * n), n), 9), types, seed=10)
-    assert isinstance(model.fast_evaluator(), SEEvaluator)
+    assert isinstance(model.evaluator(), SEEvaluator)
     rng = np.random.default_rng(11)
     worst, _ = check_against_plain(model, rng.uniform(-3, 3, (20, n)), rng.normal(0, 1, (20, n)), rng.normal(0, 2, (20, n)))
     assert worst < C
@@ -190,7 +190,7 @@ def test_other_kernels_fall_back_to_plain_evaluation():
     types = ("revolute", "revolute")
     for kernel in (SquaredExponential([0, 1, 2, 3], 2), SquaredExponential(range(6), 2) + Linear(range(6), 2)):
         model = synthetic_model(kernel, types, seed=12)
-        fast = make_fast_evaluator(model)
+        fast = make_fast_evaluator(model.posterior, model.num_joints, plain=model)
         assert isinstance(fast, PlainEvaluator)
         q, v, a = np.full(2, 0.3), np.full(2, -0.2), np.full(2, 1.0)
         assert np.array_equal(fast.inverse_dynamics(q, v, a), model.predict(q, v, a))
@@ -199,13 +199,13 @@ def test_other_kernels_fall_back_to_plain_evaluation():
 
 
 # ----------------------------------------------------------------------------------------------
-# The compiled passes (gpfl_drake._sekernel, gpfl_drake._gipkernel).
+# The compiled passes (gpfl_drake.fastpath._sekernel, gpfl_drake.fastpath._gipkernel).
 
 
 def _exp_map():
     import numba
 
-    from gpfl_drake._sekernel import _exp
+    from gpfl_drake.fastpath._sekernel import _exp
 
     exp = _exp()
 
@@ -228,7 +228,7 @@ def test_compiled_exp_within_one_ulp_of_numpy():
 
 
 def test_compiled_exp_edges():
-    from gpfl_drake._sekernel import MIN_EXPONENT
+    from gpfl_drake.fastpath._sekernel import MIN_EXPONENT
 
     x = np.array([np.nan, -800.0, -1e308, 710.0, np.inf])
     out = np.empty_like(x)
@@ -244,7 +244,7 @@ def test_results_do_not_depend_on_thread_count(trained, iiwa_data, kind):
 
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip(f"numba has {numba.config.NUMBA_NUM_THREADS} thread (NUMBA_NUM_THREADS); the comparison needs 2")
-    fast = trained[kind, 1e-8].fast_evaluator()
+    fast = trained[kind, 1e-8].evaluator()
     q, v, a = query_states(iiwa_data, count=3, seed=8)
     previous = numba.get_num_threads()
     results = []
@@ -261,7 +261,7 @@ def test_results_do_not_depend_on_thread_count(trained, iiwa_data, kind):
 
 @pytest.mark.parametrize("kind", ["se", "gip"])
 def test_nan_state_gives_nan_not_a_clamped_number(trained, kind):
-    fast = trained[kind, 1e-8].fast_evaluator()
+    fast = trained[kind, 1e-8].evaluator()
     q = np.full(7, 0.1)
     q[3] = np.nan
     assert np.all(np.isnan(fast.inverse_dynamics(q, np.zeros(7), np.zeros(7))))
@@ -270,7 +270,7 @@ def test_nan_state_gives_nan_not_a_clamped_number(trained, kind):
 
 
 def test_gip_pass_source_is_specialised_to_joint_types():
-    from gpfl_drake._gipkernel import compiled_pass, kernel_source
+    from gpfl_drake.fastpath._gipkernel import compiled_pass, kernel_source
 
     src = kernel_source(("revolute", "prismatic"))
     assert "np.sin(q[0])" in src and "np.sin(q[1])" not in src  # the prismatic joint uses q itself
@@ -284,7 +284,7 @@ def test_one_evaluator_serves_several_threads(trained, iiwa_data, kind):
 
     import numba
 
-    fast = trained[kind, 1e-8].fast_evaluator()
+    fast = trained[kind, 1e-8].evaluator()
     q, v, a = query_states(iiwa_data, count=10, seed=9)
     if numba.threading_layer() == "workqueue":
         pytest.skip("numba's workqueue threading layer does not allow concurrent parallel calls")

@@ -260,9 +260,9 @@ def test_model_for_another_robot_is_refused(model_file):
     model, path = model_file
     with pytest.raises(ModelFileError, match="another robot"):
         GPInverseDynamics.load(path, expected_fingerprint="abc")
-    with pytest.raises(ModelFileError, match="differ"):
+    with pytest.raises(ModelFileError, match="do not match"):
         GPInverseDynamics.load(path, joint_names=("joint_a", "joint_b"))
-    with pytest.raises(ModelFileError, match="differ"):
+    with pytest.raises(ModelFileError, match="do not match"):
         GPInverseDynamics.load(path, joint_names=tuple(reversed(model.joint_names)))
     # the right robot loads
     assert GPInverseDynamics.load(path, expected_fingerprint=model.fingerprint, joint_names=list(model.joint_names)).joint_names == model.joint_names

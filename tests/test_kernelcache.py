@@ -1,4 +1,4 @@
-"""gpfl_drake._kernelcache: generated kernels are imported from files so numba's disk cache can keep
+"""gpfl_drake.fastpath._kernelcache: generated kernels are imported from files so numba's disk cache can keep
 their machine code; only the generated text itself is ever run."""
 
 import subprocess
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from gpfl_drake import _kernelcache
+from gpfl_drake.fastpath import _kernelcache
 
 SOURCE = textwrap.dedent('''
     import numba
@@ -108,7 +108,7 @@ def test_machine_code_is_reused_by_the_next_process(tmp_path):
     script = textwrap.dedent(f'''
         import os
         os.environ[{_kernelcache.ENV!r}] = {str(tmp_path)!r}
-        from gpfl_drake import _kernelcache
+        from gpfl_drake.fastpath import _kernelcache
         module = _kernelcache.load("twice", {SOURCE!r})
         assert module.twice(5.0) == 10.0
         print(module.twice.stats.cache_hits.total() if hasattr(module.twice.stats.cache_hits, "total") else sum(module.twice.stats.cache_hits.values()))
@@ -122,7 +122,7 @@ def test_the_control_loop_passes_are_cached_modules(tmp_path, monkeypatch):
     """The SE and GIP passes are generated modules written to the cache folder and imported from there."""
     import numpy as np
 
-    from gpfl_drake import _gipkernel, _sekernel
+    from gpfl_drake.fastpath import _gipkernel, _sekernel
 
     monkeypatch.setenv(_kernelcache.ENV, str(tmp_path))
     _sekernel.compiled_passes.cache_clear()

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gpfl_drake.analysis import first_exit_time, inertia_eigenvalue_range
+from gpfl_drake.paper.diagnostics import first_exit_time, inertia_eigenvalue_range
 from gpfl_drake.metrics import nmse_percent, tracking_metrics
 
 
@@ -35,10 +35,10 @@ def test_tracking_metrics_closed_form():
 
 
 class _Model:
-    """Stand-in with a posterior.X and components() whose inertia is a known multiple of the truth."""
+    """Stand-in with training_inputs and components() whose inertia is a known multiple of the truth."""
 
     def __init__(self, X, true_model=None, scale=None):
-        self.posterior = type("P", (), {"X": X})()
+        self.training_inputs = X
         self._true, self._scale = true_model, scale
 
     def components(self, q, v):

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from gpfl_drake import pipeline
+from gpfl_drake.paper import learning as pipeline
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.gp_model import GPInverseDynamics
-from gpfl_drake.pipeline import LearningConfig, evaluate_model, load_or_collect, load_or_train
+from gpfl_drake.paper.learning import LearningConfig, evaluate_model, load_or_collect, load_or_train
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 

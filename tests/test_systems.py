@@ -8,7 +8,8 @@ from pydrake.systems.controllers import InverseDynamicsController
 
 from gpfl_drake.experiments import TrackingConfig
 from gpfl_drake.plant import NOMINAL_Q0, ExactInverseDynamics, PlantOptions, joint_limits, joint_names, make_controller_plant
-from gpfl_drake.systems import ModelBasedController, ReferenceSource, pd_gains
+from gpfl_drake.laws import pd_gains
+from gpfl_drake.systems import ModelBasedController, ReferenceSource
 from gpfl_drake.trajectories import PaperReference
 
 N = 7
@@ -160,7 +161,7 @@ def test_non_finite_computed_torque_raises(bad, exact_model):
     simulation with an error naming the controller and the time, instead of driving the plant."""
 
     class Overflowing:
-        num_joints, joint_names = exact_model.num_joints, exact_model.joint_names
+        num_joints, joint_names, fingerprint = exact_model.num_joints, exact_model.joint_names, ""
 
         def inverse_dynamics(self, q, v, vdot):
             tau = exact_model.inverse_dynamics(q, v, vdot)
@@ -169,6 +170,9 @@ def test_non_finite_computed_torque_raises(bad, exact_model):
 
         def components(self, q, v):
             return exact_model.components(q, v)
+
+        def evaluator(self):
+            return self
 
     controller = ModelBasedController(Overflowing(), "fl", name="overflowing FL")
     context = controller.CreateDefaultContext()

@@ -6,10 +6,12 @@ import pytest
 
 from gpfl_drake.collection import CollectionConfig
 from gpfl_drake.data import InverseDynamicsDataset
-from gpfl_drake.experiments import TrackingConfig, run_study, run_tracking, exact_model_controller
+from gpfl_drake.experiments import TrackingConfig, run_tracking, exact_model_controller
+from gpfl_drake.paper.study import run_study
 from gpfl_drake.gp import TrainingOptions
 from gpfl_drake.plant import PlantOptions
-from gpfl_drake.systems import ModelBasedController, ReferenceSource, TorqueUncertainty, pd_gains
+from gpfl_drake.laws import pd_gains
+from gpfl_drake.systems import ModelBasedController, ReferenceSource, TorqueUncertainty
 from gpfl_drake.trajectories import PaperReference, SampledTrajectory, filtered_noise_reference
 from gpfl_drake.validation import integer, real, real_vector
 
@@ -18,7 +20,7 @@ def tiny_model():
     from gpfl_drake.collection import collect_dataset
     from gpfl_drake.gp_model import train_inverse_dynamics
 
-    data = collect_dataset(CollectionConfig(duration=1.0, seed=1), verbose=False)
+    data = collect_dataset(CollectionConfig(duration=1.0, seed=1), progress=False)
     return train_inverse_dynamics(data, "gip", options=TrainingOptions(subset_size=40, max_iterations=3, verbose=False))
 
 
@@ -127,7 +129,7 @@ def test_controller_refuses_a_model_for_another_plant_configuration(tiny_model):
         TorqueUncertainty(tiny_model, "fl", plant_fingerprint=plant_fingerprint(other))
     same = make_controller_plant(PlantOptions())
     ModelBasedController(tiny_model, "fl", joint_names=joint_names(same), plant_fingerprint=plant_fingerprint(same))
-    from gpfl_drake.experiments import gp_controller
+    from gpfl_drake.paper.study import gp_controller
 
     with pytest.raises(ValueError, match="another robot or plant configuration"):
         gp_controller(tiny_model, "GP-FL", TrackingConfig(plant=PlantOptions(joint_damping=5.0)))

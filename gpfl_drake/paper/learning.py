@@ -1,4 +1,4 @@
-"""The learning pipeline of Section V-A: collect → train SE and GIP → evaluate, with a file cache."""
+"""The learning experiment of Section V-A: collect → train SE and GIP → evaluate, with a file cache."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import hashlib
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -82,12 +82,14 @@ def _digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
+def _sayer(progress: bool | None):
+    """Status lines on stderr, unless ``progress`` is False (quiet)."""
+    return (lambda msg: None) if progress is False else (lambda msg: print(msg, file=sys.stderr, flush=True))
 
 
-def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None) -> InverseDynamicsDataset:
+def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None, progress: bool | None = None) -> InverseDynamicsDataset:
     """The training (``which="train"``) or test data set, from ``cache_dir`` when present."""
+    _say = _sayer(progress)
     seed = {"train": config.train_seed, "test": config.test_seed}[which]
     path = Path(cache_dir) / f"data-{which}-{config.data_key(which)}.npz" if cache_dir else None
     if path is not None and path.is_file():
@@ -96,7 +98,7 @@ def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None) 
         except DataFileError as exc:
             _say(f"cached data set unusable, collecting anew: {exc}")
     _say(f"collecting the {which} set (seed {seed}, {config.duration:g} s at 1 kHz)")
-    dataset = collect_dataset(config.collection(seed))
+    dataset = collect_dataset(config.collection(seed), progress=progress)
     plant = make_controller_plant(config.plant)
     dataset.meta["joint_types"] = list(joint_types(plant))
     if path is not None:
@@ -104,8 +106,10 @@ def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None) 
     return dataset
 
 
-def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDataset, cache_dir: Path | None) -> GPInverseDynamics:
+def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDataset, cache_dir: Path | None,
+                  progress: bool | None = None) -> GPInverseDynamics:
     """A fitted model for ``kernel``, from ``cache_dir`` when present (checked against the plant)."""
+    _say = _sayer(progress)
     if kernel not in KERNELS:
         raise ValueError(f"unknown kernel {kernel!r}; choose from {KERNELS}")
     fingerprint = plant_fingerprint(make_controller_plant(config.plant))
@@ -117,7 +121,8 @@ def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDat
             _say(f"cached model unusable, training anew: {exc}")
     _say(f"training the {kernel.upper()} model ({len(train)} points; hyperparameters on {config.subset_size})")
     start = time.perf_counter()
-    model = train_inverse_dynamics(train, kernel, options=config.training_options(), friction=config.friction)
+    options = config.training_options() if progress is not False else replace(config.training_options(), verbose=False)
+    model = train_inverse_dynamics(train, kernel, options=options, friction=config.friction)
     model.info["train_seconds"] = time.perf_counter() - start
     _say(f"  {kernel.upper()} trained in {model.info['train_seconds']:.1f} s")
     if path is not None:
@@ -129,3 +134,18 @@ def evaluate_model(model: GPInverseDynamics, test: InverseDynamicsDataset) -> di
     """nMSE [%] per joint and absolute errors on ``test``."""
     prediction = model.predict(test.q, test.v, test.vdot)
     return {"nmse": nmse_percent(prediction, test.tau), "abs_error": np.abs(prediction - test.tau)}
+
+
+def run_learning(config: LearningConfig, kernels=KERNELS, cache_dir: Path | None = None, progress: bool | None = None):
+    """The whole experiment: training and test sets, one model per kernel, their evaluation.
+
+    Returns ``(models, evaluations, train)``: ``{kernel: GPInverseDynamics}``, ``{kernel:
+    evaluate_model(...)}`` and the training set.
+    """
+    unknown = [k for k in kernels if k not in KERNELS]
+    if isinstance(kernels, str) or unknown:
+        raise ValueError(f"kernels must be a sequence from {KERNELS}, got {kernels!r}")
+    train = load_or_collect(config, "train", cache_dir, progress)
+    test = load_or_collect(config, "test", cache_dir, progress)
+    models = {k: load_or_train(config, k, train, cache_dir, progress) for k in kernels}
+    return models, {k: evaluate_model(m, test) for k, m in models.items()}, train

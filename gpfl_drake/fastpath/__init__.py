@@ -10,8 +10,7 @@ The controllers query the posterior mean at points that share structure:
 
 Nothing here is approximate: results equal the plain kernel evaluation to round-off. Training
 inputs are centred, scaled and combined with α once, at construction. A step is one to three
-compiled passes over the training points (numba, :mod:`gpfl_drake._gipkernel` and
-:mod:`gpfl_drake._sekernel`, generated for the joint count so that they vectorise), each split into
+compiled passes over the training points (numba, private modules of this package, generated for the joint count so that they vectorise), each split into
 two fixed halves that run on two threads where numba has them; results do not depend on the
 number of threads.
 
@@ -25,14 +24,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from gpfl_drake._gipkernel import CHUNKS, compiled_pass
-from gpfl_drake._sekernel import compiled_passes
+from gpfl_drake.fastpath._gipkernel import CHUNKS, compiled_pass
+from gpfl_drake.fastpath._sekernel import compiled_passes
 from gpfl_drake.dynamics import DynamicsComponents, estimate_components
 from gpfl_drake.kernels import GIP, SquaredExponential
 
 
 class PlainEvaluator:
-    """Fallback for kernels without a structured path: the plain batched evaluation."""
+    """Fallback for kernels without a structured path: the plain batched evaluation of ``model``."""
 
     def __init__(self, model):
         self._model = model
@@ -49,7 +48,7 @@ class SEEvaluator:
 
     ``f_i(x) = Σ_n λ_i α_in exp(−½ Σ_d (x_d − X_nd)² / ℓ_id²)``. With ``u = x − μ`` and
     ``U = X − μ`` (μ the training mean) the exponent is ``C_in − ½ Σ_d W_di u_d² + Σ_d W_di u_d U_nd``,
-    ``W = 1/ℓ²``, with the training constant ``C_in = −½ Σ_d W_di U_nd²`` (:mod:`gpfl_drake._sekernel`).
+    ``W = 1/ℓ²``, with the training constant ``C_in = −½ Σ_d W_di U_nd²`` (:mod:`gpfl_drake.fastpath._sekernel`).
     GP-FL-DCE shares the position factor across its n + 2 queries; the ``q̇ = 0`` and
     ``q̈ ∈ {0, 1_j}`` factors are training-set constants folded into one weight tensor ``H``, so ĝ, B̂
     and n̂ come from two exponent rows per output and one weighted pass. B̂ uses ``expm1`` of the
@@ -111,7 +110,7 @@ class GIPEvaluator:
     with ``P_in(q) = Π_j φ(q_j)ᵀ diag(W_ij) φ(Q_nj)``, so with ``R = α ∘ P``:
     ``ĝ = σ0 Σ_n R``, ``B̂ = wa ∘ (R A)``, ``n̂ = ĝ + Σ_n R (V w1 q̇)(V w2 q̇) + F q̇`` and
     ``f̂ = n̂ + B̂ q̈``: one pass over the training points serves ĝ, B̂, n̂ and f̂ alike. The pass is
-    one compiled loop (:mod:`gpfl_drake._gipkernel`) that builds the training points' features in
+    one compiled loop (:mod:`gpfl_drake.fastpath._gipkernel`) that builds the training points' features in
     registers and keeps no intermediate arrays; F is a constant. Each call allocates its own small
     output, so one evaluator may serve several threads.
     """
@@ -159,12 +158,16 @@ class GIPEvaluator:
         return self.components(q, v).torque(vdot)
 
 
-def make_fast_evaluator(model):
-    """The structured evaluator for a fitted :class:`~gpfl_drake.gp_model.GPInverseDynamics`."""
-    kernel = model.posterior.kernel
-    X, alpha, n = model.posterior.X, model.posterior.alpha, model.num_joints
+def make_fast_evaluator(posterior, num_joints: int, plain=None):
+    """The structured evaluator of ``posterior`` (a :class:`~gpfl_drake.gp.GPPosterior` over
+    ``x = (q, q̇, q̈)`` of ``num_joints`` joints): :class:`GIPEvaluator` for a GIP kernel,
+    :class:`SEEvaluator` for an SE kernel over all inputs, else :class:`PlainEvaluator` over
+    ``plain`` (an object with ``predict(q, v, vdot)``, the model's plain batched evaluation)."""
+    kernel, X, alpha, n = posterior.kernel, posterior.X, posterior.alpha, num_joints
     if isinstance(kernel, GIP):
         return GIPEvaluator(kernel, X, alpha, n)
     if isinstance(kernel, SquaredExponential) and kernel.dims == list(range(3 * n)):
         return SEEvaluator(kernel, X, alpha, n)
-    return PlainEvaluator(model)
+    if plain is None:
+        raise TypeError(f"no structured evaluator for a {type(kernel).__name__} kernel, and no plain evaluation given")
+    return PlainEvaluator(plain)

@@ -13,7 +13,7 @@ import numpy as np
 
 def training_box(model) -> tuple[np.ndarray, np.ndarray]:
     """Per-input minimum and maximum of the model's training inputs ``[3n]`` each."""
-    X = model.posterior.X
+    X = model.training_inputs
     return X.min(axis=0), X.max(axis=0)
 
 
@@ -38,3 +38,27 @@ def inertia_eigenvalue_range(model, true_model, q, v) -> tuple[np.ndarray, np.nd
         ev = np.linalg.eigvals(ratio).real
         lo[k], hi[k] = ev.min(), ev.max()
     return lo, hi
+
+
+def run_diagnostics(result, model, true_model, q0, failure_time: float | None, every: int = 10) -> dict:
+    """Why a GP run tracked or failed: where its state left the training data and how its inertia
+    estimate compared with the true one, up to the failure (or over the whole run).
+
+    Returns a JSON-able dict; ``B⁻¹B̂`` is evaluated at every ``every``-th sample.
+    """
+    t, q, v = result.t, result.q, result.v
+    stop = len(t) if failure_time is None else int(np.searchsorted(t, failure_time))
+    k = np.arange(0, max(stop, 1), every)
+    lo, _ = inertia_eigenvalue_range(model, true_model, q[k], v[k])
+    X = model.training_inputs
+    n = q.shape[1]
+    low = np.flatnonzero(lo < 0.5)
+    return {
+        "left_training_range_at": first_exit_time(t, q, v, model),
+        "min_eig_Binv_Bhat_before_failure": float(lo.min()),
+        "first_time_min_eig_below_0.5": float(t[k[low[0]]]) if low.size else None,
+        "max_abs_q_minus_q0_until_failure": float(np.abs(q[:stop] - q0).max()),
+        "max_abs_v_until_failure": float(np.abs(v[:stop]).max()),
+        "train_max_abs_q_minus_q0": float(np.abs(X[:, :n] - q0).max()),
+        "train_max_abs_v": float(np.abs(X[:, n : 2 * n]).max()),
+    }

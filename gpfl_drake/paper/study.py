@@ -1,0 +1,101 @@
+"""The paper's tracking study (Section V-B/C): every controller with every model in both experiments.
+
+Experiment 1 starts on the reference (``e(0) = 0``), experiment 2 with 0.1 rad (5.73°) on every
+joint; both track ``r_j(t) = q0_j + 0.165 t sin(2π F_j t)`` for 5 s at 1 kHz with ``ω = 100``,
+``ζ = 2`` (:class:`~gpfl_drake.experiments.TrackingConfig`). The exact-model feedback
+linearization runs beside the GP controllers as the true-model baseline.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+from pathlib import Path
+
+from gpfl_drake.experiments import TrackingConfig, TrackingResult, exact_model_controller, run_tracking
+from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
+from gpfl_drake.progress import bar
+from gpfl_drake.systems import ModelBasedController
+
+#: Controllers of the study: name → control law (:mod:`gpfl_drake.laws`).
+GP_CONTROLLERS = {"GP-FL": "fl", "GP-FL-DCE": "fl_dce", "FF-PD": "ff_pd"}
+#: Joint-space PD gains of the feed-forward + PD comparison [N·m/rad], [N·m·s/rad]: those of the
+#: hand-tuned data-collection controller.
+FF_PD_GAINS = (1500.0, 80.0)
+#: The paper's two experiments: name → initial error on every joint [rad].
+EXPERIMENTS = {"no_error": 0.0, "initial_error": 0.1}
+#: The true-model baseline's name in the study's results.
+EXACT = "exact FL"
+
+
+def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfig(), joint_names=None,
+                  plant_fingerprint=None) -> ModelBasedController:
+    """A GP controller by name (``"GP-FL"``, ``"GP-FL-DCE"`` or ``"FF-PD"``) with ``config``'s gains.
+
+    A model for another robot than the one ``config`` simulates (other joints, or another
+    :func:`~gpfl_drake.plant.plant_fingerprint`) is refused; ``joint_names`` and
+    ``plant_fingerprint`` default to those of that plant.
+    """
+    if controller not in GP_CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; choose from {sorted(GP_CONTROLLERS)}")
+    law = GP_CONTROLLERS[controller]
+    kp, kd = FF_PD_GAINS if law == "ff_pd" else config.gains()
+    kernel = getattr(model, "kernel_name", "model").upper()
+    if joint_names is None or plant_fingerprint is None:  # the plant that run_tracking simulates for this config
+        exact = ExactInverseDynamics(make_controller_plant(config.plant))
+        joint_names = exact.joint_names if joint_names is None else joint_names
+        plant_fingerprint = exact.fingerprint if plant_fingerprint is None else plant_fingerprint
+    return ModelBasedController(model, law, kp, kd, joint_names=joint_names, plant_fingerprint=plant_fingerprint,
+                                name=f"{controller} ({kernel})")
+
+
+def _names(what: str, names, known) -> tuple[str, ...]:
+    if isinstance(names, str) or not all(isinstance(x, str) for x in names):
+        raise TypeError(f"{what} must be a sequence of names (e.g. {tuple(known)}), got {names!r}")
+    unknown = [x for x in names if x not in known]
+    if unknown:
+        raise ValueError(f"unknown {what[:-1]} {unknown[0]!r}; choose from {sorted(known)}")
+    return tuple(names)
+
+
+def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple(EXPERIMENTS), base: TrackingConfig = TrackingConfig(),
+              progress: bool | None = None, meshcat=None, recordings: str | Path | None = None) -> dict[str, dict[str, TrackingResult]]:
+    """Every controller with every model in every experiment, plus the exact-model baseline.
+
+    ``models`` maps a kernel name (``"se"``, ``"gip"``) to a fitted model (empty: the baseline
+    only). Returns ``{experiment: {label: TrackingResult}}`` with labels like ``"GP-FL (SE)"`` and
+    ``"exact FL"`` (:attr:`TrackingResult.label`). The controller plant, its exact model and the
+    reference (checked against the joint limits over the horizon) are built once per study. With
+    ``meshcat``, every run is shown live (at real-time rate) and, with ``recordings`` (a folder),
+    saved there as a self-contained HTML replay ``{experiment}_{label}.html``. ``progress``: a bar
+    over the runs (None: on a terminal only).
+    """
+    if recordings is not None and meshcat is None:
+        raise ValueError("recordings need a meshcat to record from")
+    controllers = _names("controllers", controllers, GP_CONTROLLERS)
+    experiments = _names("experiments", experiments, EXPERIMENTS)
+    exact = ExactInverseDynamics(make_controller_plant(base.plant))
+    reference = base.reference()
+    reference.check_limits(*joint_limits(exact.plant), base.duration)
+    runs_per_experiment = 1 + len(models) * len(controllers)
+    out: dict[str, dict[str, TrackingResult]] = {}
+    with bar(len(experiments) * runs_per_experiment, "study runs", progress, unit="run") as shown:
+        for experiment in experiments:
+            config = replace(base, initial_error=EXPERIMENTS[experiment])
+            runs = {}
+            jobs = [(EXACT, None, lambda: exact_model_controller(config, model=exact))]
+            for kernel, model in models.items():
+                for controller in controllers:
+                    jobs.append((controller, kernel, lambda m=model, c=controller: gp_controller(m, c, config, exact.joint_names, exact.fingerprint)))
+            for controller, kernel, make in jobs:
+                html = None
+                if recordings is not None:
+                    label = f"{controller} ({kernel.upper()})" if kernel else controller
+                    html = Path(recordings) / f"{experiment}_{re.sub(r'[^A-Za-z0-9]+', '_', label).strip('_')}.html"
+                result = run_tracking(make(), config, label=controller, kernel=kernel, meshcat=meshcat, recording=html,
+                                      reference=reference)
+                runs[result.label] = result
+                shown.set_postfix_str(f"{experiment}: {result.label} ×{result.realtime_factor:.1f} real time")
+                shown.update(1)
+            out[experiment] = runs
+    return out
