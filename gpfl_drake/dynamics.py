@@ -21,8 +21,7 @@ def all_finite(x: np.ndarray) -> bool:
 
     ``x.sum()`` is finite exactly when every entry is, unless the sum overflows (entries near the
     largest float, 1.8e308); only then, or when it is not finite, is the entrywise check run. One
-    reduction instead of an ``isfinite`` array and a reduction (1.8 µs against 3.8 µs per vector
-    on the slow CI machine).
+    reduction instead of an ``isfinite`` array and a reduction (about half the time per vector).
     """
     return math.isfinite(x.sum()) or bool(np.isfinite(x).all())
 

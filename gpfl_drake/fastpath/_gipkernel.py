@@ -19,10 +19,9 @@ a Python loop or a runtime-length inner loop would not vectorise.
 The training points are split into ``CHUNKS`` fixed halves summed in a fixed order, run on two
 threads when numba has them: the result does not depend on the number of threads.
 
-Compilation happens when the first evaluator for a joint-type signature is built (about 20 s on
-the slow CI machine); the generated module is a file in the kernel cache
-(:mod:`gpfl_drake.fastpath._kernelcache`), so numba keeps its machine code and later processes load it in
-about 0.1 s.
+Compilation happens when the first evaluator for a joint-type signature is built (tens of seconds;
+benchmarks/README.md); the generated module is a file in the kernel cache
+(:mod:`gpfl_drake.fastpath._kernelcache`), so numba keeps its machine code and later processes load it.
 """
 
 from __future__ import annotations

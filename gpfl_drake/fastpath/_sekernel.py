@@ -22,9 +22,9 @@ normal float; subnormal results would slow every later operation 100×); a NaN i
 
 Each pass splits the training points into ``CHUNKS`` fixed halves, on two threads when numba has
 them; the chunk sums are added in a fixed order, so results do not depend on the number of
-threads. Compilation: once per joint count (about 20 s on the slow CI machine); the generated
+threads. Compilation: once per joint count (tens of seconds; benchmarks/README.md); the generated
 module is a file in the kernel cache (:mod:`gpfl_drake.fastpath._kernelcache`), so later processes load
-numba's machine code instead (about 1 s).
+numba's machine code instead.
 """
 
 from __future__ import annotations
