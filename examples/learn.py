@@ -12,6 +12,7 @@ from pathlib import Path
 
 from gpfl_drake.paper.learning import LearningConfig, run_learning
 from gpfl_drake.paper.report import nmse_table, write_learning_report
+from gpfl_drake.validation import writable_folder
 
 
 def main(argv=None) -> int:
@@ -34,6 +35,9 @@ def main(argv=None) -> int:
         config = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, subset_size=args.subset,
                                 max_iterations=args.iterations, torque_noise_std=args.noise, amplitude=args.train_amplitude,
                                 duration=args.data_duration, friction=not args.no_friction)
+        writable_folder(args.out, "--out")
+        if not args.no_cache:
+            writable_folder(args.cache, "--cache")
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
     start = time.perf_counter()

@@ -15,10 +15,13 @@ import sys
 import time
 from pathlib import Path
 
-from gpfl_drake.experiments import TrackingConfig
+from pydrake.geometry import StartMeshcat
+
+from gpfl_drake.experiments import TrackingConfig, check_fits_in_memory
 from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
 from gpfl_drake.paper.report import write_tracking_report
 from gpfl_drake.paper.study import EXPERIMENTS, GP_CONTROLLERS, run_study
+from gpfl_drake.validation import writable_folder
 from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
 
 
@@ -30,7 +33,7 @@ def main(argv=None) -> int:
     p.add_argument("--exact-only", action="store_true", help="run only the exact-model baseline (no GP training)")
     p.add_argument("--seed", type=int, default=0, help="seed of the reference frequencies F_j ~ N(0.5, 1)")
     p.add_argument("--duration", type=float, default=5.0, help="horizon [s]")
-    p.add_argument("--omega", type=float, default=100.0)
+    p.add_argument("--omega", type=float, default=100.0, help="Kp = ω² I, Kd = 2 ζ ω I")
     p.add_argument("--zeta", type=float, default=2.0)
     p.add_argument("--train-seed", type=int, default=1)
     p.add_argument("--test-seed", type=int, default=2)
@@ -48,9 +51,14 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     try:  # every setting checked before any work: a bad value is a usage error, named
         base = TrackingConfig(duration=args.duration, seed=args.seed, omega=args.omega, zeta=args.zeta)
-        base.reference().check_limits(*joint_limits(make_controller_plant(base.plant)), base.duration)
+        plant = make_controller_plant(base.plant)
+        check_fits_in_memory(base, plant.num_positions())
+        base.reference().check_limits(*joint_limits(plant), base.duration)
         learning = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, amplitude=args.train_amplitude,
                                   duration=args.data_duration, subset_size=args.subset, max_iterations=args.iterations)
+        writable_folder(args.out, "--out")
+        if not (args.no_cache or args.exact_only):
+            writable_folder(args.cache, "--cache")
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
     models = {}
@@ -58,11 +66,7 @@ def main(argv=None) -> int:
         cache = None if args.no_cache else args.cache
         train = load_or_collect(learning, "train", cache, progress)
         models = {kernel: load_or_train(learning, kernel, train, cache, progress) for kernel in args.kernels}
-    meshcat = None
-    if args.meshcat:
-        from pydrake.geometry import StartMeshcat
-
-        meshcat = StartMeshcat()
+    meshcat = StartMeshcat() if args.meshcat else None
     results = run_study(models, args.controllers, args.experiments, base, progress=progress, meshcat=meshcat,
                         recordings=args.out if args.meshcat else None)
     true_model = ExactInverseDynamics(make_controller_plant(base.plant))

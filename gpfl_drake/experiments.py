@@ -5,6 +5,7 @@ The paper's study of every controller in both experiments is :mod:`gpfl_drake.pa
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,6 +76,38 @@ class TrackingConfig:
 
     def gains(self):
         return pd_gains(self.omega, self.zeta, len(self.q0))
+
+
+def _available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``; else physical memory; None if unknown)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def log_bytes(config: "TrackingConfig", num_joints: int) -> int:
+    """Peak memory of one run's logs [bytes]: per plant step 6n doubles (state, torque, desired
+    state, desired acceleration), counted three times (Drake's logs grow by doubling, and the
+    result holds copies)."""
+    steps = int(config.duration / config.plant.time_step) + 2
+    return steps * 6 * num_joints * 8 * 3
+
+
+def check_fits_in_memory(config: "TrackingConfig", num_joints: int) -> None:
+    """Refuse, before anything is allocated, a horizon whose logs would not fit in the available memory."""
+    need, have = log_bytes(config, num_joints), _available_memory()
+    if have is not None and need > have:
+        raise ValueError(f"TrackingConfig.duration {config.duration:g} s needs about {need / 2**30:.1f} GiB for the run's logs "
+                         f"at {config.plant.time_step:g} s steps, more than the {have / 2**30:.1f} GiB available; "
+                         "run a shorter horizon")
 
 
 @dataclass
@@ -165,6 +198,7 @@ def run_tracking(
         raise ValueError(f"TrackingConfig.q0 must have shape ({n},) for this plant, got {np.shape(config.q0)}")
     if np.ndim(config.initial_error) not in (0, 1) or np.size(config.initial_error) not in (1, n):
         raise ValueError(f"TrackingConfig.initial_error must be a scalar or have {n} entries, got {config.initial_error!r}")
+    check_fits_in_memory(config, n)
     lower, upper = joint_limits(plant)
     if reference is None:
         reference = config.reference()

@@ -71,6 +71,35 @@ def make_kernel(name: str, joint_types, X: np.ndarray, Y: np.ndarray, friction: 
     raise ValueError(f"unknown kernel {name!r}; choose one of {KERNELS}")
 
 
+#: Points of a model file's training set at which :meth:`GPInverseDynamics.load` checks the stored
+#: posterior against the stored targets, and the relative tolerance of that check.
+CHECK_POINTS, CHECK_RTOL = 64, 1e-10
+
+
+def _check_reproduces_targets(posterior: GPPosterior, path) -> None:
+    """Refuse a posterior whose α does not solve ``(K + σ²I + jitter) α = y`` at a sample of its own
+    training points: ``|K α + (σ² + jitter) α − y| ≤ CHECK_RTOL (Σ_n |α_n k_n| + |y|)`` per point and
+    output (round-off reaches about 1e-16 of that bound; a doctored or mismatched α, X or Y does not pass)."""
+    X, Y, alpha = posterior.X, posterior.Y, posterior.alpha
+    jitter = np.asarray(posterior.jitter, dtype=float)
+    if jitter.shape != posterior.noise_var.shape or not np.all((jitter >= 0) & np.isfinite(jitter)):
+        raise ModelFileError(f"{path}: the stored jitter {jitter} is not a non-negative value per output")
+    N = X.shape[0]
+    idx = np.sort(np.random.default_rng(0).choice(N, min(N, CHECK_POINTS), replace=False))
+    with torch.no_grad():
+        K = posterior.kernel.forward(torch.from_numpy(X[idx]), torch.from_numpy(X)).numpy()  # [J, M, N]
+    with np.errstate(over="ignore", invalid="ignore"):
+        Ka = np.einsum("jmn,jn->jm", K, alpha)
+        scale = np.einsum("jmn,jn->jm", np.abs(K), np.abs(alpha)) + np.abs(Y[:, idx])
+        residual = np.abs(Ka + (posterior.noise_var + jitter)[:, None] * alpha[:, idx] - Y[:, idx])
+        bad = ~(residual <= CHECK_RTOL * scale)
+    if np.any(bad):
+        j, m = (int(x[0]) for x in np.nonzero(bad))
+        raise ModelFileError(f"{path}: the stored posterior does not reproduce its own training targets (output {j + 1}, "
+                             f"training point {int(idx[m])}: |K α + σ² α − y| = {residual[j, m]:.3g} against a tolerance of "
+                             f"{CHECK_RTOL * scale[j, m]:.3g}); α, X or Y was altered or belongs to another model")
+
+
 class GPInverseDynamics:
     """A fitted GP model of ``τ = f(q, q̇, q̈)``, one GP per joint.
 
@@ -198,7 +227,7 @@ class GPInverseDynamics:
         }
         arrays = {f"param:{k}": v.detach().numpy() for k, v in kernel.named_parameters().items()}
         p = self.posterior
-        return npzfile.write(path, header, dict(X=p.X, Y=p.Y, alpha=p.alpha, noise_var=p.noise_var, **arrays))
+        return npzfile.write(path, header, dict(X=p.X, Y=p.Y, alpha=p.alpha, noise_var=p.noise_var, jitter=p.jitter, **arrays))
 
     @classmethod
     def load(cls, path, expected_fingerprint: str | None = None, joint_names=None) -> "GPInverseDynamics":
@@ -210,9 +239,10 @@ class GPInverseDynamics:
         header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, ModelFileError, "GP model file")
         try:
             X, Y, alpha, noise_var = (arrays[k] for k in ("X", "Y", "alpha", "noise_var"))
-            not_real = [k for k, a in arrays.items() if a.dtype.kind != "f"]
-            if not_real:
-                raise ModelFileError(f"{path}: arrays {not_real} are not real floating-point numbers")
+            jitter = arrays.get("jitter", np.zeros(Y.shape[0]))  # absent in files from before it was stored
+            not_float64 = {k: str(a.dtype) for k, a in arrays.items() if a.dtype != np.float64}
+            if not_float64:
+                raise ModelFileError(f"{path}: arrays {list(not_float64)} are not real float64 numbers (dtypes {not_float64})")
             if header.get("kernel_name") not in KERNELS:
                 raise ModelFileError(f"{path}: unknown kernel name {header.get('kernel_name')!r}; this version knows {KERNELS}")
             names, types = header.get("joint_names"), header.get("joint_types")
@@ -235,12 +265,14 @@ class GPInverseDynamics:
             if isinstance(kernel, GIP) and tuple(kernel.joint_types) != tuple(types):
                 raise ModelFileError(f"{path}: the kernel's joint types {list(kernel.joint_types)} differ from the header's {types}")
             posterior = GPPosterior(kernel, X, Y, noise_var, alpha=alpha)
+            posterior.jitter = jitter
             model = cls(posterior, header["kernel_name"], header["joint_names"], header["joint_types"], header.get("fingerprint", ""), header.get("info"))
             # The hyperparameters are stored as logs: a finite raw value can still mean a zero
             # lengthscale or an infinite weight. The model must give finite predictions at its own data.
             probe = posterior.mean(X[: min(4, X.shape[0])])
             if not np.all(np.isfinite(probe)):
                 raise ModelFileError(f"{path}: the stored hyperparameters give non-finite predictions (values out of range)")
+            _check_reproduces_targets(posterior, path)
         except ModelFileError:
             raise
         except Exception as exc:

@@ -1,55 +1,185 @@
 """The project's file format: an npz archive of plain arrays plus a JSON header (no pickle).
 
 Shared by data sets (:mod:`gpfl_drake.data`) and model files (:mod:`gpfl_drake.gp_model`).
-Loading never executes code from the file (``allow_pickle=False``); writing is atomic.
+
+Guarantees (each tested in ``tests/test_npzfile.py``):
+
+- Loading never executes code from the file: arrays are read with ``allow_pickle=False`` and an
+  array of Python objects is refused.
+- Before anything is decompressed, every member's declared shape and dtype are read from its
+  ``.npy`` header and the total is checked against a cap (:data:`MAX_BYTES`, 256 MiB by default;
+  ``$GPFL_DRAKE_MAX_FILE_BYTES`` or ``max_bytes=`` override it), so a small file cannot make the
+  reader allocate gigabytes.
+- A writer never publishes a half-written file: it writes a temporary file with a unique name in
+  the target's folder, ``fsync``s it, renames it over the target (atomic on POSIX) and ``fsync``s
+  the folder. Concurrent writers of the same file each publish a complete file, the last one
+  wins; a reader sees the old complete file or the new one. Temporary files left by killed
+  writers (``.<name>.*.tmp``, older than an hour) are removed by the next writer of that file and
+  are never read.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import stat
+import tempfile
+import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from gpfl_drake import __version__
 
+#: Default cap on the total declared size of a file's arrays [bytes].
+MAX_BYTES = 256 * 2**20
+ENV_MAX_BYTES = "GPFL_DRAKE_MAX_FILE_BYTES"
+#: Temporary files of killed writers older than this are removed [s].
+STALE_SECONDS = 3600.0
+
+
+def max_bytes() -> int:
+    """The cap in force: ``$GPFL_DRAKE_MAX_FILE_BYTES`` if set (a positive integer), else :data:`MAX_BYTES`."""
+    value = os.environ.get(ENV_MAX_BYTES)
+    if value is None:
+        return MAX_BYTES
+    try:
+        cap = int(value)
+    except ValueError:
+        raise ValueError(f"${ENV_MAX_BYTES} must be a positive integer number of bytes, got {value!r}") from None
+    if cap <= 0:
+        raise ValueError(f"${ENV_MAX_BYTES} must be a positive integer number of bytes, got {value!r}")
+    return cap
+
+
+def _remove_stale(path: Path) -> None:
+    now = time.time()
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            if now - tmp.stat().st_mtime > STALE_SECONDS:
+                tmp.unlink()
+        except OSError:
+            pass  # another writer's, or already gone
+
 
 def write(path, header: dict, arrays: dict) -> Path:
-    """Write ``header`` (JSON-able) and ``arrays`` to ``path`` via a temporary file, so that a
-    reader never sees a half-written file."""
+    """Write ``header`` (JSON-able) and ``arrays`` to ``path`` atomically (see the module notes)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, header=np.array(json.dumps(header)), **arrays)
-    tmp.replace(path)
+    _remove_stale(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, header=np.array(json.dumps(header)), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    try:
+        folder = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return path
+    try:
+        os.fsync(folder)  # the rename itself survives a crash
+    except OSError:
+        pass
+    finally:
+        os.close(folder)
     return path
 
 
-def read(path, fmt: str, version: int, error: type[Exception], what: str) -> tuple[dict, dict]:
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _check_declared_sizes(z: zipfile.ZipFile, path: Path, error, what: str, cap: int) -> None:
+    total = 0
+    for info in z.infolist():
+        if not info.filename.endswith(".npy"):
+            raise error(f"{path}: {what} holds a member {info.filename!r} that is not an array")
+        with z.open(info) as member:
+            try:
+                major, minor = np.lib.format.read_magic(member)
+                if (major, minor) == (1, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(member)
+                elif (major, minor) == (2, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(member)
+                else:
+                    raise ValueError(f"unknown .npy version {major}.{minor}")
+            except ValueError as exc:
+                raise error(f"{path}: {what} member {info.filename!r} has no valid array header ({exc})") from None
+        if dtype.hasobject:
+            raise error(f"{path}: {what} member {info.filename!r} holds Python objects (dtype {dtype}); "
+                        "gpfl_drake files hold plain numbers only, and objects are never loaded")
+        count = int(np.prod(shape, dtype=np.int64)) if shape else 1
+        if count < 0 or any(s < 0 for s in shape):
+            raise error(f"{path}: {what} member {info.filename!r} declares an invalid shape {shape}")
+        total += count * dtype.itemsize
+        if total > cap:
+            raise error(f"{path}: {what} declares {total / 2**20:.1f} MiB of arrays (member {info.filename!r}: shape {shape}, "
+                        f"{dtype}), more than the cap of {cap / 2**20:.1f} MiB; set ${ENV_MAX_BYTES} to read larger files")
+
+
+def read(path, fmt: str, version: int, error: type[Exception], what: str, max_bytes_: int | None = None) -> tuple[dict, dict]:
     """``(header, arrays)`` of a file written by :func:`write` with header format ``fmt``.
 
-    Raises FileNotFoundError for a missing file and ``error`` (naming the file) for a file of
-    another format, of a format version newer than ``version``, or that cannot be read at all
+    Raises FileNotFoundError for a missing file and ``error`` (naming the file and the reason) for
+    something that is not a regular file (a folder, a FIFO, a device), a file of another format,
+    of a format version newer than ``version``, arrays declaring more than the size cap (checked
+    before decompressing, see :func:`max_bytes`), or a file that cannot be read at all
     (truncated, corrupt, not an npz).
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{what} not found: {path}")
     try:
-        with open(path, "rb") as f, np.load(f, allow_pickle=False) as z:
-            header = json.loads(str(z["header"]))
-            if header.get("format") != fmt:
-                raise error(f"{path}: not a gpfl_drake {what} (format {header.get('format')!r})")
-            found = header.get("format_version")
-            if isinstance(found, bool) or not isinstance(found, int) or found < 1:
-                raise error(f"{path}: {what} has no valid format_version (got {found!r}; expected an integer 1..{version})")
-            if found > version:
-                raise error(f"{path}: {what} format version {found} is newer than this gpfl_drake {__version__} reads "
-                            f"(up to {version}); upgrade gpfl_drake")
-            arrays = {k: z[k] for k in z.files if k != "header"}
+        info = os.stat(path)  # follows symlinks: a link to a device is the device
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{what} not found: {path}") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read this {what} ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise error(f"{path}: is {_kind(info.st_mode)}, not a {what} file")
+    cap = max_bytes() if max_bytes_ is None else max_bytes_
+    try:
+        with open(path, "rb") as f:
+            with zipfile.ZipFile(f) as z:
+                _check_declared_sizes(z, path, error, what, cap)
+            f.seek(0)
+            with np.load(f, allow_pickle=False) as z:
+                header = json.loads(str(z["header"]))
+                if not isinstance(header, dict):
+                    raise error(f"{path}: not a gpfl_drake {what} (its header is not a JSON object)")
+                if header.get("format") != fmt:
+                    raise error(f"{path}: not a gpfl_drake {what} (format {header.get('format')!r})")
+                found = header.get("format_version")
+                if isinstance(found, bool) or not isinstance(found, int) or found < 1:
+                    raise error(f"{path}: {what} has no valid format_version (got {found!r}; expected an integer 1..{version})")
+                if found > version:
+                    raise error(f"{path}: {what} format version {found} is newer than this gpfl_drake {__version__} reads "
+                                f"(up to {version}); upgrade gpfl_drake")
+                arrays = {k: z[k] for k in z.files if k != "header"}
     except error:
         raise
-    except Exception as exc:  # zipfile.BadZipFile, CRC errors, EOFError, KeyError, JSONDecodeError, ValueError
-        raise error(f"{path}: corrupt or truncated {what} ({type(exc).__name__}: {exc})") from exc
+    except zipfile.BadZipFile as exc:
+        raise error(f"{path}: corrupt or truncated {what}: not a valid npz (zip) archive ({exc})") from None
+    except KeyError:
+        raise error(f"{path}: not a gpfl_drake {what}: it has no header") from None
+    except Exception as exc:  # CRC errors, EOFError, JSONDecodeError, ValueError from numpy
+        reason = str(exc)
+        if "allow_pickle" in reason:  # never suggest loading pickles
+            reason = "an array is stored as Python objects, which gpfl_drake never loads"
+        raise error(f"{path}: corrupt or truncated {what} ({type(exc).__name__}: {reason})") from None
     return header, arrays

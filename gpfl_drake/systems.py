@@ -84,7 +84,11 @@ class ModelBasedController(LeafSystem):
             for port, value in (("estimated_state", x), ("desired_state", xd), ("desired_acceleration", rdd)):
                 if not all_finite(value):
                     raise RuntimeError(f"{self.get_name()}: input port {port} is not finite at t = {context.get_time()}: {value}")
-        tau = self._law.torque(self._evaluator, x[:n], x[n:], xd[:n], xd[n:], rdd, self._kp, self._kd)
+        try:
+            tau = self._law.torque(self._evaluator, x[:n], x[n:], xd[:n], xd[n:], rdd, self._kp, self._kd)
+        except ArithmeticError as exc:  # an evaluator's intermediate overflowed on a finite but extreme input
+            raise RuntimeError(f"{self.get_name()}: the torque cannot be computed at t = {context.get_time()} "
+                               f"(state {x}, reference {xd}, {rdd}): {exc}") from exc
         if not all_finite(tau):
             raise RuntimeError(f"{self.get_name()}: computed torque is not finite at t = {context.get_time()}: {tau}")
         output.SetFromVector(tau)

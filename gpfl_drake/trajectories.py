@@ -33,6 +33,9 @@ class PaperReference:
     frequencies: np.ndarray
     amplitude_rate: float = 0.165
 
+    #: Grid points evaluated at once by :meth:`check_limits` (its memory bound: 3 × 7 × 8 B × this).
+    CHECK_CHUNK = 100_000
+
     def __post_init__(self):
         try:
             q0 = np.asarray(self.q0, dtype=float)
@@ -74,20 +77,25 @@ class PaperReference:
     def check_limits(self, lower, upper, horizon: float, margin: float = 0.0, dt: float = 1e-4) -> None:
         """Raise ValueError if ``r`` leaves ``[lower + margin, upper − margin]`` within ``horizon``.
 
-        Checked on a grid of step ``dt``; between grid points r moves by at most max|ṙ| dt / 2.
+        Checked on a grid of step ``dt``, in chunks (memory does not grow with the horizon); the
+        error names the earliest violation. Between grid points r moves by at most max|ṙ| dt / 2.
         """
         n = self.num_joints
         lower, upper = real_vector(lower, "lower", n), real_vector(upper, "upper", n)
         horizon, dt = real(horizon, "horizon", nonnegative=True), real(dt, "dt", positive=True)
         margin = real(margin, "margin", nonnegative=True)
-        t = np.arange(0.0, horizon + dt / 2, dt)
-        r, _, _ = self.evaluate(t)
         lo, hi = lower + margin, upper - margin
-        bad_lo, bad_hi = r < lo, r > hi
-        bad = np.flatnonzero(np.any(bad_lo | bad_hi, axis=0))
-        if bad.size:
-            j = int(bad[0])
-            k = int(np.argmax(bad_lo[:, j] | bad_hi[:, j]))
+        count = int(np.floor(horizon / dt + 0.5)) + 1  # the grid 0, dt, …, horizon
+        for start in range(0, count, self.CHECK_CHUNK):  # bounded memory on any horizon
+            t = np.arange(start, min(count, start + self.CHECK_CHUNK)) * dt
+            r, _, _ = self.evaluate(t)
+            bad_lo, bad_hi = r < lo, r > hi
+            bad = np.flatnonzero(np.any(bad_lo | bad_hi, axis=0))
+            if not bad.size:
+                continue
+            rows = np.flatnonzero(np.any(bad_lo | bad_hi, axis=1))
+            k = int(rows[0])
+            j = int(np.flatnonzero(bad_lo[k] | bad_hi[k])[0])
             raise ValueError(
                 f"the reference leaves the joint limits: joint {j + 1} reaches {r[k, j]:.4f} at t = {t[k]:.4f} s, "
                 f"outside [{lo[j]:.4f}, {hi[j]:.4f}] (F = {self.frequencies[j]:.3f} Hz); "

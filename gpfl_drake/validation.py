@@ -67,3 +67,21 @@ def real_vector(value, name: str, size: int | None = None, *, allow_scalar: bool
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} has non-finite entries: {arr}")
     return arr
+
+
+def writable_folder(path, name: str):
+    """``path`` as a folder that exists (created if needed) and can be written, or a ValueError
+    naming ``name`` and why: it names a file, or the folder cannot be created or written (checked
+    by writing a temporary file, so read-only file systems are found too)."""
+    import tempfile
+    from pathlib import Path
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{name} {path} is not a folder (it names an existing file)")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError as exc:
+        raise ValueError(f"{name} {path} cannot be written ({exc.strerror or exc})") from None
+    return path

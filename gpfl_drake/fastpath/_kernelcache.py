@@ -11,6 +11,13 @@ The cache folder is ``$GPFL_DRAKE_KERNEL_CACHE`` if set, else ``~/.cache/gpfl_dr
 the folder must be private: it is created with mode 0700, and a folder (or its ``__pycache__``)
 that another user owns or that others may write is not used. A folder that cannot be used, or a
 cache entry that fails to load, is reported once and the kernel is compiled in memory.
+
+numba decides itself where the machine code goes (``__pycache__`` beside the file, or
+``$NUMBA_CACHE_DIR``, or a user-wide folder when ``__pycache__`` cannot be written). Whatever it
+chose is checked before anything is loaded from it (:func:`_check_cache_path`): the folder must
+be ours and writable by nobody else, every folder above it must belong to us or to root and be
+writable by nobody else unless it is sticky (as ``/tmp``), and every cache file of the kernel in
+it must be ours. Otherwise caching is off for that kernel in this run, with a warning.
 """
 
 from __future__ import annotations
@@ -57,6 +64,45 @@ def _private_folder(folder: Path) -> None:
             raise _Unusable(f"{path} is writable by other users")
 
 
+def _check_cache_path(path: Path, stem: str) -> None:
+    """Raise :class:`_Unusable` unless numba's cache folder ``path`` is safe to load pickles from."""
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    path = Path(os.path.abspath(path))
+    try:
+        info = os.lstat(path)
+    except FileNotFoundError:
+        return  # nothing to load yet; numba creates it (with our umask) when it saves
+    if not stat.S_ISDIR(info.st_mode):
+        raise _Unusable(f"numba's cache folder {path} is not a folder")
+    if uid is not None and info.st_uid != uid:
+        raise _Unusable(f"numba's cache folder {path} belongs to another user")
+    if info.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise _Unusable(f"numba's cache folder {path} is writable by other users")
+    for parent in path.parents:
+        pinfo = os.stat(parent)
+        if uid is not None and pinfo.st_uid not in (uid, 0):
+            raise _Unusable(f"{parent}, above numba's cache folder {path}, belongs to another user")
+        if pinfo.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not pinfo.st_mode & stat.S_ISVTX:
+            raise _Unusable(f"{parent}, above numba's cache folder {path}, is writable by other users")
+    for entry in path.glob(f"{stem}.*"):
+        einfo = os.lstat(entry)
+        if uid is not None and einfo.st_uid != uid:
+            raise _Unusable(f"cache file {entry} belongs to another user")
+        if not stat.S_ISREG(einfo.st_mode):
+            raise _Unusable(f"cache file {entry} is not a regular file")
+
+
+def _cache_paths(module) -> set[Path]:
+    """The folders numba's dispatchers in ``module`` will load their cache from."""
+    found = set()
+    for value in vars(module).values():
+        cache = getattr(value, "_cache", None)
+        path = getattr(cache, "cache_path", None)
+        if path is not None:
+            found.add(Path(path))
+    return found
+
+
 def _write_atomically(path: Path, text: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
@@ -95,13 +141,17 @@ def load(name: str, source: str, warm_up: Callable | None = None):
             if not (path.is_file() and path.read_bytes() == source.encode()):
                 _write_atomically(path, source.encode())  # a file with other content is replaced
             module = _run(source, module_name, str(path), cache=True)
+            where = _cache_paths(module)  # where numba will read its pickles from
+            for folder_ in where:
+                _check_cache_path(folder_, path.stem)
             try:
                 if warm_up is not None:
                     warm_up(module)
                 return module
             except Exception as exc:  # a truncated or foreign numba cache entry
-                for stale in (folder / "__pycache__").glob(f"{path.stem}.*"):
-                    stale.unlink(missing_ok=True)
+                for folder_ in where:
+                    for stale in folder_.glob(f"{path.stem}.*"):
+                        stale.unlink(missing_ok=True)
                 problem = f"cache entry for {path.name} failed to load ({type(exc).__name__}: {exc}); removed it"
     except (OSError, RuntimeError, ValueError, _Unusable) as exc:
         problem = f"kernel cache not usable ({type(exc).__name__}: {exc})"

@@ -6,6 +6,7 @@ import hashlib
 import json
 import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from gpfl_drake.data import DataFileError, InverseDynamicsDataset
 from gpfl_drake.gp import TrainingOptions
 from gpfl_drake.gp_model import KERNELS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
 from gpfl_drake.metrics import nmse_percent
-from gpfl_drake.plant import PlantOptions, joint_types, make_controller_plant, plant_fingerprint
+from gpfl_drake.plant import PlantOptions, joint_names, joint_types, make_controller_plant, plant_fingerprint
 
 
 @dataclass(frozen=True)
@@ -87,19 +88,40 @@ def _sayer(progress: bool | None):
     return (lambda msg: None) if progress is False else (lambda msg: print(msg, file=sys.stderr, flush=True))
 
 
+def _json(value):
+    return json.loads(json.dumps(value, sort_keys=True, default=str))
+
+
+def _mismatch(dataset: InverseDynamicsDataset, collection: CollectionConfig, plant) -> str | None:
+    """Why a cached data set does not belong to ``collection`` on ``plant`` (None if it does)."""
+    if tuple(dataset.joint_names) != joint_names(plant):
+        return f"joints {tuple(dataset.joint_names)}, this robot's {joint_names(plant)}"
+    theirs, ours = dataset.meta.get("plant_fingerprint"), plant_fingerprint(plant)
+    if theirs != ours:
+        return f"plant fingerprint {str(theirs)[:12]}…, this robot's {ours[:12]}…"
+    if _json(dataset.meta.get("config")) != _json(collection.to_meta()):
+        return "another collection configuration"
+    return None
+
+
 def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None, progress: bool | None = None) -> InverseDynamicsDataset:
     """The training (``which="train"``) or test data set, from ``cache_dir`` when present."""
     _say = _sayer(progress)
     seed = {"train": config.train_seed, "test": config.test_seed}[which]
     path = Path(cache_dir) / f"data-{which}-{config.data_key(which)}.npz" if cache_dir else None
+    plant = make_controller_plant(config.plant)
     if path is not None and path.is_file():
         try:
-            return InverseDynamicsDataset.load(path)
+            cached = InverseDynamicsDataset.load(path)
+            mismatch = _mismatch(cached, config.collection(seed), plant)
+            if mismatch is None:
+                return cached
+            warnings.warn(f"cached data set {path} was not made for this robot and configuration ({mismatch}); "
+                          "collecting anew", RuntimeWarning, stacklevel=2)
         except DataFileError as exc:
             _say(f"cached data set unusable, collecting anew: {exc}")
     _say(f"collecting the {which} set (seed {seed}, {config.duration:g} s at 1 kHz)")
     dataset = collect_dataset(config.collection(seed), progress=progress)
-    plant = make_controller_plant(config.plant)
     dataset.meta["joint_types"] = list(joint_types(plant))
     if path is not None:
         dataset.save(path)
