@@ -38,13 +38,48 @@ class FeedbackLinearization:
         return model.torque_std(q, v, commanded_acceleration(q, v, r, rd, rdd, kp, kd))
 
 
+def positive_definite(M: np.ndarray, floor: float) -> np.ndarray:
+    """``M`` made positive definite with the relative eigenvalue floor ``floor``.
+
+    With the symmetric part ``S = (M + Mᵀ)/2 = U diag(λ) Uᵀ`` and the bound ``b = floor · max_j |λ_j|``:
+    ``M`` itself (the same object) when every ``λ_i ≥ b`` (then ``xᵀ M x ≥ b |x|²`` already, and a
+    good estimate passes unchanged), else ``U diag(max(λ_i, b)) Uᵀ``, symmetric with every
+    eigenvalue at least ``b``.
+    """
+    S = 0.5 * (M + M.T)
+    lam, U = np.linalg.eigh(S)
+    bound = floor * max(abs(lam[0]), abs(lam[-1]))
+    if lam[0] >= bound:
+        return M
+    return (U * np.maximum(lam, bound)) @ U.T
+
+
 class FeedbackLinearizationDCE:
-    """GP-FL-DCE (paper eq. 12): ``τ = B̂(q) a + n̂(q, q̇)`` with the estimated components (eq. 8-10)."""
+    """GP-FL-DCE (paper eq. 12): ``τ = B̂(q) a + n̂(q, q̇)`` with the estimated components (eq. 8-10).
+
+    Parameters
+    ----------
+    pd_floor : float, optional
+        Make ``B̂`` positive definite before use (:func:`positive_definite`), with eigenvalues at
+        least ``pd_floor`` times the largest (e.g. 0.01): an inertia estimate gone indefinite then
+        cannot push a direction the wrong way. None (default) uses ``B̂`` as estimated, as the paper.
+    """
 
     name = "FL-DCE"
 
+    def __init__(self, pd_floor: float | None = None):
+        if pd_floor is not None:
+            pd_floor = real(pd_floor, "pd_floor", positive=True)
+            if pd_floor >= 1.0:
+                raise ValueError(f"pd_floor is a fraction of the largest eigenvalue, below 1; got {pd_floor}")
+        self.pd_floor = pd_floor
+
     def torque(self, evaluator, q, v, r, rd, rdd, kp, kd):
-        return evaluator.components(q, v).torque(commanded_acceleration(q, v, r, rd, rdd, kp, kd))
+        c = evaluator.components(q, v)
+        a = commanded_acceleration(q, v, r, rd, rdd, kp, kd)
+        if self.pd_floor is None:
+            return c.torque(a)
+        return positive_definite(c.M, self.pd_floor) @ a + c.n
 
     @staticmethod
     def weights(a) -> np.ndarray:
