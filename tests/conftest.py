@@ -1,9 +1,10 @@
-"""Small shared fixtures for the gpfl_drake tests."""
+"""Shared fixtures of the gpfl_drake tests (helpers they use live in helpers.py)."""
 
 import numpy as np
 import pytest
 
 from gpfl_drake.plant import ExactInverseDynamics, make_controller_plant
+from helpers import NumpyPosterior, collect_tiny_dataset, one_thread, train_models, train_tiny_model
 
 
 @pytest.fixture(scope="session")
@@ -26,22 +27,33 @@ def rng():
 
 @pytest.fixture(scope="module")
 def single_thread_math():
-    """Pin torch (and BLAS via threadpoolctl, if present) to one thread for the GP tests' module.
+    """Torch and BLAS on one thread for the GP tests' module (see :func:`helpers.one_thread`)."""
+    with one_thread():
+        yield
 
-    The GP tests factor many small (≤ 500²) matrices; on a 2-core machine that is also running
-    other work, multi-threaded LAPACK calls spin against each other and run 30-60× slower.
-    One thread is also the fastest setting on an idle machine for these sizes.
-    """
-    import torch
 
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover
-        threadpool_limits = None
-    limiter = threadpool_limits(limits=1) if threadpool_limits is not None else None
-    yield
-    if limiter is not None:
-        limiter.restore_original_limits()
-    torch.set_num_threads(previous)
+@pytest.fixture(scope="session")
+def gp_models():
+    """SE and GIP models of the iiwa (:func:`helpers.train_models`), trained once per session."""
+    with one_thread():
+        return train_models()
+
+
+@pytest.fixture(scope="session")
+def gip_posterior(gp_models):
+    """The GIP model's posterior written out with numpy (:class:`helpers.NumpyPosterior`)."""
+    with one_thread():
+        return NumpyPosterior(gp_models["gip"])
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset():
+    """1 s of PD data on the iiwa (:func:`helpers.collect_tiny_dataset`)."""
+    return collect_tiny_dataset()
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tiny_dataset):
+    """A barely trained GIP model for argument checks (:func:`helpers.train_tiny_model`)."""
+    with one_thread():
+        return train_tiny_model(tiny_dataset)
