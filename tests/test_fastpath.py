@@ -1,4 +1,5 @@
-"""Tests of gpfl_drake.fastpath: the structured evaluators equal the plain kernel evaluation.
+"""Tests of gpfl_drake.fastpath: the structured evaluators equal the plain kernel evaluation, alone,
+across threads and in closed loop; the SE evaluator's inertia is closer to extended precision.
 
 Criterion. The posterior mean is ``f_j(x) = Σ_n α_jn k_j(x, x_n)``; noise-free posteriors have large
 ``α`` with heavy cancellation, so two exact-in-arithmetic evaluation orders can differ by up to about
@@ -19,10 +20,13 @@ import torch
 
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.dynamics import component_queries
+from gpfl_drake.experiments import TrackingConfig, run_tracking
 from gpfl_drake.fastpath import GIPEvaluator, PlainEvaluator, SEEvaluator, make_fast_evaluator
 from gpfl_drake.gp import GPPosterior, TrainingOptions
 from gpfl_drake.gp_model import GPInverseDynamics, train_inverse_dynamics
 from gpfl_drake.kernels import GIP, Linear, SquaredExponential
+from gpfl_drake.systems import ModelBasedController
+from helpers import N, PlainPath, inputs_near_data, randomize
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
@@ -50,8 +54,8 @@ def query_states(ds, count=20, seed=5):
     """States near the data (where the posterior is informative), seeded."""
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(ds), count, replace=False)
-    return (ds.q[idx] + rng.normal(0, 0.05, (count, 7)), ds.v[idx] + rng.normal(0, 0.05, (count, 7)),
-            ds.vdot[idx] + rng.normal(0, 0.5, (count, 7)))
+    return (ds.q[idx] + rng.normal(0, 0.05, (count, N)), ds.v[idx] + rng.normal(0, 0.05, (count, N)),
+            ds.vdot[idx] + rng.normal(0, 0.5, (count, N)))
 
 
 def cancellation_scale(model, X):
@@ -132,14 +136,24 @@ def test_fast_evaluator_within_1e10_of_torque_scale_with_noise_floor(trained, ii
 
 
 def test_model_inverse_dynamics_dispatch(trained, iiwa_data):
+    """One point goes through the fast evaluator (bit-identical to calling it), a batch through the
+    plain ``predict``; the checked components equal the n + 2 plain kernel queries of eq. 8-10
+    written out here (ĝ = f(q, 0, 0), column j of B̂ = f(q, 0, 1_j) − ĝ, n̂ = f(q, q̇, 0)) within
+    C · eps · S."""
     model = trained["gip", 1e-8]
     q, v, a = query_states(iiwa_data, count=4, seed=7)
-    # one point → fast evaluator (bit-identical to calling it); a batch → plain predict
     assert np.array_equal(model.inverse_dynamics(q[0], v[0], a[0]), model.evaluator().inverse_dynamics(q[0], v[0], a[0]))
     assert np.array_equal(model.inverse_dynamics(q, v, a), model.predict(q, v, a))
-    c = model.components(q[0], v[0])
-    c2 = model.evaluator().components(q[0], v[0])
-    assert np.array_equal(c.M, c2.M) and np.array_equal(c.n, c2.n) and np.array_equal(c.g, c2.g)
+    zero = np.zeros(N)
+    for qi, vi in zip(q, v):
+        X = np.array([np.concatenate([qi, zero, zero])] + [np.concatenate([qi, zero, e]) for e in np.eye(N)]
+                     + [np.concatenate([qi, vi, zero])])
+        f = model.predict(X[:, :N], X[:, N : 2 * N], X[:, 2 * N :])  # [N + 2, N]: rows g, B columns, n
+        S = cancellation_scale(model, X)
+        c = model.components(qi, vi)
+        assert np.all(np.abs(c.g - f[0]) <= C * S[0])
+        assert np.all(np.abs(c.M - (f[1 : N + 1] - f[0]).T) <= C * (S[1 : N + 1] + S[0]).T)
+        assert np.all(np.abs(c.n - f[N + 1]) <= C * S[N + 1])
 
 
 # -- synthetic posteriors: random hyperparameters, every joint kind, no training -----------------------
@@ -154,12 +168,6 @@ def synthetic_model(kernel, types, seed, noise=1e-2):
     return GPInverseDynamics(post, "gip" if isinstance(kernel, GIP) else "se", [f"j{i}" for i in range(n)], types)
 
 
-def randomize(kernel, seed):
-    rng = np.random.default_rng(seed)
-    kernel.load_parameters({k: torch.as_tensor(rng.normal(0, 0.5, tuple(t.shape))) for k, t in kernel.named_parameters().items()})
-    return kernel
-
-
 # Joint counts odd and even: the passes take outputs in pairs, an odd last one alone.
 GIP_TYPES = [("prismatic", "revolute", "revolute"), ("revolute", "prismatic"), ("revolute",)]
 
@@ -168,7 +176,7 @@ GIP_TYPES = [("prismatic", "revolute", "revolute"), ("revolute", "prismatic"), (
 @pytest.mark.parametrize("types", GIP_TYPES, ids=lambda t: "-".join(x[0] for x in t))
 def test_gip_fast_path_mixed_joints_random_hyperparameters(friction, types):
     n = len(types)
-    model = synthetic_model(randomize(GIP(types, n, friction=friction), 3), types, seed=4)
+    model = synthetic_model(randomize(GIP(types, n, friction=friction), 3, 0.5), types, seed=4)
     assert isinstance(model.evaluator(), GIPEvaluator)
     rng = np.random.default_rng(8)
     q = np.where(np.array(types) == "revolute", rng.uniform(-3, 3, (20, n)), rng.uniform(-1, 1, (20, n)))
@@ -176,10 +184,10 @@ def test_gip_fast_path_mixed_joints_random_hyperparameters(friction, types):
     assert worst < C
 
 
-@pytest.mark.parametrize("n", [1, 2])  # and 7 (odd) on the iiwa models above
+@pytest.mark.parametrize("n", [1, 2])  # and the iiwa's N (odd) on the models above
 def test_se_fast_path_random_hyperparameters(n):
     types = ("revolute",) * n
-    model = synthetic_model(randomize(SquaredExponential(range(3 * n), n), 9), types, seed=10)
+    model = synthetic_model(randomize(SquaredExponential(range(3 * n), n), 9, 0.5), types, seed=10)
     assert isinstance(model.evaluator(), SEEvaluator)
     rng = np.random.default_rng(11)
     worst, _ = check_against_plain(model, rng.uniform(-3, 3, (20, n)), rng.normal(0, 1, (20, n)), rng.normal(0, 2, (20, n)))
@@ -196,46 +204,6 @@ def test_other_kernels_fall_back_to_plain_evaluation():
         assert np.array_equal(fast.inverse_dynamics(q, v, a), model.predict(q, v, a))
         c, p = fast.components(q, v), model.components_plain(q, v)
         assert np.array_equal(c.M, p.M) and np.array_equal(c.n, p.n) and np.array_equal(c.g, p.g)
-
-
-# ----------------------------------------------------------------------------------------------
-# The compiled passes (gpfl_drake.fastpath._sekernel, gpfl_drake.fastpath._gipkernel).
-
-
-def _exp_map():
-    import numba
-
-    from gpfl_drake.fastpath._sekernel import _exp
-
-    exp = _exp()
-
-    @numba.njit
-    def mapped(x, out):
-        for k in range(x.shape[0]):
-            out[k] = exp(x[k])
-
-    return mapped
-
-
-def test_compiled_exp_within_one_ulp_of_numpy():
-    rng = np.random.default_rng(11)
-    x = np.concatenate([-rng.uniform(0, 700, 100_000), rng.uniform(-2, 2, 100_000), rng.uniform(0, 709, 10_000),
-                        [0.0, -0.0, 1e-300, -1e-300, -700.0, 709.0, np.log(2.0), -np.log(2.0) / 2]])
-    out = np.empty_like(x)
-    _exp_map()(x, out)
-    ref = np.exp(x)
-    assert np.max(np.abs(out - ref) / np.spacing(ref)) <= 1.0
-
-
-def test_compiled_exp_edges():
-    from gpfl_drake.fastpath._sekernel import MIN_EXPONENT
-
-    x = np.array([np.nan, -800.0, -1e308, 710.0, np.inf])
-    out = np.empty_like(x)
-    _exp_map()(x, out)
-    assert np.isnan(out[0])  # passed through, never clamped
-    assert out[1] == out[2] == np.exp(MIN_EXPONENT)  # raised to e^-700 (a normal float, below round-off of any sum)
-    assert out[3] == out[4] == np.inf
 
 
 @pytest.mark.parametrize("kind", ["se", "gip"])
@@ -262,20 +230,11 @@ def test_results_do_not_depend_on_thread_count(trained, iiwa_data, kind):
 @pytest.mark.parametrize("kind", ["se", "gip"])
 def test_nan_state_gives_nan_not_a_clamped_number(trained, kind):
     fast = trained[kind, 1e-8].evaluator()
-    q = np.full(7, 0.1)
+    q = np.full(N, 0.1)
     q[3] = np.nan
-    assert np.all(np.isnan(fast.inverse_dynamics(q, np.zeros(7), np.zeros(7))))
-    c = fast.components(q, np.zeros(7))
+    assert np.all(np.isnan(fast.inverse_dynamics(q, np.zeros(N), np.zeros(N))))
+    c = fast.components(q, np.zeros(N))
     assert np.all(np.isnan(c.g)) and np.all(np.isnan(c.M)) and np.all(np.isnan(c.n))
-
-
-def test_gip_pass_source_is_specialised_to_joint_types():
-    from gpfl_drake.fastpath._gipkernel import compiled_pass, kernel_source
-
-    src = kernel_source(("revolute", "prismatic"))
-    assert "np.sin(q[0])" in src and "np.sin(q[1])" not in src  # the prismatic joint uses q itself
-    with pytest.raises(ValueError, match="revolute"):
-        compiled_pass(("revolute", "helical"))
 
 
 @pytest.mark.parametrize("kind", ["se", "gip"])
@@ -289,17 +248,73 @@ def test_one_evaluator_serves_several_threads(trained, iiwa_data, kind):
     if numba.threading_layer() == "workqueue":
         pytest.skip("numba's workqueue threading layer does not allow concurrent parallel calls")
     want = [(fast.inverse_dynamics(*x), fast.components(*x[:2]).M) for x in zip(q, v, a)]
-    mismatches = []
+    rounds, workers = 5, 3
+    compared, mismatches, errors = [], [], []
 
     def work():
-        for _ in range(5):
-            for x, (f, M) in zip(zip(q, v, a), want):
-                if not (np.array_equal(fast.inverse_dynamics(*x), f) and np.array_equal(fast.components(*x[:2]).M, M)):
-                    mismatches.append(x)
+        try:
+            for _ in range(rounds):
+                for x, (f, M) in zip(zip(q, v, a), want):
+                    same = np.array_equal(fast.inverse_dynamics(*x), f) and np.array_equal(fast.components(*x[:2]).M, M)
+                    compared.append(same)
+                    if not same:
+                        mismatches.append(x)
+        except BaseException as exc:  # an exception in a thread would otherwise only be printed
+            errors.append(exc)
 
-    threads = [threading.Thread(target=work) for _ in range(3)]
+    threads = [threading.Thread(target=work) for _ in range(workers)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
+    assert not errors, errors
+    assert len(compared) == workers * rounds * len(want)  # every thread ran every comparison
     assert not mismatches
+
+
+# -- the trained iiwa models of helpers.train_models in closed loop ---------------------------------------
+@pytest.mark.parametrize("kernel", ["se", "gip"])
+@pytest.mark.parametrize("law", ["fl", "fl_dce"])
+def test_fast_path_leaves_closed_loop_torques_unchanged(gp_models, kernel, law):
+    config = TrackingConfig(duration=0.3, initial_error=0.05)
+    kp, kd = config.gains()
+    fast = run_tracking(ModelBasedController(gp_models[kernel], law, kp, kd), config)
+    plain = run_tracking(ModelBasedController(PlainPath(gp_models[kernel]), law, kp, kd), config)
+    scale = np.abs(plain.tau).max()
+    # SE + DCE: the plain path's B̂ = f(q,0,1_j) − f(q,0,0) subtracts two sums with Σ|αk| ≫ |f| and
+    # carries ~1e-7 absolute rounding error (see the extended-precision test below), multiplied by
+    # |a| ≈ Kp e0 = 500 rad/s²; the closed loop then agrees to ~1e-7 relative, not 1e-9.
+    rtol = 1e-6 if (kernel, law) == ("se", "fl_dce") else 1e-9
+    assert np.abs(fast.tau - plain.tau).max() <= rtol * scale
+    assert np.abs(fast.q - plain.q).max() <= rtol
+
+
+def _se_mean_longdouble(model, Xq):
+    """The SE posterior mean in extended precision (np.longdouble), from the stored α."""
+    k = model.posterior.kernel
+    ell = k.value("lengthscale").numpy().astype(np.longdouble)  # [J, D]
+    lam = k.value("variance").numpy().astype(np.longdouble)
+    X = model.posterior.X.astype(np.longdouble)
+    alpha = model.posterior.alpha.astype(np.longdouble)
+    out = np.empty((Xq.shape[0], alpha.shape[0]), dtype=np.longdouble)
+    for m, x in enumerate(np.asarray(Xq, dtype=np.longdouble)):
+        d2 = (((x - X)[None, :, :] / ell[:, None, :]) ** 2).sum(-1)  # [J, N]
+        out[m] = (lam[:, None] * np.exp(-0.5 * d2) * alpha).sum(-1)
+    return out
+
+
+def test_se_fast_inertia_is_more_accurate_than_the_plain_difference(gp_models, rng):
+    """The SE posterior mean is a sum of large cancelling terms (Σ|α k| ≫ |f|); B̂ from two such
+    sums (plain, eq. 9) loses digits that the structured evaluator's folded weights
+    λα E_v(0) E_a(0) (e^{Δ} − 1) keep. Judge both against extended precision."""
+    if np.finfo(np.longdouble).eps >= np.finfo(float).eps:
+        pytest.skip("np.longdouble is not wider than float64 on this platform")
+    model = gp_models["se"]
+    q, v, _, _, _ = inputs_near_data(rng)
+    Q, V, A = component_queries(q, v)
+    ref = _se_mean_longdouble(model, np.hstack([Q, V, A]))
+    M_ref = (ref[1 : N + 1] - ref[0]).T
+    err_fast = np.abs(model.components(q, v).M - M_ref).max()
+    err_plain = np.abs(model.components_plain(q, v).M - M_ref).max()
+    # measured on 10 states: fast 3e-11 - 8e-11, plain 1e-7 - 4e-7 (2000-7000× less accurate)
+    assert err_fast <= 0.01 * err_plain, (err_fast, err_plain)

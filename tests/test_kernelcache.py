@@ -116,28 +116,3 @@ def test_machine_code_is_reused_by_the_next_process(tmp_path):
     runs = [subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.strip() for _ in range(2)]
     assert runs == ["0", "1"], runs
     assert list((tmp_path / "__pycache__").glob("twice_*.nbi"))
-
-
-def test_the_control_loop_passes_are_cached_modules(tmp_path, monkeypatch):
-    """The SE and GIP passes are generated modules written to the cache folder and imported from there."""
-    import numpy as np
-
-    from gpfl_drake.fastpath import _gipkernel, _sekernel
-
-    monkeypatch.setenv(_kernelcache.ENV, str(tmp_path))
-    _sekernel.compiled_passes.cache_clear()
-    _gipkernel.compiled_pass.cache_clear()
-    try:
-        fl, _ = _sekernel.compiled_passes(1)
-        run = _gipkernel.compiled_pass(("prismatic",))
-    finally:  # later callers get their own (disk-cached) builds again
-        _sekernel.compiled_passes.cache_clear()
-        _gipkernel.compiled_pass.cache_clear()
-    (se_file,) = tmp_path.glob("se_n1_*.py")
-    (gip_file,) = tmp_path.glob("gip_p_*.py")
-    assert se_file.read_text() == _sekernel.module_source(1)
-    assert gip_file.read_text() == _gipkernel.module_source(("prismatic",))
-    # they compute: one training point at the query, unit weights -> exp(0) * 1
-    U = np.zeros((3, 1))
-    assert fl(np.zeros((1, 3)), np.zeros(1), U, np.zeros((1, 1)), np.ones((1, 1)), np.empty((2, 1)))[0] == 1.0
-    assert callable(run)

@@ -1,49 +1,25 @@
-"""Tests of gpfl_drake.systems (controllers, reference source) and of PaperReference, against
-Drake's own inverse dynamics, Drake's InverseDynamicsController and analytic formulas."""
+"""Tests of gpfl_drake.systems: the model-based controllers against Drake's own inverse dynamics,
+Drake's InverseDynamicsController and analytic formulas; GP controllers and the torque-uncertainty
+system inside Drake diagrams (the std against a numpy posterior); the reference source; bad settings."""
 
 import numpy as np
 import pytest
 from pydrake.multibody.tree import MultibodyForces
+from pydrake.systems.analysis import Simulator
 from pydrake.systems.controllers import InverseDynamicsController
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from gpfl_drake.experiments import TrackingConfig
-from gpfl_drake.plant import NOMINAL_Q0, ExactInverseDynamics, PlantOptions, joint_limits, joint_names, make_controller_plant
 from gpfl_drake.laws import pd_gains
-from gpfl_drake.systems import ModelBasedController, ReferenceSource
+from gpfl_drake.plant import NOMINAL_Q0, ExactInverseDynamics, PlantOptions, add_iiwa, joint_names, make_controller_plant, plant_fingerprint
+from gpfl_drake.systems import ModelBasedController, ReferenceSource, TorqueUncertainty
 from gpfl_drake.trajectories import PaperReference
+from helpers import N, PlainPath, assert_rel_close, controller_torque, fix_inputs, inputs_near_data, random_inputs
 
-N = 7
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+
 KP, KD = np.full(N, 1e4), np.full(N, 400.0)
-
-
-def assert_rel_close(a, b, rtol=1e-9, what=""):
-    """Norm-relative comparison ||a − b|| <= rtol · max(1, ||b||)."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    assert a.shape == b.shape, f"{what}: shape {a.shape} != {b.shape}"
-    err = np.linalg.norm(a - b)
-    assert err <= rtol * max(1.0, np.linalg.norm(b)), f"{what}: ||a-b|| = {err:.3e}, ||b|| = {np.linalg.norm(b):.3e}"
-
-
-def random_inputs(plant, rng):
-    lo, hi = joint_limits(plant)
-    q = rng.uniform(0.8 * lo, 0.8 * hi)
-    v = rng.standard_normal(N)
-    r = q + 0.05 * rng.standard_normal(N)
-    rd = rng.standard_normal(N)
-    rdd = 5.0 * rng.standard_normal(N)
-    return q, v, r, rd, rdd
-
-
-def fix_inputs(system, context, q, v, r, rd, rdd):
-    system.GetInputPort("estimated_state").FixValue(context, np.concatenate([q, v]))
-    system.GetInputPort("desired_state").FixValue(context, np.concatenate([r, rd]))
-    system.GetInputPort("desired_acceleration").FixValue(context, rdd)
-
-
-def controller_torque(controller, q, v, r, rd, rdd):
-    context = controller.CreateDefaultContext()
-    fix_inputs(controller, context, q, v, r, rd, rdd)
-    return controller.GetOutputPort("generalized_force").Eval(context)
 
 
 def drake_inverse_dynamics(plant, q, v, vdot):
@@ -138,9 +114,9 @@ def test_wrong_port_size_raises(exact_model):
     controller = ModelBasedController(exact_model, "fl")
     context = controller.CreateDefaultContext()
     with pytest.raises(RuntimeError, match="estimated_state"):
-        controller.GetInputPort("estimated_state").FixValue(context, np.zeros(13))
+        controller.GetInputPort("estimated_state").FixValue(context, np.zeros(2 * N - 1))
     with pytest.raises(RuntimeError, match="desired_acceleration"):
-        controller.GetInputPort("desired_acceleration").FixValue(context, np.zeros(14))
+        controller.GetInputPort("desired_acceleration").FixValue(context, np.zeros(2 * N))
 
 
 @pytest.mark.parametrize("port", ["estimated_state", "desired_state", "desired_acceleration"])
@@ -183,7 +159,7 @@ def test_non_finite_computed_torque_raises(bad, exact_model):
 
 @pytest.mark.parametrize(
     "kp, kd",
-    [(0.0, 400.0), (1e4, -1.0), (np.nan, 400.0), (1e4, np.inf), (np.r_[KP[:6], 0.0], KD), (KP[:6], KD)],
+    [(0.0, 400.0), (1e4, -1.0), (np.nan, 400.0), (1e4, np.inf), (np.r_[KP[:-1], 0.0], KD), (KP[:-1], KD)],
 )
 def test_invalid_gains_raise(kp, kd, exact_model):
     with pytest.raises(ValueError, match="kp|kd"):
@@ -201,7 +177,7 @@ def test_joint_name_mismatch_raises(exact_model):
     with pytest.raises(ValueError, match="do not match"):
         ModelBasedController(exact_model, "fl", joint_names=names)
     with pytest.raises(ValueError):
-        ModelBasedController(exact_model, "fl", joint_names=names[:6])
+        ModelBasedController(exact_model, "fl", joint_names=names[:-1])
     ModelBasedController(exact_model, "fl", joint_names=list(exact_model.joint_names))  # accepted
 
 
@@ -235,24 +211,115 @@ def test_custom_law_object(controller_plant, exact_model, rng):
         np.testing.assert_array_equal(got, want)
 
 
+def test_controller_refuses_bad_laws_and_gains(tiny_model):
+    with pytest.raises(TypeError, match="law must be one of"):
+        ModelBasedController(tiny_model, None)
+    with pytest.raises(TypeError, match="law must be one of"):
+        ModelBasedController(tiny_model, 3)
+    with pytest.raises(TypeError, match="kp must be a number"):
+        ModelBasedController(tiny_model, "fl", kp="100", kd="10")
+    with pytest.raises(TypeError, match="kp must be a number"):
+        ModelBasedController(tiny_model, "fl", kp=True, kd=1.0)
+    for bad in ("0.02", None, True, np.array([0.02, 0.02])):
+        with pytest.raises(TypeError, match="period"):
+            TorqueUncertainty(tiny_model, "fl", period=bad)
+
+
+def test_controller_refuses_a_model_for_another_plant_configuration(tiny_model):
+    other = make_controller_plant(PlantOptions(joint_damping=5.0, reflected_inertia=False))
+    assert tiny_model.fingerprint and plant_fingerprint(other) != tiny_model.fingerprint
+    with pytest.raises(ValueError, match="trained on another robot or plant configuration"):
+        ModelBasedController(tiny_model, "fl", joint_names=joint_names(other), plant_fingerprint=plant_fingerprint(other))
+    with pytest.raises(ValueError, match="trained on another robot or plant configuration"):
+        TorqueUncertainty(tiny_model, "fl", plant_fingerprint=plant_fingerprint(other))
+    same = make_controller_plant(PlantOptions())
+    ModelBasedController(tiny_model, "fl", joint_names=joint_names(same), plant_fingerprint=plant_fingerprint(same))
+
+
+def test_model_for_other_joints_is_refused(gp_models):
+    plant = make_controller_plant()
+    with pytest.raises(ValueError, match="do not match the plant's joints"):
+        ModelBasedController(gp_models["gip"], "fl", joint_names=tuple(f"other_{i}" for i in range(N)))
+    # The right joints pass.
+    ModelBasedController(gp_models["gip"], "fl", joint_names=joint_names(plant))
+
+
 # ---------------------------------------------------------------------------------------------
-# 4. Gains.
+# 4. GP controllers and their torque uncertainty in Drake diagrams.
 
 
-def test_pd_gains():
-    kp, kd = pd_gains(100, 2)
-    np.testing.assert_array_equal(kp, np.full(7, 1e4))
-    np.testing.assert_array_equal(kd, np.full(7, 400.0))
-    kp3, kd3 = pd_gains(10.0, 0.5, num_joints=3)
-    np.testing.assert_array_equal(kp3, [100.0] * 3)
-    np.testing.assert_array_equal(kd3, [10.0] * 3)
-    for omega, zeta in [(0, 2), (100, 0), (-1, 2), (np.nan, 2), (100, np.inf)]:
-        with pytest.raises(ValueError):
-            pd_gains(omega, zeta)
+def test_user_diagram_in_a_few_lines(gp_models):
+    """The README's composition example: a GP-FL-DCE controller wired into a user's own diagram."""
+    builder = DiagramBuilder()
+    plant, _, _ = add_iiwa(builder, PlantOptions())
+    controller = builder.AddSystem(ModelBasedController(gp_models["gip"], "fl_dce", joint_names=joint_names(plant)))
+    reference = builder.AddSystem(ReferenceSource(TrackingConfig().reference()))
+    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("estimated_state"))
+    builder.Connect(reference.GetOutputPort("desired_state"), controller.GetInputPort("desired_state"))
+    builder.Connect(reference.GetOutputPort("desired_acceleration"), controller.GetInputPort("desired_acceleration"))
+    builder.Connect(controller.GetOutputPort("generalized_force"), plant.get_actuation_input_port())
+    std = builder.AddSystem(TorqueUncertainty(gp_models["gip"], "fl_dce", period=0.05))
+    builder.Connect(plant.get_state_output_port(), std.GetInputPort("estimated_state"))
+    builder.Connect(reference.GetOutputPort("desired_state"), std.GetInputPort("desired_state"))
+    builder.Connect(reference.GetOutputPort("desired_acceleration"), std.GetInputPort("desired_acceleration"))
+    log = LogVectorOutput(std.GetOutputPort("torque_std"), builder, 0.05)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    plant.SetPositions(plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()), NOMINAL_Q0)
+    simulator.AdvanceTo(0.2)
+    stds = log.FindLog(simulator.get_context()).data()
+    assert stds.shape[0] == N and np.all(np.isfinite(stds)) and np.all(stds[:, -1] > 0)
+
+
+@pytest.mark.parametrize("law", ["fl", "fl_dce", "ff_pd"])
+def test_uncertainty_system_outputs_the_law_std_held_between_updates(gp_models, gip_posterior, law, rng):
+    """The output is zero before the first update, then the law's std at the inputs of the latest
+    update, held until the next one. The expected std comes from the numpy posterior of
+    helpers.NumpyPosterior (GP-FL: the point std at (q, q̇, a); GP-FL-DCE: wᵀΣw over its n + 2
+    queries; FF-PD: the point std at (r, ṙ, r̈)); the two implementations agree to round-off of the
+    prior variance (measured: 2e-8 relative at most, see test_laws)."""
+    model = gp_models["gip"]
+    q, v, r, rd, rdd = inputs_near_data(rng)
+    builder = DiagramBuilder()
+    std = builder.AddSystem(TorqueUncertainty(model, law, period=0.01))
+    for port, value in (("estimated_state", np.concatenate([q, v])), ("desired_state", np.concatenate([r, rd])),
+                        ("desired_acceleration", rdd)):
+        builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), std.GetInputPort(port))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = std.GetMyContextFromRoot(simulator.get_context())
+    np.testing.assert_array_equal(std.GetOutputPort("torque_std").Eval(context), np.zeros(N))
+    simulator.AdvanceTo(0.015)  # updates at t = 0 and 0.01
+    kp, kd = pd_gains()
+    a = rdd + kp * (r - q) + kd * (rd - v)
+    expected = {"fl": lambda: gip_posterior.point_std(q, v, a), "fl_dce": lambda: gip_posterior.dce_std(q, v, a),
+                "ff_pd": lambda: gip_posterior.point_std(r, rd, rdd)}[law]()
+    got = std.GetOutputPort("torque_std").Eval(context)
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+    assert np.all(got > 0)
+
+
+def test_uncertainty_system_rejects_bad_settings(gp_models, exact_model):
+    with pytest.raises(TypeError, match="no predictive uncertainty"):
+        TorqueUncertainty(exact_model)
+
+    class OnlyPointStd(PlainPath):
+        def torque_std(self, q, v, vdot):
+            return np.zeros(N)
+
+    for law in ("fl", "fl_dce"):
+        with pytest.raises(TypeError, match="joint_covariance"):
+            TorqueUncertainty(OnlyPointStd(gp_models["gip"]), law)
+    with pytest.raises(ValueError, match="period"):
+        TorqueUncertainty(gp_models["gip"], period=0.0)
+    with pytest.raises(ValueError, match="give both kp and kd"):
+        TorqueUncertainty(gp_models["gip"], kp=100.0)
+    with pytest.raises(ValueError, match="do not match"):
+        TorqueUncertainty(gp_models["gip"], joint_names=tuple(f"j{i}" for i in range(N)))
 
 
 # ---------------------------------------------------------------------------------------------
-# 5. ReferenceSource and PaperReference.
+# 5. ReferenceSource.
 
 
 def analytic_reference(q0, F, A, t):
@@ -280,70 +347,21 @@ def test_reference_source_outputs_analytic_formula():
     np.testing.assert_array_equal(source.GetOutputPort("desired_state").Eval(context), np.concatenate([NOMINAL_Q0, np.zeros(N)]))
 
 
-def test_paper_reference_batched_evaluate():
-    reference = PaperReference.from_seed(NOMINAL_Q0, seed=1)
-    t = np.array([0.0, 0.5, 1.25])
-    r, rd, rdd = reference.evaluate(t)
-    assert r.shape == rd.shape == rdd.shape == (3, N)
-    for k, tk in enumerate(t):
-        for got, want in zip((r[k], rd[k], rdd[k]), reference.evaluate(tk)):
-            np.testing.assert_array_equal(got, want)
+class BadTrajectory:
+    num_joints = N
+
+    def __init__(self, sizes):
+        self.sizes = sizes
+
+    def evaluate(self, t):
+        return tuple(np.zeros(s) for s in self.sizes)
 
 
-def test_paper_reference_derivatives_match_finite_differences():
-    """Central differences with step h: truncation error h²/6 · max|f'''| on [t − h, t + h], plus
-    round-off about eps · max|f| / h. For r = A t sin(ωt): |r'''| <= A ω² (3 + ω t) and
-    |r''''| <= A ω³ (4 + ω t), so the tolerance below is a bound, not a fitted number."""
-    A = 0.165
-    reference = PaperReference(q0=NOMINAL_Q0, frequencies=np.array([0.5, -1.3, 2.2, 0.05, 1.0, 3.0, -0.4]), amplitude_rate=A)
-    w = np.abs(2.0 * np.pi * reference.frequencies)
-    h = 1e-4
-    eps = np.finfo(float).eps
-    for t in [0.1, 0.37, 1.0, 2.5, 4.9]:
-        r_p, rd_p, _ = reference.evaluate(t + h)
-        r_m, rd_m, _ = reference.evaluate(t - h)
-        _, rd, rdd = reference.evaluate(t)
-        tmax = t + h
-        tol_rd = h**2 / 6 * A * w**2 * (3 + w * tmax) + 4 * eps * np.maximum(np.abs(r_p), np.abs(r_m)) / h
-        tol_rdd = h**2 / 6 * A * w**3 * (4 + w * tmax) + 4 * eps * np.maximum(np.abs(rd_p), np.abs(rd_m)) / h + 1e-15
-        fd_rd = (r_p - r_m) / (2 * h)
-        fd_rdd = (rd_p - rd_m) / (2 * h)
-        assert np.all(np.abs(fd_rd - rd) <= tol_rd), (t, np.abs(fd_rd - rd), tol_rd)
-        assert np.all(np.abs(fd_rdd - rdd) <= tol_rdd), (t, np.abs(fd_rdd - rdd), tol_rdd)
-
-
-def test_check_limits_names_the_joint_that_leaves(controller_plant):
-    lower, upper = joint_limits(controller_plant)
-    # Only joint 4 moves (F = 0 elsewhere keeps r = q0): r_4 = −1.2 + t sin(πt) reaches −2.7 at
-    # t = 1.5 s, beyond its lower limit −2.094 rad; up to 0.5 s it stays in [−1.2, −0.7].
-    F = np.zeros(N)
-    F[3] = 0.5
-    reference = PaperReference(q0=NOMINAL_Q0, frequencies=F, amplitude_rate=1.0)
-    reference.check_limits(lower, upper, horizon=0.5)
-    with pytest.raises(ValueError, match=r"joint 4\b"):
-        reference.check_limits(lower, upper, horizon=2.0)
-    # A large amplitude rate makes the default reference leave the limits as well.
-    big = PaperReference.from_seed(NOMINAL_Q0, seed=0, amplitude_rate=5.0)
-    with pytest.raises(ValueError, match=r"joint \d"):
-        big.check_limits(lower, upper, horizon=5.0)
-    # A margin moves the limits inwards: a constant reference 0.05 rad inside the upper limit.
-    still = PaperReference(q0=upper - 0.05, frequencies=np.zeros(N), amplitude_rate=0.0)
-    still.check_limits(lower, upper, horizon=1.0, margin=0.04)
-    with pytest.raises(ValueError, match="joint 1"):
-        still.check_limits(lower, upper, horizon=1.0, margin=0.06)
-
-
-def test_default_reference_stays_within_limits(controller_plant):
-    lower, upper = joint_limits(controller_plant)
-    reference = TrackingConfig().reference()
-    reference.check_limits(lower, upper, 5.0)
-    # Independently on a finer grid: the default reference really is inside the limits.
-    r, _, _ = reference.evaluate(np.linspace(0.0, 5.0, 50001))
-    assert np.all(r > lower) and np.all(r < upper)
-
-
-def test_paper_reference_rejects_bad_parameters():
-    with pytest.raises(ValueError):
-        PaperReference(q0=np.zeros(7), frequencies=np.zeros(6))
-    with pytest.raises(ValueError):
-        PaperReference(q0=np.zeros(7), frequencies=np.full(7, np.nan))
+@pytest.mark.parametrize("sizes", [(N - 1, N, N), (N + 1, N + 1, N + 1), ((1, N), (1, N), (1, N))], ids=str)
+def test_reference_source_refuses_samples_of_the_wrong_shape(sizes):
+    source = ReferenceSource(BadTrajectory(sizes))
+    context = source.CreateDefaultContext()
+    with pytest.raises(RuntimeError, match=rf"must return \(r, ṙ, r̈\), each of shape \({N},\)"):
+        source.GetOutputPort("desired_state").Eval(context)
+    with pytest.raises(TypeError, match="trajectory must have evaluate"):
+        ReferenceSource(None)

@@ -1,0 +1,120 @@
+"""Tests of gpfl_drake.laws: GP-FL, GP-FL-DCE and FF-PD with fitted GP models against their
+formulas, the GIP identity between the two FL laws, the torque std of each law against a numpy
+posterior written out here, and the PD gains."""
+
+import numpy as np
+import pytest
+
+from gpfl_drake.laws import FeedbackLinearization, FeedbackLinearizationDCE, FeedforwardPD, pd_gains
+from helpers import N, PlainPath, inputs_near_data
+
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+
+
+def dce_std(model, q, v, a):
+    """Std of ``B̂ a + n̂`` through GP-FL-DCE's law, with r = q, ṙ = q̇ so that it commands ``a``."""
+    return FeedbackLinearizationDCE().torque_std(model, q, v, q, v, a, 0.0, 0.0)
+
+
+def test_gip_fl_and_fl_dce_agree_to_round_off(gp_models, rng):
+    """The GIP mean is affine in q̈, so f̂(q, q̇, a) = B̂ a + n̂: GP-FL and GP-FL-DCE are one law.
+
+    Checked through independent code paths: GP-FL by one plain kernel evaluation at (q, q̇, a),
+    GP-FL-DCE by the n + 2 plain queries of eq. 8-10 (and the fast GP-FL against the latter). The
+    fast evaluator alone would not do: its GP-FL is B̂ a + n̂ by construction.
+    """
+    model = gp_models["gip"]
+    plain, fast = PlainPath(model), model.evaluator()
+    fl, dce = FeedbackLinearization(), FeedbackLinearizationDCE()
+    kp, kd = pd_gains()
+    for _ in range(20):
+        inputs = inputs_near_data(rng)
+        a = fl.torque(plain, *inputs, kp, kd)
+        b = dce.torque(plain, *inputs, kp, kd)
+        c = fl.torque(fast, *inputs, kp, kd)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * max(1.0, np.abs(a).max()))
+        np.testing.assert_allclose(c, b, rtol=0, atol=1e-9 * max(1.0, np.abs(a).max()))
+
+
+def test_se_fl_and_fl_dce_differ(gp_models, rng):
+    """For SE, B̂ is a unit-step finite difference, so the laws differ (a check that can fail)."""
+    evaluator = gp_models["se"].evaluator()
+    q, v, r, rd, rdd = inputs_near_data(rng)
+    r = r + 0.05  # a sizeable commanded acceleration
+    kp, kd = pd_gains()
+    fl = FeedbackLinearization().torque(evaluator, q, v, r, rd, rdd, kp, kd)
+    dce = FeedbackLinearizationDCE().torque(evaluator, q, v, r, rd, rdd, kp, kd)
+    assert np.abs(fl - dce).max() > 1e-3
+
+
+def test_laws_follow_their_formulas(gp_models, rng):
+    model = gp_models["gip"]
+    evaluator = model.evaluator()
+    kp, kd = pd_gains(100.0, 2.0)
+    q, v, r, rd, rdd = inputs_near_data(rng)
+    a = rdd + kp * (r - q) + kd * (rd - v)
+    np.testing.assert_allclose(FeedbackLinearization().torque(evaluator, q, v, r, rd, rdd, kp, kd), model.predict(q, v, a),
+                               rtol=1e-9, atol=1e-9)
+    comps = model.components_plain(q, v)
+    np.testing.assert_allclose(FeedbackLinearizationDCE().torque(evaluator, q, v, r, rd, rdd, kp, kd), comps.M @ a + comps.n,
+                               rtol=1e-9, atol=1e-8)
+    expected = model.predict(r, rd, rdd) + 1500.0 * (r - q) + 80.0 * (rd - v)
+    np.testing.assert_allclose(FeedforwardPD().torque(evaluator, q, v, r, rd, rdd, 1500.0, 80.0), expected, rtol=1e-9, atol=1e-9)
+
+
+def test_gip_dce_torque_std_equals_the_point_std(gp_models, gip_posterior, rng):
+    """GP-FL-DCE's std against a numpy posterior written out in helpers.NumpyPosterior (its own
+    Cholesky factor, the n + 2 queries and the weights w = (−Σa, a, 1) written there), and the
+    closed form: every GIP sample function is affine in q̈ with no q̇-q̈ cross terms, so ``B̂ a + n̂``
+    equals ``f(q, q̇, a)`` sample by sample and its std is the point std of ``f(q, q̇, a)``.
+
+    Each variance is a prior variance minus the explained part, through the Cholesky factor of a
+    nearly noise-free K, so two implementations agree only to round-off relative to the prior
+    variance (measured on 20 states: at most 2e-8 relative, law against numpy and DCE against point
+    std alike); a wrong weight or query (a sign of Σa, a missing column, a weight of 1.001 on n̂)
+    changes the std by far more (see test_dce_std_check_catches_a_wrong_weight).
+    """
+    model = gp_models["gip"]
+    for _ in range(5):
+        q, v, _, _, _ = inputs_near_data(rng)
+        a = rng.normal(0, 5, N)
+        reference = gip_posterior.dce_std(q, v, a)
+        point = gip_posterior.point_std(q, v, a)
+        assert np.all(reference > 0)
+        np.testing.assert_allclose(dce_std(model, q, v, a), reference, rtol=1e-6)
+        np.testing.assert_allclose(reference, point, rtol=1e-6)  # the closed form, in numpy alone
+        np.testing.assert_allclose(model.torque_std(q, v, a), point, rtol=1e-6)
+
+
+def test_dce_std_check_catches_a_wrong_weight(gp_models, gip_posterior, rng):
+    """The tolerance above is discriminating: weights with the sign of Σa flipped give another std."""
+    model = gp_models["gip"]
+    q, v, _, _, _ = inputs_near_data(rng)
+    a = rng.normal(0, 5, N)
+    wrong = FeedbackLinearizationDCE()
+    wrong.weights = lambda a: np.concatenate([[np.sum(a)], a, [1.0]])
+    got = wrong.torque_std(model, q, v, q, v, a, 0.0, 0.0)
+    assert np.max(np.abs(got / gip_posterior.dce_std(q, v, a) - 1.0)) > 1e-3
+
+
+def test_se_dce_torque_std_differs_from_the_point_std(gp_models, rng):
+    """For SE the identity above does not hold (B̂ is a finite difference): a check that can fail."""
+    model = gp_models["se"]
+    q, v, _, _, _ = inputs_near_data(rng)
+    a = rng.normal(0, 5, N)
+    assert np.max(np.abs(dce_std(model, q, v, a) / model.torque_std(q, v, a) - 1.0)) > 1e-3
+
+
+def test_pd_gains():
+    kp, kd = pd_gains(100, 2)
+    np.testing.assert_array_equal(kp, np.full(N, 1e4))
+    np.testing.assert_array_equal(kd, np.full(N, 400.0))
+    kp3, kd3 = pd_gains(10.0, 0.5, num_joints=3)
+    np.testing.assert_array_equal(kp3, [100.0] * 3)
+    np.testing.assert_array_equal(kd3, [10.0] * 3)
+    for omega, zeta in [(0, 2), (100, 0), (-1, 2), (np.nan, 2), (100, np.inf)]:
+        with pytest.raises(ValueError):
+            pd_gains(omega, zeta)
+    with pytest.raises(TypeError, match="omega"):
+        pd_gains("100")
+    assert pd_gains(np.array(100.0))[0][0] == 1e4  # a numpy number is a number

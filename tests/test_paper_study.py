@@ -1,0 +1,59 @@
+"""Tests of gpfl_drake.paper.study: the GP controllers by name in short closed-loop runs (the
+paper's Section V-C finding included), and the study's refusal of bad settings before it simulates."""
+
+import numpy as np
+import pytest
+
+from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
+from gpfl_drake.metrics import tracking_metrics
+from gpfl_drake.paper.study import gp_controller, run_study
+from gpfl_drake.plant import PlantOptions
+
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+
+
+@pytest.mark.parametrize("kernel", ["se", "gip"])
+@pytest.mark.parametrize("controller", ["GP-FL", "GP-FL-DCE", "FF-PD"])
+def test_short_closed_loop_run(gp_models, kernel, controller):
+    config = TrackingConfig(duration=0.5)
+    result = run_tracking(gp_controller(gp_models[kernel], controller, config), config)
+    m = tracking_metrics(result.t, result.error, result.tau)
+    assert not m["failed"]
+    assert np.all(np.isfinite(result.tau))
+    # Inside the training region every controller tracks; the FL laws like the exact model (< 0.1°).
+    bound = 0.01 if controller == "FF-PD" else np.deg2rad(0.1)
+    assert np.abs(result.error).max() < bound
+
+
+def test_initial_error_breaks_se_gp_fl_but_not_se_gp_fl_dce(gp_models):
+    """The paper's Section V-C finding: a = Kp e is far outside the training accelerations, where
+    the SE posterior reverts to its zero mean; GP-FL-DCE evaluates the GP only at q̈ ∈ {0, 1_j}."""
+    config = TrackingConfig(duration=0.5, initial_error=0.1)
+    fl = run_tracking(gp_controller(gp_models["se"], "GP-FL", config), config)
+    dce = run_tracking(gp_controller(gp_models["se"], "GP-FL-DCE", config), config)
+    exact = run_tracking(exact_model_controller(config), config)
+    assert tracking_metrics(fl.t, fl.error, fl.tau)["failed"]
+    assert not tracking_metrics(dce.t, dce.error, dce.tau)["failed"]
+    assert np.abs(dce.error[-1]).max() < 2 * np.abs(exact.error[-1]).max() + np.deg2rad(0.1)
+
+
+def test_gp_controller_refuses_a_model_for_another_plant_configuration(tiny_model):
+    with pytest.raises(ValueError, match="another robot or plant configuration"):
+        gp_controller(tiny_model, "GP-FL", TrackingConfig(plant=PlantOptions(joint_damping=5.0)))
+    with pytest.raises(ValueError, match="unknown controller 'bogus'"):
+        gp_controller(tiny_model, "bogus")
+
+
+def test_study_refuses_unknown_controllers_and_bare_strings_before_simulating():
+    with pytest.raises(ValueError, match="unknown controller 'bogus'"):
+        run_study({}, controllers=("bogus",))
+    with pytest.raises(TypeError, match="controllers must be a sequence of names"):
+        run_study({}, controllers="GP-FL")
+    with pytest.raises(TypeError, match="experiments must be a sequence of names"):
+        run_study({}, experiments="no_error")
+
+
+def test_study_recordings_need_a_meshcat(tmp_path):
+    with pytest.raises(ValueError, match="recordings need a meshcat"):
+        run_study({}, base=TrackingConfig(duration=0.01), recordings=tmp_path)
+    assert not list(tmp_path.iterdir())
