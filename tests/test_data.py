@@ -1,16 +1,13 @@
-"""Tests of the data pipeline: central differences, the PD data-collection run on the simulated iiwa
-(sample count, limits, consistency with Drake's dynamics, torque noise) and the filtered-noise
-reference."""
+"""Tests of gpfl_drake.data: central differences, the InverseDynamicsDataset and its files (round
+trip, every kind of bad file, bad content, bad metadata)."""
+
+import json
 
 import numpy as np
 import pytest
 
-from gpfl_drake.collection import CollectionConfig, collect_dataset
-from gpfl_drake.data import central_difference
-from gpfl_drake.plant import NOMINAL_Q0, joint_limits, joint_names, plant_fingerprint
-from gpfl_drake.trajectories import filtered_noise_reference
-
-RAW_DT = 1e-3
+from gpfl_drake.data import DataFileError, InverseDynamicsDataset, central_difference
+from helpers import BAD_FILES, load_bad_file, newer_version, npz_arrays
 
 
 def test_central_difference_exact_on_quadratic():
@@ -34,152 +31,90 @@ def test_central_difference_second_order_accuracy():
     assert 3.8 < errs[0] / errs[1] < 4.2
 
 
+# -- data-set files ---------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def collected():
-    config = CollectionConfig(duration=2.0, seed=3)
-    return config, collect_dataset(config, progress=False)
+def dataset_file(tiny_dataset, tmp_path_factory):
+    return tiny_dataset, tiny_dataset.save(tmp_path_factory.mktemp("data") / "data.npz")
 
 
-def test_collect_dataset_size_and_metadata(collected, controller_plant):
-    config, ds = collected
-    raw_samples = int(round(config.duration / RAW_DT)) + 1  # logged at t = 0, 1 ms, ..., 2 s
-    interior = raw_samples - 2  # central differences drop both ends
-    expected = len(range(0, interior, config.downsample))
-    assert expected == (interior - 1) // config.downsample + 1 == 200
-    assert len(ds) == expected
-    assert ds.num_joints == 7 and ds.q.shape == ds.v.shape == ds.vdot.shape == ds.tau.shape == (expected, 7)
-    assert ds.dt == pytest.approx(RAW_DT * config.downsample)
-    assert ds.joint_names == joint_names(controller_plant)
-    assert ds.meta["plant_fingerprint"] == plant_fingerprint(controller_plant)
-    assert ds.meta["config"]["seed"] == 3 and ds.meta["config"]["duration"] == 2.0
-    assert np.all(np.isfinite(ds.X)) and ds.X.shape == (expected, 21)
+def test_dataset_round_trip(dataset_file):
+    ds, path = dataset_file
+    back = InverseDynamicsDataset.load(path)
+    for k in ("q", "v", "vdot", "tau"):
+        assert np.array_equal(getattr(back, k), getattr(ds, k))
+    assert back.dt == ds.dt and back.joint_names == ds.joint_names and back.meta == ds.meta
+    assert np.array_equal(back.X, np.hstack([ds.q, ds.v, ds.vdot]))
 
 
-@pytest.mark.parametrize("amplitude", [0.3, 1.0], ids=["default", "clamped"])
-def test_collect_dataset_tracks_a_reference_inside_the_limits(collected, controller_plant, amplitude):
-    """The reference rebuilt here is the one the run used (the logged torque is exactly the PD law on
-    it); it stays inside the joint limits minus the margin, also when the requested amplitude (1 rad)
-    exceeds the room of joint 4 (centre -1.2, limit ±2.094, margin 0.2 → 0.694 rad)."""
-    config, ds = collected
-    if amplitude != config.amplitude:
-        config = CollectionConfig(duration=1.0, seed=5, amplitude=amplitude)
-        ds = collect_dataset(config, progress=False)
-    lower, upper = joint_limits(controller_plant)
-    room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
-    amp = np.minimum(config.amplitude, room)
-    ref = filtered_noise_reference(config.center, amp, config.duration, RAW_DT, config.seed, config.cutoff_hz)
-    # dataset sample k is raw sample 1 + k * downsample
-    raw_index = 1 + config.downsample * np.arange(len(ds))
-    # the logged torque is the PD law at that very sample: tau_k = Kp (r - q_k) + Kd (rd - v_k)
-    pd = config.kp * (ref.r[raw_index] - ds.q) + config.kd * (ref.rd[raw_index] - ds.v)
-    np.testing.assert_allclose(ds.tau, pd, rtol=0, atol=1e-9 * np.abs(ds.tau).max())
-    # a sample off by one step would not satisfy it (measured: 3.5 N·m off)
-    shifted = config.kp * (ref.r[raw_index + 1] - ds.q) + config.kd * (ref.rd[raw_index + 1] - ds.v)
-    assert np.abs(shifted - ds.tau).max() > 1e-2
-    assert np.all(ref.r >= lower + config.limit_margin) and np.all(ref.r <= upper - config.limit_margin)
-    np.testing.assert_allclose(np.max(np.abs(ref.r - config.center), axis=0), amp, rtol=1e-14)
-    if amplitude > 0.694:
-        assert amp[3] == pytest.approx(0.6943951, abs=1e-6) and amp[3] < amplitude
-    err = np.abs(ds.q - ref.r[raw_index])
-    assert err.max() <= ds.meta["max_abs_tracking_error"] + 1e-12  # the recorded error covers the samples
-    # The arm itself (not only the reference) stays clear of the joint limits, so no sample carries
-    # joint-limit forces: measured clearance 0.56 rad (default) and 0.14 rad (clamped amplitude,
-    # where the PD without gravity compensation lags by up to 0.47 rad).
-    assert np.all(ds.q - lower >= 0.05) and np.all(upper - ds.q >= 0.05), (np.min(ds.q - lower), np.min(upper - ds.q))
-    assert np.all(np.ptp(ds.q, axis=0) > 0.2)  # every joint is excited
+@pytest.mark.parametrize("make_bad", BAD_FILES, ids=[f.__name__ for f in BAD_FILES])
+def test_bad_dataset_files_raise_data_file_error(dataset_file, make_bad, tmp_path):
+    bad, message = load_bad_file(dataset_file[1], make_bad, tmp_path, InverseDynamicsDataset.load, DataFileError)
+    assert str(bad) in message
+    if make_bad is newer_version:
+        assert "999" in message and "newer" in message
 
 
-def test_collect_dataset_consistent_with_drake_dynamics(collected, exact_model):
-    """tau_k vs. Drake's exact inverse dynamics at (q_k, v_k, central-difference vdot_k).
-
-    The plant is discrete: v_{k+1} - v_k = dt · M⁻¹(tau_k - ...) with tau_k held over the step, so the
-    central difference averages the steps k-1 and k and sees (tau_{k-1} + tau_k) / 2, i.e.
-    ID(cd) - tau_k ≈ -(dt_raw / 2) · dtau/dt. Measured (seed 3, 2 s): raw residual rms 0.4-0.6 % of the
-    torque std per joint (max 0.94 N·m on joint 2); after the half-step correction, with dtau/dt from
-    the down-sampled data, the residual rms falls 3.6-13× (max 0.12 N·m, ≤ 0.4 % of the std).
-    """
-    _, ds = collected
-    tau_id = exact_model.inverse_dynamics(ds.q, ds.v, ds.vdot)
-    resid = tau_id - ds.tau
-    std = np.std(ds.tau, axis=0)
-    assert np.all(np.sqrt(np.mean(resid**2, axis=0)) < 0.015 * std), np.sqrt(np.mean(resid**2, axis=0)) / std
-    tau_rate = np.gradient(ds.tau, ds.dt, axis=0)
-    corrected = resid + 0.5 * RAW_DT * tau_rate
-    inner = slice(5, -5)  # np.gradient is one-sided at the ends
-    assert np.all(np.abs(corrected[inner]).max(axis=0) < 0.01 * std), np.abs(corrected[inner]).max(axis=0) / std
-    rms_raw = np.sqrt(np.mean(resid[inner] ** 2, axis=0))
-    rms_cor = np.sqrt(np.mean(corrected[inner] ** 2, axis=0))
-    assert np.all(rms_cor < 0.4 * rms_raw), rms_cor / rms_raw  # measured 0.08-0.28
+@pytest.mark.parametrize("case", ["no_dt", "short_q", "nan_tau"])
+def test_dataset_file_with_bad_content_raises_data_file_error(dataset_file, tmp_path, case):
+    _, path = dataset_file
+    arrays = npz_arrays(path)
+    if case == "no_dt":
+        header = json.loads(str(arrays["header"]))
+        del header["dt"]
+        arrays["header"] = np.array(json.dumps(header))
+    elif case == "short_q":
+        arrays["q"] = arrays["q"][:-1]
+    else:
+        arrays["tau"] = arrays["tau"].copy()
+        arrays["tau"][3, 0] = np.nan
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(DataFileError):
+        InverseDynamicsDataset.load(tmp_path / "bad.npz")
 
 
-def test_torque_noise_option(collected):
-    config, clean = collected
-    noisy = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), progress=False)
-    again = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), progress=False)
-    for k in ("q", "v", "vdot"):
-        assert np.array_equal(getattr(noisy, k), getattr(clean, k))  # noise only on the logged torque
-    assert np.array_equal(noisy.tau, again.tau)
-    d = (noisy.tau - clean.tau).ravel()
-    assert d.size == 1400
-    assert 0.9 < np.std(d) < 1.1, np.std(d)
-    assert abs(np.mean(d)) < 4.0 / np.sqrt(d.size)
-    # uncorrelated across joints and time
-    D = (noisy.tau - clean.tau)
-    assert np.max(np.abs(np.corrcoef(D.T) - np.eye(7))) < 0.2
-    assert abs(np.corrcoef(D[1:].ravel(), D[:-1].ravel())[0, 1]) < 0.1
-    other = collect_dataset(CollectionConfig(duration=2.0, seed=4, torque_noise_std=1.0), progress=False)
-    assert not np.allclose(other.tau, noisy.tau)
+def test_dataset_validation():
+    q = np.zeros((5, 2))
+    InverseDynamicsDataset(q, q, q, q, 0.01, ("a", "b"))  # valid
+    bad_nan = q.copy()
+    bad_nan[2, 1] = np.nan
+    with pytest.raises(ValueError, match="vdot"):
+        InverseDynamicsDataset(q, q, bad_nan, q, 0.01, ("a", "b"))
+    with pytest.raises(ValueError, match="tau"):
+        InverseDynamicsDataset(q, q, q, np.full((5, 2), np.inf), 0.01, ("a", "b"))
+    with pytest.raises(ValueError, match="share one shape"):
+        InverseDynamicsDataset(q, q, q, np.zeros((4, 2)), 0.01, ("a", "b"))
+    with pytest.raises(ValueError, match="share one shape"):
+        InverseDynamicsDataset(q, np.zeros((5, 3)), q, q, 0.01, ("a", "b"))
+    with pytest.raises(ValueError, match="share one shape"):
+        InverseDynamicsDataset(np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(5), 0.01, ("a",))
+    with pytest.raises(ValueError, match="joint names"):
+        InverseDynamicsDataset(q, q, q, q, 0.01, ("a", "b", "c"))
 
 
-def test_collect_dataset_rejects_bad_config():
-    with pytest.raises(ValueError, match="downsample"):
-        collect_dataset(CollectionConfig(duration=0.1, downsample=0), progress=False)
-    with pytest.raises(ValueError, match="limit_margin"):
-        collect_dataset(CollectionConfig(duration=0.1, limit_margin=3.0), progress=False)
+def test_model_file_is_not_a_dataset(tiny_model, tmp_path):
+    with pytest.raises(DataFileError, match="not a gpfl_drake data set"):
+        InverseDynamicsDataset.load(tiny_model.save(tmp_path / "model.npz"))
 
 
-# -- the filtered-noise reference -------------------------------------------------------------------
-def test_filtered_noise_reference_amplitude_is_exact():
-    amp = np.array([0.3, 0.05, 1.0])
-    ref = filtered_noise_reference(np.zeros(3), amp, duration=4.0, dt=1e-3, seed=1)
-    assert ref.r.shape == (4001, 3)
-    assert np.array_equal(np.max(np.abs(ref.r), axis=0), amp)
-    center = NOMINAL_Q0[:3] + np.array([0.0, 0.0, 0.7])
-    ref = filtered_noise_reference(center, amp, duration=4.0, dt=1e-3, seed=1)
-    np.testing.assert_allclose(np.max(np.abs(ref.r - center), axis=0), amp, rtol=0, atol=4e-16)
-    assert np.all(np.abs(ref.r - center) <= amp + 4e-16)
-    # derivatives are consistent with r
-    np.testing.assert_allclose(ref.rd[1:-1], (ref.r[2:] - ref.r[:-2]) / 2e-3, rtol=1e-12, atol=1e-12)
+def test_missing_dataset_file_raises_file_not_found(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.npz"):
+        InverseDynamicsDataset.load(tmp_path / "nope.npz")
 
 
-def test_filtered_noise_reference_is_seeded():
-    a = filtered_noise_reference(np.zeros(2), 0.3, 3.0, 1e-3, seed=7)
-    b = filtered_noise_reference(np.zeros(2), 0.3, 3.0, 1e-3, seed=7)
-    c = filtered_noise_reference(np.zeros(2), 0.3, 3.0, 1e-3, seed=8)
-    assert np.array_equal(a.r, b.r) and np.array_equal(a.rd, b.rd) and np.array_equal(a.rdd, b.rdd)
-    assert not np.allclose(a.r, c.r, atol=1e-3)
-
-
-@pytest.mark.parametrize("cutoff", [1.0, 0.5])
-def test_filtered_noise_reference_is_low_pass(cutoff):
-    dt = 1e-3
-    ref = filtered_noise_reference(np.zeros(4), 0.3, 20.0, dt, seed=2, cutoff_hz=cutoff)
-    x = ref.r - ref.r.mean(axis=0)
-    power = np.abs(np.fft.rfft(x, axis=0)) ** 2
-    freq = np.fft.rfftfreq(x.shape[0], dt)
-    low = power[freq <= 2.0 * cutoff].sum(axis=0) / power.sum(axis=0)
-    assert np.all(low > 0.99), low  # a zero-phase 2nd-order Butterworth: |H|^4 falls ~24 dB/oct
-    # ... and not trivially constant: energy reaches up to the cut-off
-    mid = power[(freq > 0.25 * cutoff) & (freq <= 2.0 * cutoff)].sum(axis=0) / power.sum(axis=0)
-    assert np.all(mid > 0.2), mid
-    # white noise would put only 2 cutoff / (fs/2) of its energy below 2 cutoff: the check can fail
-    white = np.random.default_rng(0).standard_normal(x.shape)
-    pw = np.abs(np.fft.rfft(white, axis=0)) ** 2
-    assert np.all(pw[freq <= 2.0 * cutoff].sum(axis=0) / pw.sum(axis=0) < 0.05)
-
-
-def test_filtered_noise_reference_rejects_bad_amplitude():
-    with pytest.raises(ValueError, match="amplitude"):
-        filtered_noise_reference(np.zeros(2), [0.3, 0.0], 1.0, 1e-3, seed=0)
-    with pytest.raises(ValueError, match="amplitude"):
-        filtered_noise_reference(np.zeros(2), np.nan, 1.0, 1e-3, seed=0)
+def test_dataset_refuses_bad_metadata_and_names():
+    a = np.zeros((3, 2))
+    with pytest.raises(TypeError, match="joint_names must be a sequence of str"):
+        InverseDynamicsDataset(a, a, a, a, 0.01, "ab")
+    with pytest.raises(ValueError, match="distinct"):
+        InverseDynamicsDataset(a, a, a, a, 0.01, ("j", "j"))
+    with pytest.raises(ValueError, match="dt"):
+        InverseDynamicsDataset(a, a, a, a, True, ("a", "b"))
+    with pytest.raises(ValueError, match="no samples"):
+        InverseDynamicsDataset(a[:0], a[:0], a[:0], a[:0], 0.01, ("a", "b"))
+    with pytest.raises(ValueError, match="JSON"):
+        InverseDynamicsDataset(a, a, a, a, 0.01, ("a", "b"), meta={"x": object()})
+    with pytest.raises(TypeError, match="meta must be a dict"):
+        InverseDynamicsDataset(a, a, a, a, 0.01, ("a", "b"), meta=[1])
+    with pytest.raises(TypeError, match="complex"):
+        InverseDynamicsDataset(a + 0j, a, a, a, 0.01, ("a", "b"))
+    assert InverseDynamicsDataset(a, a, a, a, np.float32(0.01), ("a", "b")).dt == pytest.approx(0.01)

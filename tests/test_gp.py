@@ -17,6 +17,7 @@ from gpfl_drake.gp import (
     negative_log_marginal_likelihood,
 )
 from gpfl_drake.kernels import GIP, SquaredExponential
+from helpers import randomize
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
@@ -131,21 +132,15 @@ def test_posterior_rejects_inconsistent_sizes():
 
 
 # -- gradient of the negative log marginal likelihood ---------------------------------------------------
-def _randomized(kernel, seed):
-    rng = np.random.default_rng(seed)
-    kernel.load_parameters({n: torch.as_tensor(rng.normal(0.0, 0.4, tuple(t.shape))) for n, t in kernel.named_parameters().items()})
-    return kernel
-
-
 @pytest.mark.parametrize("kind", ["se", "gip"])
 def test_nll_gradient_matches_central_finite_differences(kind):
     rng = np.random.default_rng(3 if kind == "se" else 4)
     n_pts, joints = 25, 2
     if kind == "se":
-        kernel = _randomized(SquaredExponential(range(3), 2, lengthscale=1.0), 5)
+        kernel = randomize(SquaredExponential(range(3), 2, lengthscale=1.0), 5, 0.4)
         X = rng.uniform(-2, 2, (n_pts, 3))
     else:
-        kernel = _randomized(GIP(("revolute", "prismatic"), 2, friction=True), 6)
+        kernel = randomize(GIP(("revolute", "prismatic"), 2, friction=True), 6, 0.4)
         X = np.hstack([rng.uniform(-3, 3, (n_pts, 1)), rng.uniform(-1, 1, (n_pts, 1)), rng.normal(0, 1, (n_pts, 2 * joints))])
     X = torch.as_tensor(X)
     Y = torch.as_tensor(rng.normal(0, 1.0, (2, n_pts)))
@@ -299,3 +294,26 @@ def test_noise_floor_bounds_noise_from_below():
     # ... and on noise-free data the search drives the free part to ~0, so the floor is what binds
     # (measured: 1.00001 × the floor); a floor that were ignored would leave σ² near its 1e-2 start
     assert noise_var[0] <= 1.01 * floor * np.mean(Y**2), noise_var[0] / (floor * np.mean(Y**2))
+
+
+# -- settings --------------------------------------------------------------------------------------
+TRAINING = [
+    (dict(max_iterations=0), ValueError, "max_iterations"),
+    (dict(subset_size=0), ValueError, "subset_size"),
+    (dict(subset_size=2.5), TypeError, "subset_size"),
+    (dict(subset_size="50"), TypeError, "subset_size"),
+    (dict(noise_floor=-1.0), ValueError, "noise_floor"),
+    (dict(noise_floor=float("nan")), ValueError, "noise_floor"),
+    (dict(seed=-1), ValueError, "seed"),
+    (dict(verbose="no"), TypeError, "verbose"),
+]
+
+
+@pytest.mark.parametrize("kwargs, error, message", TRAINING, ids=[str(k) for k, _, _ in TRAINING])
+def test_training_options_refuse_bad_settings(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        TrainingOptions(**kwargs)
+
+
+def test_numpy_numbers_are_accepted():
+    assert TrainingOptions(subset_size=np.int64(10), noise_floor=np.float32(1e-6)).subset_size == 10

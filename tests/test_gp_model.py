@@ -1,6 +1,6 @@
 """Tests of gpfl_drake.gp_model: GP inverse-dynamics models on small Drake plants (the acrobot,
-and the cart-pole with its prismatic joint), checked against Drake's exact dynamics; model and
-data-set files (round trips and every kind of bad file); input validation."""
+and the cart-pole with its prismatic joint), checked against Drake's exact dynamics; model files
+(round trips and every kind of bad file); input validation."""
 
 import json
 
@@ -10,10 +10,11 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JointIndex, MultibodyForces
 
-from gpfl_drake.data import DataFileError, InverseDynamicsDataset
+from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.gp import TrainingOptions
 from gpfl_drake.gp_model import FORMAT_VERSION, GPInverseDynamics, ModelFileError, train_inverse_dynamics
 from gpfl_drake.plant import joint_names, joint_types, plant_fingerprint
+from helpers import BAD_FILES, N, load_bad_file, newer_version, npz_arrays, rewrite_header
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
@@ -192,62 +193,9 @@ def model_file(acrobot, tmp_path_factory):
     return model, model.save(tmp_path_factory.mktemp("model") / "model.npz")
 
 
-@pytest.fixture(scope="module")
-def dataset_file(acrobot, tmp_path_factory):
-    ds = acrobot["train"]
-    return ds, ds.save(tmp_path_factory.mktemp("data") / "data.npz")
-
-
-def truncated(raw: bytes, path):
-    path.write_bytes(raw[: len(raw) // 2])
-
-
-def corrupted(raw: bytes, path):
-    b = bytearray(raw)
-    mid = len(b) // 2
-    b[mid : mid + 16] = bytes(x ^ 0xA5 for x in b[mid : mid + 16])
-    path.write_bytes(bytes(b))
-
-
-def text_file(raw: bytes, path):
-    path.write_text("q,v,vdot,tau\n0.1,0.2,0.3,0.4\n")
-
-
-def empty_file(raw: bytes, path):
-    path.write_bytes(b"")
-
-
-def rewrite_header(raw: bytes, path, **changes):
-    src = path.with_name("src.npz")
-    src.write_bytes(raw)
-    with np.load(src, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    header = json.loads(str(arrays["header"]))
-    header.update(changes)
-    arrays["header"] = np.array(json.dumps(header))
-    with open(path, "wb") as f:
-        np.savez(f, **arrays)
-
-
-def newer_version(raw, path):
-    rewrite_header(raw, path, format_version=999)
-
-
-def other_format(raw, path):
-    rewrite_header(raw, path, format="somebody.else")
-
-
-BAD_FILES = [truncated, corrupted, text_file, empty_file, newer_version, other_format]
-
-
 @pytest.mark.parametrize("make_bad", BAD_FILES, ids=[f.__name__ for f in BAD_FILES])
 def test_bad_model_files_raise_model_file_error(model_file, make_bad, tmp_path):
-    _, good = model_file
-    bad = tmp_path / "bad.npz"
-    make_bad(good.read_bytes(), bad)
-    with pytest.raises(ModelFileError) as err:
-        GPInverseDynamics.load(bad)
-    message = str(err.value)
+    bad, message = load_bad_file(model_file[1], make_bad, tmp_path, GPInverseDynamics.load, ModelFileError)
     assert str(bad) in message
     expected = {"newer_version": "newer", "other_format": "not a gpfl_drake", "truncated": "corrupt or truncated",
                 "corrupted": "corrupt or truncated", "text_file": "corrupt or truncated", "empty_file": "corrupt or truncated"}[make_bad.__name__]
@@ -270,8 +218,7 @@ def test_model_for_another_robot_is_refused(model_file):
 
 def test_inconsistent_or_non_finite_model_file(model_file, tmp_path):
     _, path = model_file
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    arrays = npz_arrays(path)
     for key, value in (("alpha", arrays["alpha"][:, :-1]), ("X", np.where(np.eye(*arrays["X"].shape, dtype=bool), np.nan, arrays["X"])),
                        ("Y", None)):
         bad = dict(arrays)
@@ -288,14 +235,11 @@ def test_inconsistent_or_non_finite_model_file(model_file, tmp_path):
 def test_missing_files_raise_file_not_found(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.npz"):
         GPInverseDynamics.load(tmp_path / "nope.npz")
-    with pytest.raises(FileNotFoundError):
-        InverseDynamicsDataset.load(tmp_path / "nope.npz")
 
 
 def test_model_file_with_non_finite_hyperparameters_is_refused(model_file, tmp_path):
     _, path = model_file
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    arrays = npz_arrays(path)
     name = next(k for k in arrays if k.startswith("param:"))
     arrays[name] = np.full_like(arrays[name], np.nan)
     np.savez(tmp_path / "nan.npz", **arrays)
@@ -303,71 +247,9 @@ def test_model_file_with_non_finite_hyperparameters_is_refused(model_file, tmp_p
         GPInverseDynamics.load(tmp_path / "nan.npz")
 
 
-# -- data-set files ---------------------------------------------------------------------------------
-def test_dataset_round_trip(dataset_file):
-    ds, path = dataset_file
-    back = InverseDynamicsDataset.load(path)
-    for k in ("q", "v", "vdot", "tau"):
-        assert np.array_equal(getattr(back, k), getattr(ds, k))
-    assert back.dt == ds.dt and back.joint_names == ds.joint_names and back.meta == ds.meta
-    assert np.array_equal(back.X, np.hstack([ds.q, ds.v, ds.vdot]))
-
-
-@pytest.mark.parametrize("make_bad", BAD_FILES, ids=[f.__name__ for f in BAD_FILES])
-def test_bad_dataset_files_raise_data_file_error(dataset_file, make_bad, tmp_path):
-    _, good = dataset_file
-    bad = tmp_path / "bad.npz"
-    make_bad(good.read_bytes(), bad)
-    with pytest.raises(DataFileError) as err:
-        InverseDynamicsDataset.load(bad)
-    assert str(bad) in str(err.value)
-    if make_bad is newer_version:
-        assert "999" in str(err.value) and "newer" in str(err.value)
-
-
-def test_model_file_is_not_a_dataset_and_vice_versa(model_file, dataset_file):
-    with pytest.raises(DataFileError, match="not a gpfl_drake data set"):
-        InverseDynamicsDataset.load(model_file[1])
+def test_dataset_file_is_not_a_model(acrobot, tmp_path):
     with pytest.raises(ModelFileError, match="not a gpfl_drake GP model"):
-        GPInverseDynamics.load(dataset_file[1])
-
-
-@pytest.mark.parametrize("case", ["no_dt", "short_q", "nan_tau"])
-def test_dataset_file_with_bad_content_raises_data_file_error(dataset_file, tmp_path, case):
-    _, path = dataset_file
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    if case == "no_dt":
-        header = json.loads(str(arrays["header"]))
-        del header["dt"]
-        arrays["header"] = np.array(json.dumps(header))
-    elif case == "short_q":
-        arrays["q"] = arrays["q"][:-1]
-    else:
-        arrays["tau"] = arrays["tau"].copy()
-        arrays["tau"][3, 0] = np.nan
-    np.savez(tmp_path / "bad.npz", **arrays)
-    with pytest.raises(DataFileError):
-        InverseDynamicsDataset.load(tmp_path / "bad.npz")
-
-
-def test_dataset_validation():
-    q = np.zeros((5, 2))
-    InverseDynamicsDataset(q, q, q, q, 0.01, ("a", "b"))  # valid
-    bad_nan = q.copy()
-    bad_nan[2, 1] = np.nan
-    with pytest.raises(ValueError, match="vdot"):
-        InverseDynamicsDataset(q, q, bad_nan, q, 0.01, ("a", "b"))
-    with pytest.raises(ValueError, match="tau"):
-        InverseDynamicsDataset(q, q, q, np.full((5, 2), np.inf), 0.01, ("a", "b"))
-    with pytest.raises(ValueError, match="share one shape"):
-        InverseDynamicsDataset(q, q, q, np.zeros((4, 2)), 0.01, ("a", "b"))
-    with pytest.raises(ValueError, match="share one shape"):
-        InverseDynamicsDataset(q, np.zeros((5, 3)), q, q, 0.01, ("a", "b"))
-    with pytest.raises(ValueError, match="share one shape"):
-        InverseDynamicsDataset(np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(5), 0.01, ("a",))
-    with pytest.raises(ValueError, match="joint names"):
-        InverseDynamicsDataset(q, q, q, q, 0.01, ("a", "b", "c"))
+        GPInverseDynamics.load(acrobot["train"].save(tmp_path / "data.npz"))
 
 
 # -- argument validation ----------------------------------------------------------------------------
@@ -404,27 +286,9 @@ def test_predict_validates_inputs_by_name(acrobot):
         model.components(z2, nan)
 
 
-def test_components_plain_orientation_on_a_known_affine_model():
-    """estimate_components (behind components_plain) on f(q, v, a) = B a + h(q, v) with B not symmetric."""
-    from gpfl_drake.dynamics import estimate_components
-
-    B = np.array([[2.0, -1.0, 0.5], [3.0, 1.0, 0.0], [-4.0, 0.25, 6.0]])
-
-    def f(Q, V, A):
-        return A @ B.T + np.sin(Q) + V**2 + 1.5
-
-    q, v = np.array([0.1, -0.7, 2.0]), np.array([0.3, -1.2, 0.0])
-    c = estimate_components(f, q, v)
-    np.testing.assert_allclose(c.M, B, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(c.g, np.sin(q) + 1.5, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(c.n, np.sin(q) + v**2 + 1.5, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(c.torque(np.array([1.0, 2.0, 3.0])), f(q[None], v[None], np.array([[1.0, 2.0, 3.0]]))[0], atol=1e-14)
-
-
 def test_model_file_with_foreign_hyperparameters_or_mismatched_kernel_is_refused(model_file, tmp_path):
     _, path = model_file
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    arrays = npz_arrays(path)
     extra = dict(arrays, **{"param:bogus": np.zeros(3)})
     bad = tmp_path / "extra.npz"
     np.savez(bad, **extra)
@@ -468,8 +332,7 @@ def test_model_file_whose_hyperparameters_are_out_of_range_is_refused(model_file
     """Hyperparameters are stored as logs: finite raw values can still mean a zero lengthscale or an
     infinite variance, which would give NaN torques in the control loop."""
     _, path = model_file
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    arrays = npz_arrays(path)
     for name, shift in (("param:lengthscale", -800.0), ("param:variance", 800.0)):
         bad = tmp_path / f"{name[6:]}.npz"
         np.savez(bad, **dict(arrays, **{name: arrays[name] + shift}))
@@ -485,9 +348,18 @@ def test_model_file_whose_hyperparameters_are_out_of_range_is_refused(model_file
 
 def test_model_file_with_complex_arrays_is_refused(model_file, tmp_path):
     _, path = model_file
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    arrays = npz_arrays(path)
     bad = tmp_path / "complex.npz"
     np.savez(bad, **dict(arrays, X=arrays["X"] + 0j))
     with pytest.raises(ModelFileError, match=r"\['X'\] are not real"):
         GPInverseDynamics.load(bad)
+
+
+def test_model_calls_refuse_complex_input_and_name_the_right_argument(tiny_model):
+    q = np.zeros(N)
+    with pytest.raises(TypeError, match="q is complex"):
+        tiny_model.inverse_dynamics(q + 0j, q, q)
+    with pytest.raises(TypeError, match="vdot is complex"):
+        tiny_model.predict(q, q, q + 0j)
+    with pytest.raises(ValueError, match=rf"q must have shape \({N},\)"):
+        tiny_model.components_plain(q[:-1], q)

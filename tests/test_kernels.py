@@ -11,7 +11,6 @@ import torch
 
 from gpfl_drake.kernels import (
     GIP,
-    Kernel,
     Linear,
     PrismaticFactor,
     Product,
@@ -21,19 +20,12 @@ from gpfl_drake.kernels import (
     Sum,
     kernel_from_spec,
 )
+from helpers import randomize
 
 J = 3  # outputs served at once
 NJ = 3  # joints: inputs are x = (q, v, vdot) in R^{3 NJ}
 D = 3 * NJ
 TYPES = ("revolute", "prismatic", "revolute")
-
-
-def randomize(kernel: Kernel, seed: int) -> Kernel:
-    """Give every hyperparameter a random positive value (seeded), distinct per output."""
-    rng = np.random.default_rng(seed)
-    params = {name: torch.as_tensor(rng.normal(0.0, 0.6, tuple(t.shape))) for name, t in kernel.named_parameters().items()}
-    kernel.load_parameters(params)
-    return kernel
 
 
 def random_inputs(n_points: int, seed: int, joint_types=TYPES) -> np.ndarray:
@@ -66,7 +58,7 @@ KERNEL_FACTORIES = {
 @pytest.fixture(params=sorted(KERNEL_FACTORIES), ids=sorted(KERNEL_FACTORIES))
 def any_kernel(request):
     seed = sorted(KERNEL_FACTORIES).index(request.param)
-    return request.param, randomize(KERNEL_FACTORIES[request.param](), seed)
+    return request.param, randomize(KERNEL_FACTORIES[request.param](), seed, scale=0.6)
 
 
 # -- properties shared by every kernel ---------------------------------------------------------------
@@ -208,7 +200,7 @@ def gip_features(k: GIP, X: np.ndarray, j: int) -> np.ndarray:
 
 
 def test_gip_equals_inner_product_of_explicit_feature_map():
-    k = randomize(GIP(("revolute", "prismatic"), 2, friction=True), seed=11)
+    k = randomize(GIP(("revolute", "prismatic"), 2, friction=True), seed=11, scale=0.6)
     types = ("revolute", "prismatic")
     X1, X2 = random_inputs(25, seed=12, joint_types=types), random_inputs(17, seed=13, joint_types=types)
     K = k(X1, X2).numpy()
@@ -229,7 +221,7 @@ def test_gip_equals_inner_product_of_explicit_feature_map():
 
 def test_gip_posterior_mean_is_affine_in_acceleration():
     """Structural property the component estimates rely on: k(x, X) is affine in vdot of x."""
-    k = randomize(GIP(TYPES, 1), seed=21)
+    k = randomize(GIP(TYPES, 1), seed=21, scale=0.6)
     Xtr = random_inputs(10, seed=22)
     x = random_inputs(1, seed=23)[0]
     x0, x1, x2 = x.copy(), x.copy(), x.copy()
@@ -257,13 +249,13 @@ def test_spec_round_trip_gives_same_kernel(any_kernel):
 
 
 def test_named_parameters_round_trip_and_independence():
-    k = randomize(GIP(TYPES, J), seed=31)
+    k = randomize(GIP(TYPES, J), seed=31, scale=0.6)
     X = random_inputs(15, seed=32)
     K = k(X).clone()
     saved = {n: t.clone() for n, t in k.named_parameters().items()}
     # dotted names address children: acc, vel, one factor per joint, friction
     assert {"0.weights", "0.offset", "1.w1", "1.w2", "2.a", "3.b", "4.d", "5.weights"} <= set(saved)
-    randomize(k, seed=33)
+    randomize(k, seed=33, scale=0.6)
     assert not torch.allclose(k(X), K)
     k.load_parameters(saved)
     assert torch.equal(k(X), K)
@@ -273,7 +265,7 @@ def test_named_parameters_round_trip_and_independence():
 
 
 def test_load_parameters_rejects_wrong_shape_and_missing_names():
-    k = randomize(GIP(TYPES, J), seed=41)
+    k = randomize(GIP(TYPES, J), seed=41, scale=0.6)
     params = {n: t.clone() for n, t in k.named_parameters().items()}
     bad = dict(params)
     bad["1.w1"] = torch.zeros(J, NJ + 1, dtype=torch.float64)

@@ -24,11 +24,10 @@ from gpfl_drake.plant import (
     make_controller_plant,
     plant_fingerprint,
 )
+from helpers import DAMPING, N, assert_rel_close
 
-N = 7
-DAMPING = 0.5  # viscous damping of every joint in the iiwa14 URDF [N·m·s/rad]
 EFFORT_LIMITS = np.array([320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0])
-IIWA_JOINTS = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
+IIWA_JOINTS = tuple(f"iiwa_joint_{i}" for i in range(1, N + 1))
 
 #: Drake's upstream iiwa models (RobotLocomotion/models), vendored unmodified as ground truth
 #: (tests/data/iiwa_description/README.md; licences beside them).
@@ -66,14 +65,6 @@ def test_vendored_reference_equals_the_shared_reference_set():
         pytest.skip(f"the shared reference set is not beside this checkout ({SHARED_REFERENCE_DIR})")
     for path in (REFERENCE_URDF, REFERENCE_IIWA7):
         assert path.read_bytes() == (SHARED_REFERENCE_DIR / path.relative_to(REFERENCE_DIR)).read_bytes()
-
-
-def assert_rel_close(a, b, rtol=1e-9, what=""):
-    """Norm-relative comparison ||a − b|| <= rtol · max(1, ||b||)."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    assert a.shape == b.shape, f"{what}: shape {a.shape} != {b.shape}"
-    err = np.linalg.norm(a - b)
-    assert err <= rtol * max(1.0, np.linalg.norm(b)), f"{what}: ||a-b|| = {err:.3e}, ||b|| = {np.linalg.norm(b):.3e}"
 
 
 def random_states(plant, rng, count):
@@ -364,13 +355,13 @@ def test_exact_components_consistent(controller_plant, exact_model, rng):
 def test_exact_inverse_dynamics_rejects_bad_input(exact_model):
     q, v, a = np.zeros(N), np.zeros(N), np.zeros(N)
     with pytest.raises(ValueError, match=r"^q\b"):
-        exact_model.inverse_dynamics(np.zeros(6), v, a)
+        exact_model.inverse_dynamics(np.zeros(N - 1), v, a)
     bad_v = v.copy()
     bad_v[2] = np.nan
     with pytest.raises(ValueError, match=r"^v\b"):
         exact_model.inverse_dynamics(q, bad_v, a)
     with pytest.raises(ValueError, match=r"^vdot\b"):
-        exact_model.inverse_dynamics(q, v, np.zeros(8))
+        exact_model.inverse_dynamics(q, v, np.zeros(N + 1))
     with pytest.raises(ValueError, match=r"^v\b"):
         exact_model.components(q, bad_v)
 
