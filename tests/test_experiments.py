@@ -1,15 +1,20 @@
 """Closed-loop tests of gpfl_drake.experiments: the exact-model feedback linearization, simulated
 in Drake (discrete plant, 1 ms step), against the paper's error dynamics and against Drake's
-discrete step written out by hand."""
+discrete step written out by hand; the run shown in Meshcat and saved as a replay; TrackingConfig
+and its refusal of bad settings."""
+
+import base64
+import json
+import re
+from dataclasses import asdict
 
 import numpy as np
 import pytest
+from pydrake.systems.framework import DiagramBuilder
 
 from gpfl_drake.experiments import TrackingConfig, TrackingResult, exact_model_controller, run_tracking
-from gpfl_drake.plant import ExactInverseDynamics, make_controller_plant
-
-N = 7
-DAMPING = 0.5  # joint damping of the model file [N·m·s/rad]
+from gpfl_drake.plant import ExactInverseDynamics, add_iiwa, make_controller_plant
+from helpers import DAMPING, N
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +139,7 @@ def test_tracking_result_shapes_and_timing(step_response):
     assert result.t.shape == (steps + 1,)
     assert result.t[0] == 0.0
     np.testing.assert_allclose(result.t, np.arange(steps + 1) * config.plant.time_step, rtol=0, atol=1e-12)
-    assert result.joint_names == tuple(f"iiwa_joint_{i}" for i in range(1, 8))
+    assert result.joint_names == tuple(f"iiwa_joint_{i}" for i in range(1, N + 1))
     assert result.controller == "exact FL controller" and result.kernel is None and result.label == "exact FL controller"
     assert result.wall_time > 0 and result.realtime_factor > 0
     assert result.realtime_factor == pytest.approx(result.t[-1] / result.wall_time)
@@ -195,3 +200,113 @@ def test_run_tracking_accepts_a_controller_factory(step_response):
     assert rows == 51
     np.testing.assert_array_equal(other.q, result.q[:rows])
     np.testing.assert_array_equal(other.tau, result.tau[:rows])
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. Meshcat: the run shown live and saved as a replay.
+
+
+@pytest.fixture(scope="module")
+def meshcat():
+    """A Meshcat server on the loopback interface (offline; nothing is fetched from outside)."""
+    from pydrake.geometry import StartMeshcat
+
+    try:
+        meshcat = StartMeshcat()
+    except RuntimeError as exc:
+        pytest.skip(f"StartMeshcat could not bind a port on this machine: {exc}")
+    yield meshcat
+
+
+def recorded_commands(html: str) -> list[bytes]:
+    """The viewer commands a Meshcat.StaticHtml page embeds (msgpack, as base64 data URLs)."""
+    found = re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', html)
+    return [base64.b64decode(blob) for blob in found]
+
+
+def test_run_is_shown_in_meshcat_and_saved_as_a_self_contained_replay(meshcat, tmp_path):
+    config = TrackingConfig(duration=0.05)
+    html = tmp_path / "replay" / "run.html"
+    result = run_tracking(exact_model_controller(config), config, meshcat=meshcat, recording=html)
+    assert result.t[-1] == pytest.approx(config.duration)
+    # MeshcatVisualizer names a body's geometry /drake/visualizer/<model instance>/<body>.
+    plant, _, instance = add_iiwa(DiagramBuilder(), config.plant)
+    prefix = f"/drake/visualizer/{plant.GetModelInstanceName(instance)}"
+    bodies = [plant.get_body(i) for i in plant.GetBodyIndices(instance)]
+    paths = [f"{prefix}/{body.name()}" for body in bodies if plant.GetVisualGeometriesForBody(body)]
+    assert len(paths) == N + 1  # the links with visuals: iiwa_link_0 (fixed) to iiwa_link_7
+    for path in paths:
+        assert meshcat.HasPath(path), path
+    assert not meshcat.HasPath(f"{prefix}/no_such_link")  # HasPath can say no
+    # The replay opens without a server: one page, its scripts inline, no URL of this machine.
+    text = html.read_text()
+    assert html.stat().st_size > 100_000 and "<html" in text
+    assert not re.search(r"<script[^>]*\bsrc=", text)
+    for local in ("http://localhost", "ws://localhost", "127.0.0.1", meshcat.web_url()):
+        assert local not in text, local
+    # ... and it holds the recorded animation of every link, over more than one frame.
+    (animation,) = [c for c in recorded_commands(text) if b"set_animation" in c]
+    for path in paths:
+        assert path.encode() in animation, path
+    assert animation.count(b"time") >= 2 * len(paths)
+
+
+def test_recording_needs_a_meshcat(tmp_path):
+    config = TrackingConfig(duration=0.01)
+    with pytest.raises(ValueError, match="recording needs a meshcat"):
+        run_tracking(exact_model_controller(config), config, recording=tmp_path / "run.html")
+    assert not list(tmp_path.iterdir())
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. Bad settings are refused when they are given, by name.
+
+
+TRACKING = [
+    (dict(duration=-1.0), ValueError, "duration"),
+    (dict(duration=float("nan")), ValueError, "duration"),
+    (dict(duration="5"), TypeError, "duration"),
+    (dict(duration=1e-4), ValueError, "shorter than one plant step"),
+    (dict(initial_error=float("nan")), ValueError, "initial_error"),
+    (dict(initial_error=[0.1, np.inf] + [0.0] * (N - 2)), ValueError, "initial_error"),
+    (dict(seed=-1), ValueError, "seed"),
+    (dict(seed=1.5), TypeError, "seed"),
+    (dict(omega=0.0), ValueError, "omega"),
+    (dict(zeta=True), TypeError, "zeta"),
+    (dict(q0=[0.0, np.nan] + [0.0] * (N - 2)), ValueError, "q0"),
+    (dict(plant={"time_step": 1e-3}), TypeError, "PlantOptions"),
+]
+
+
+@pytest.mark.parametrize("kwargs, error, message", TRACKING, ids=[str(k) for k, _, _ in TRACKING])
+def test_tracking_config_refuses_bad_settings(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        TrackingConfig(**kwargs)
+
+
+def test_tracking_refuses_an_initial_error_outside_the_joint_limits():
+    config = TrackingConfig(duration=0.01, initial_error=1e3)
+    with pytest.raises(ValueError, match="initial_error .* outside the joint limits"):
+        run_tracking(exact_model_controller(config), config)
+
+
+def test_tracking_refuses_q0_of_another_size_by_name():
+    with pytest.raises(ValueError, match=rf"q0 must have shape \({N},\)"):
+        run_tracking(lambda plant: None, TrackingConfig(duration=0.01, q0=np.zeros(N - 1)))
+
+
+def test_bad_reference_and_config_values_are_named():
+    bad_q0 = TrackingConfig(duration=0.01, q0=np.zeros(N - 1))
+    with pytest.raises(ValueError, match="q0 must have shape"):
+        run_tracking(exact_model_controller(), bad_q0)
+    bad_e0 = TrackingConfig(duration=0.01, initial_error=np.zeros(3))
+    with pytest.raises(ValueError, match="initial_error"):
+        run_tracking(exact_model_controller(), bad_e0)
+
+
+def test_numpy_numbers_are_accepted_and_stored_as_python_numbers():
+    """numpy scalars and 0-d arrays are numbers too; the config keeps Python numbers, because it goes
+    into JSON metadata."""
+    tracking = TrackingConfig(initial_error=np.array(0.1), omega=np.array(100.0), seed=np.int32(2))
+    assert tracking.initial_error == 0.1 and type(tracking.omega) is float and type(tracking.seed) is int
+    json.dumps(asdict(tracking.plant))

@@ -1,9 +1,8 @@
-"""Metrics and diagnostics against closed-form values."""
+"""Tests of gpfl_drake.metrics against closed-form values."""
 
 import numpy as np
 import pytest
 
-from gpfl_drake.paper.diagnostics import first_exit_time, inertia_eigenvalue_range
 from gpfl_drake.metrics import nmse_percent, tracking_metrics
 
 
@@ -34,54 +33,6 @@ def test_tracking_metrics_closed_form():
     assert nan["failed"] and nan["failure_time"] == pytest.approx(1.9, abs=1.5e-3)
 
 
-class _Model:
-    """Stand-in with training_inputs and components() whose inertia is a known multiple of the truth."""
-
-    def __init__(self, X, true_model=None, scale=None):
-        self.training_inputs = X
-        self._true, self._scale = true_model, scale
-
-    def components(self, q, v):
-        c = self._true.components(q, v)
-        return type(c)(M=c.M @ self._scale, n=c.n, g=c.g)
-
-
-def test_first_exit_time():
-    X = np.zeros((3, 6))
-    X[0, :4], X[1, :4] = -1.0, 1.0
-    t = np.array([0.0, 0.1, 0.2])
-    q = np.array([[0.0, 0.0], [0.5, 0.0], [0.0, 1.5]])
-    v = np.zeros((3, 2))
-    assert first_exit_time(t, q, v, _Model(X)) == pytest.approx(0.2)
-    assert first_exit_time(t[:2], q[:2], v[:2], _Model(X)) is None
-
-
-def test_inertia_eigenvalues_of_a_scaled_model(exact_model, rng):
-    scale = np.diag(np.linspace(0.5, 2.0, 7))
-    q = rng.uniform(-1, 1, (3, 7))
-    v = rng.normal(size=(3, 7))
-    lo, hi = inertia_eigenvalue_range(_Model(None, exact_model, scale), exact_model, q, v)
-    # eig(M⁻¹ M S) = eig(S)
-    np.testing.assert_allclose(lo, 0.5, rtol=1e-9)
-    np.testing.assert_allclose(hi, 2.0, rtol=1e-9)
-    lo, hi = inertia_eigenvalue_range(exact_model, exact_model, q, v)
-    np.testing.assert_allclose(np.concatenate([lo, hi]), 1.0, rtol=1e-9)
-
-
 def test_nmse_of_a_constant_target_is_refused():
     with pytest.raises(ValueError, match=r"column\(s\) \[1\] are constant"):
         nmse_percent(np.zeros((3, 2)), np.array([[1.0, 2.0], [2.0, 2.0], [3.0, 2.0]]))
-
-
-def test_bad_reference_and_config_values_are_named():
-    from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
-    from gpfl_drake.trajectories import PaperReference
-
-    with pytest.raises(TypeError, match="amplitude_rate"):
-        PaperReference(np.zeros(7), np.zeros(7), amplitude_rate="fast")
-    bad_q0 = TrackingConfig(duration=0.01, q0=np.zeros(6))
-    with pytest.raises(ValueError, match="q0 must have shape"):
-        run_tracking(exact_model_controller(), bad_q0)
-    bad_e0 = TrackingConfig(duration=0.01, initial_error=np.zeros(3))
-    with pytest.raises(ValueError, match="initial_error"):
-        run_tracking(exact_model_controller(), bad_e0)

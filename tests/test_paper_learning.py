@@ -1,12 +1,14 @@
-"""gpfl_drake.pipeline: the file cache of data sets and models (keys, reuse, recovery)."""
+"""Tests of gpfl_drake.paper.learning: the file cache of data sets and models (keys, reuse,
+recovery) and the scoring of a model on the test set."""
 
 import numpy as np
 import pytest
 
-from gpfl_drake.paper import learning as pipeline
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.gp_model import GPInverseDynamics
+from gpfl_drake.paper import learning
 from gpfl_drake.paper.learning import LearningConfig, evaluate_model, load_or_collect, load_or_train
+from helpers import N
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
@@ -17,7 +19,7 @@ def forbid(monkeypatch, name):
     def fail(*args, **kwargs):
         raise AssertionError(f"{name} was called although the cache holds the result")
 
-    monkeypatch.setattr(pipeline, name, fail)
+    monkeypatch.setattr(learning, name, fail)
 
 
 def test_keys_change_with_what_changes_the_result():
@@ -37,7 +39,7 @@ def test_keys_change_with_what_changes_the_result():
 def test_data_set_is_cached_reused_and_recollected_when_unusable(tmp_path, monkeypatch, capsys):
     first = load_or_collect(SMALL, "train", tmp_path)
     (path,) = tmp_path.glob("data-train-*.npz")
-    assert first.meta["joint_types"] == ["revolute"] * 7
+    assert first.meta["joint_types"] == ["revolute"] * N
     with monkeypatch.context() as m:
         forbid(m, "collect_dataset")
         again = load_or_collect(SMALL, "train", tmp_path)
@@ -77,7 +79,7 @@ def test_evaluate_model_scores_the_test_set(tmp_path):
     assert list(tmp_path.iterdir()) == []  # no cache: nothing written
     model = load_or_train(SMALL, "gip", train, None)
     scores = evaluate_model(model, test)
-    assert scores["nmse"].shape == (7,) and scores["abs_error"].shape == test.tau.shape
+    assert scores["nmse"].shape == (N,) and scores["abs_error"].shape == test.tau.shape
     prediction = model.predict(test.q, test.v, test.vdot)
     expected = 100 * np.mean((prediction - test.tau) ** 2, axis=0) / np.var(test.tau, axis=0)
     np.testing.assert_allclose(scores["nmse"], expected, rtol=1e-12)
