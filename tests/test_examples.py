@@ -1,11 +1,14 @@
-"""The example scripts end to end, on short settings: they run, print their tables, and write the
-figures and JSON they promise (the full runs are the README's commands)."""
+"""The example scripts end to end, on short settings: they run, print their tables, write the
+figures and JSON they promise (the full runs are the README's commands), and keep quiet when asked."""
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import pytest
+
+from helpers import N
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 pytestmark = pytest.mark.usefixtures("single_thread_math")
@@ -33,7 +36,7 @@ def test_track_runs_every_controller_and_writes_its_outputs(tmp_path, capsys):
         for kind in ("joints", "torques", "errors"):
             assert (out / f"{experiment}_{kind}.png").stat().st_size > 10_000
     assert (out / "paper_initial_error_error.png").is_file()
-    assert report["config"]["duration"] == 0.05 and len(report["config"]["frequencies"]) == 7
+    assert report["config"]["duration"] == 0.05 and len(report["config"]["frequencies"]) == N
 
 
 def test_learn_scores_both_kernels_and_writes_its_outputs(tmp_path, capsys):
@@ -43,7 +46,7 @@ def test_learn_scores_both_kernels_and_writes_its_outputs(tmp_path, capsys):
     assert "| SE (ours) |" in printed and "| GIP (paper) |" in printed
     report = json.loads((out / "nmse.json").read_text())
     assert set(report["models"]) == {"se", "gip"}
-    assert all(len(m["nmse_percent"]) == 7 for m in report["models"].values())
+    assert all(len(m["nmse_percent"]) == N for m in report["models"].values())
     assert (out / "abs_errors_boxplot.png").stat().st_size > 10_000
 
 
@@ -58,3 +61,19 @@ def test_bad_options_are_usage_errors_before_any_work(script, argv, message, cap
         load(script).main(argv + ["--no-cache"])
     assert exit_.value.code == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("script, argv", [
+    ("track", ["--exact-only", "--duration", "0.05"]),
+    ("learn", QUICK),
+], ids=["track", "learn"])
+def test_quiet_prints_no_progress_even_on_a_terminal(script, argv, tmp_path, capsys, monkeypatch):
+    """With --quiet nothing reaches stderr, though stderr says it is a terminal (where bars and
+    status lines are shown by default: the same run without --quiet writes there)."""
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    assert load(script).main([*argv, "--out", str(tmp_path / "quiet"), "--quiet"]) == 0
+    quiet = capsys.readouterr()
+    assert quiet.err == "", quiet.err
+    assert quiet.out  # the tables are still printed
+    assert load(script).main([*argv, "--out", str(tmp_path / "loud")]) == 0
+    assert capsys.readouterr().err
