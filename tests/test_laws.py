@@ -1,11 +1,12 @@
 """Tests of gpfl_drake.laws: GP-FL, GP-FL-DCE and FF-PD with fitted GP models against their
 formulas, the GIP identity between the two FL laws, the torque std of each law against a numpy
-posterior written out here, and the PD gains."""
+posterior (helpers.NumpyPosterior), the positive-definite floor of B̂, and the PD gains."""
 
 import numpy as np
 import pytest
 
-from gpfl_drake.laws import FeedbackLinearization, FeedbackLinearizationDCE, FeedforwardPD, pd_gains
+from gpfl_drake.dynamics import DynamicsComponents
+from gpfl_drake.laws import FeedbackLinearization, FeedbackLinearizationDCE, FeedforwardPD, pd_gains, positive_definite
 from helpers import N, PlainPath, inputs_near_data
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
@@ -118,3 +119,42 @@ def test_pd_gains():
     with pytest.raises(TypeError, match="omega"):
         pd_gains("100")
     assert pd_gains(np.array(100.0))[0][0] == 1e4  # a numpy number is a number
+
+
+def test_positive_definite_floors_only_the_eigenvalues_below_the_floor(rng):
+    # closed form on a diagonal: the bound is 0.1 · max|λ| = 0.3; only −1 is raised to it
+    np.testing.assert_allclose(positive_definite(np.diag([3.0, -1.0, 0.5]), 0.1), np.diag([3.0, 0.3, 0.5]), rtol=0, atol=1e-15)
+    good = np.array([[2.0, 0.5], [-0.3, 1.0]])  # symmetric part's eigenvalues 2.01 and 0.99: above 0.1 · 2.01
+    assert positive_definite(good, 0.1) is good  # a good estimate passes unchanged (not symmetrized)
+    U, _ = np.linalg.qr(rng.normal(size=(N, N)))
+    lam = np.linspace(-2.0, 5.0, N)
+    skew = rng.normal(size=(N, N))
+    M = U @ np.diag(lam) @ U.T + 0.3 * (skew - skew.T)  # indefinite, not symmetric
+    P = positive_definite(M, 0.05)
+    np.testing.assert_allclose(P, P.T, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.eigvalsh(P), np.sort(np.maximum(lam, 0.05 * 5.0)), rtol=1e-12, atol=1e-12)
+
+
+class FixedComponents:
+    """An evaluator whose components are given (B̂ indefinite, as a poor estimate can be)."""
+
+    def __init__(self, M, n):
+        self.c = DynamicsComponents(M=M, n=n, g=np.zeros_like(n))
+
+    def components(self, q, v):
+        return self.c
+
+
+def test_fl_dce_with_a_floor_uses_the_floored_inertia(rng):
+    q, v, r, rd, rdd = inputs_near_data(rng)
+    kp, kd = pd_gains()
+    a = rdd + kp * (r - q) + kd * (rd - v)
+    M, n = np.diag(np.linspace(-1.0, 4.0, N)), rng.normal(size=N)
+    evaluator = FixedComponents(M, n)
+    np.testing.assert_allclose(FeedbackLinearizationDCE().torque(evaluator, q, v, r, rd, rdd, kp, kd), M @ a + n, rtol=1e-14)
+    floored = np.diag(np.maximum(np.linspace(-1.0, 4.0, N), 0.04))  # 0.01 · 4
+    np.testing.assert_allclose(FeedbackLinearizationDCE(pd_floor=0.01).torque(evaluator, q, v, r, rd, rdd, kp, kd),
+                               floored @ a + n, rtol=1e-12, atol=1e-12 * np.abs(floored @ a).max())
+    for bad, error in ((0.0, ValueError), (1.0, ValueError), ("0.01", TypeError), (True, TypeError)):
+        with pytest.raises(error, match="pd_floor"):
+            FeedbackLinearizationDCE(pd_floor=bad)
