@@ -38,6 +38,6 @@ def advance(simulator, duration: float, desc: str, progress: bool | None = None,
     steps = max(1, int(steps))
     with bar(duration, desc, progress, unit="s", bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s simulated [{elapsed}<{remaining}]") as shown:
         for k in range(1, steps + 1):
-            t = duration * k / steps
+            t = duration if k == steps else duration * k / steps  # the last stop exactly at duration
             simulator.AdvanceTo(t)
             shown.update(t - shown.n)

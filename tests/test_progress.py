@@ -88,12 +88,8 @@ def simulate(duration, steps=None, progress=False):
     (0.123, 7),  # pieces that are not multiples of the 1 ms step
     (0.05, 50),  # one piece per step (run_tracking's choice for short runs)
     (0.2, 1),
-    # Library bug: advance's last stop is duration * steps / steps, which can miss duration by an ulp.
-    pytest.param(0.1, 3, marks=pytest.mark.xfail(strict=True, reason=(
-        "advance stops at 0.1 * 3 / 3 = 0.10000000000000002, past 0.1: the plant's update at "
-        "t = 0.1 runs too (one step more than AdvanceTo(0.1))"))),
-    pytest.param(0.119, 50, marks=pytest.mark.xfail(strict=True, reason=(
-        "advance stops at 0.119 * 50 / 50 = 0.11899999999999998, short of 0.119"))),
+    (0.1, 3),  # 0.1 * 3 / 3 is 0.10000000000000002: the last stop must be the duration itself
+    (0.119, 50),  # 0.119 * 50 / 50 is 0.11899999999999998
 ])
 def test_advance_in_pieces_is_one_advance_to(duration, steps, capsys):
     t_once, x_once, times_once, data_once = simulate(duration)
