@@ -99,6 +99,6 @@ def test_advance_in_pieces_is_one_advance_to(duration, steps, capsys):
     np.testing.assert_array_equal(times, times_once)
     np.testing.assert_array_equal(data, data_once)  # the same trajectory, bit for bit
     np.testing.assert_array_equal(x, x_once)
-    assert times.size == round(duration / 1e-3) + 1  # every step logged ...
+    assert times.size - 1 in (round(duration / 1e-3) - 1, round(duration / 1e-3))  # every step logged (the one at k·dt ≈ duration only if k·dt ≤ duration in floating point) ...
     assert np.abs(data[:N, -1] - NOMINAL_Q0).max() > 1e-4  # ... of an arm that moved
     assert "falling" in capsys.readouterr().err  # the bar was shown over simulated time
