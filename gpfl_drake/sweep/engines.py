@@ -103,14 +103,20 @@ class Engine:
         if not items:
             return
         with self._session() as size:
-            try:
-                parallel = joblib.Parallel(return_as="generator_unordered", batch_size=1)
-            except ValueError:  # this backend hands out results only all at once
-                parallel = None
-            if parallel is not None:
-                yield from parallel(joblib.delayed(fn)(*item) for item in items)
-                return
-            wave = 2 * size
-            with joblib.Parallel(batch_size=1) as waves:
-                for start in range(0, len(items), wave):
-                    yield from waves(joblib.delayed(fn)(*item) for item in items[start:start + wave])
+            yield from as_finished(fn, items, size)
+
+
+def as_finished(fn: Callable, items: list, size: int) -> Iterator:
+    """``fn(*item)`` for every item on joblib's active backend, each as it finishes; on a backend
+    that hands results out only all at once, in waves of ``2 × size`` items."""
+    try:
+        parallel = joblib.Parallel(return_as="generator_unordered", batch_size=1)
+    except ValueError:  # this backend cannot hand out results one by one
+        parallel = None
+    if parallel is not None:
+        yield from parallel(joblib.delayed(fn)(*item) for item in items)
+        return
+    wave = 2 * size
+    with joblib.Parallel(batch_size=1) as waves:  # one pool for every wave
+        for start in range(0, len(items), wave):
+            yield from waves(joblib.delayed(fn)(*item) for item in items[start:start + wave])

@@ -92,9 +92,10 @@ def rates_table(rows) -> str:
 
 
 def seed_cell(rows_by_experiment: dict) -> str:
-    """One per-seed cell: ``"0.117°"`` when it tracks in every experiment, else per experiment
-    ``"fails 1.43 s"`` or ``"tracks (0.079°)"``, joined by ``" / "`` (the format of docs/results.md)."""
-    parts, steady = [], []
+    """One per-seed cell in the format of docs/results.md: ``"0.117°"`` when it tracks in every
+    experiment, ``"fails 1.43 s / 0.25 s"`` when it fails in every one, else per experiment
+    ``"tracks (0.079°)"`` or ``"fails 0.34 s"``, joined by ``" / "``."""
+    parts, steady, failures = [], [], []
     for row in rows_by_experiment.values():
         if row is None or row["status"] != "ok":
             parts.append("error" if row is not None else "not run")
@@ -102,10 +103,11 @@ def seed_cell(rows_by_experiment: dict) -> str:
         m = row["metrics"]
         late = m["worst_max_error_after_deg"]
         parts.append(f"fails {m['failure_time']:.2f} s" if m["failed"] else f"tracks ({_degrees(late)})")
-        if not m["failed"]:
-            steady.append(_degrees(late))
+        (failures if m["failed"] else steady).append(f"{m['failure_time']:.2f} s" if m["failed"] else _degrees(late))
     if len(steady) == len(parts):
         return " / ".join(dict.fromkeys(steady))
+    if len(failures) == len(parts):
+        return "fails " + " / ".join(failures)
     return " / ".join(parts)
 
 

@@ -1,0 +1,22 @@
+"""Tests of gpfl_drake.sweep.scenarios: the model-mismatch seam."""
+
+import pytest
+
+from gpfl_drake.experiments import TrackingConfig
+from gpfl_drake.sweep.scenarios import MISMATCH_SCENARIOS, simulated_world
+from gpfl_drake.sweep.spec import AXES
+
+
+def test_no_mismatch_simulates_the_nominal_world():
+    nominal = TrackingConfig(duration=0.5, seed=3)
+    assert simulated_world("none", nominal) is nominal
+
+
+def test_an_unknown_scenario_is_refused_by_name():
+    with pytest.raises(ValueError, match="unknown mismatch scenario 'payload'"):
+        simulated_world("payload", TrackingConfig())
+
+
+def test_the_spec_accepts_exactly_the_listed_scenarios():
+    check, default = AXES["mismatch"]
+    assert default == ("none",) and all(check(name, "mismatch") == name for name in MISMATCH_SCENARIOS)
