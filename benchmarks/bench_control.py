@@ -1,7 +1,8 @@
-"""Control-step latency of the GP controllers inside the running 1 kHz simulation.
+"""Control-step latency of the GP controllers inside the running 1 kHz simulation, quiet and under load.
 
-For each kernel (SE, GIP) and controller (GP-FL, GP-FL-DCE), the 5 s experiment is simulated
-``--repeats`` times with the structured evaluator (gpfl_drake.fastpath). Every controller step is
+For each kernel (SE, GIP), controller (GP-FL, GP-FL-DCE) and evaluator thread count (``--threads``),
+the 5 s experiment is simulated ``--repeats`` times with the structured evaluator
+(gpfl_drake.fastpath), and the exact-model controller as the baseline. Every controller step is
 timed inside the simulation, two ways:
 
 - ``step``: the controller's own output computation (gpfl_drake.systems.ModelBasedController),
@@ -9,21 +10,28 @@ timed inside the simulation, two ways:
 - ``step_with_inputs``: the same, plus that upstream computation (the reference trajectory
   evaluated in Python, ~20 µs).
 
-Median and 99th percentile are over all steps of all repeats; the real-time factor of each 5 s run
-is recorded (the table shows the median). In the same run, at states taken from the simulation,
-the baselines are timed: the plain batched evaluation (model.predict / model.components_plain: one
-kernel evaluation over the n + 2 query points) and, for SE, GPyTorch's prediction on the same
-model (same X, α, hyperparameters). Also checks that the fast path reproduces the plain path's
-torques.
+Per controller: median, 99th and 99.9th percentile, maximum and the number of steps over 1 ms,
+over all steps of all repeats, and the real-time factor of each 5 s run. With ``--load K`` each
+controller is run twice in a row: quiet, then while K busy processes (``benchmarks/_load.py``,
+each keeping one core busy) compete for the cores; the benchmark starts them before and stops them
+after the loaded runs, also when it fails or is interrupted.
 
-    python benchmarks/bench_control.py                 # uses ./cache (trains if missing)
-    python benchmarks/bench_control.py --repeats 1 --json /tmp/control.json
+In the same run, quiet, at states taken from the simulation, the baselines are timed: the plain
+batched evaluation (model.predict / model.components_plain: one kernel evaluation over the n + 2
+query points) and, for SE, GPyTorch's prediction on the same model (same X, α, hyperparameters).
+Also checks that the fast path reproduces the plain path's torques.
+
+    python benchmarks/bench_control.py                           # uses ./cache (trains if missing)
+    python benchmarks/bench_control.py --load 1 --threads 1 2    # quiet and under one busy process, 1 and 2 threads
+    python benchmarks/bench_control.py --repeats 1 --kernels gip --json /tmp/control.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -32,11 +40,13 @@ import numpy as np
 import torch
 
 from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
+from gpfl_drake.fastpath.threads import configure_control_thread, with_threads
 from gpfl_drake.paper.study import gp_controller
 from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
 from gpfl_drake.systems import ModelBasedController
 
-from _machine import machine_record  # benchmarks/_machine.py (this directory is on sys.path)
+from _load import BusyLoad  # benchmarks/_load.py (this directory is on sys.path)
+from _machine import machine_record  # benchmarks/_machine.py
 
 
 class TimedController(ModelBasedController):
@@ -72,9 +82,32 @@ def timed(system_factory, config, repeats: int = 1):
     return results, np.array(own), np.array(with_inputs), timed_system
 
 
+#: A step longer than this misses a 1 kHz period outright.
+DEADLINE_MS = 1.0
+
+
 def stats(samples) -> dict:
+    """Median, 99th and 99.9th percentile, mean, maximum [ms], the count, and the steps over :data:`DEADLINE_MS`."""
     s = np.asarray(samples) * 1e3
-    return {"median_ms": float(np.median(s)), "p99_ms": float(np.percentile(s, 99)), "mean_ms": float(np.mean(s)), "count": int(s.size)}
+    return {"median_ms": float(np.median(s)), "p99_ms": float(np.percentile(s, 99)), "p999_ms": float(np.percentile(s, 99.9)),
+            "max_ms": float(np.max(s)), "mean_ms": float(np.mean(s)), "count": int(s.size), "over_1ms": int(np.sum(s > DEADLINE_MS))}
+
+
+def phase(factory, config, repeats: int, load: int, limit_s: float) -> tuple[dict, TimedController]:
+    """``repeats`` timed runs with ``load`` busy processes competing (0: quiet); ``(record, last system)``."""
+    with BusyLoad(load, limit_s=limit_s) as busy:
+        before = machine_load()
+        results, own, with_inputs, system = timed(factory, config, repeats)
+        still = busy.running()
+    if still != load:
+        raise RuntimeError(f"{load - still} of the {load} busy processes ended before the timed runs did (raise their limit_s)")
+    rtf = [r.realtime_factor for r in results]
+    return {"busy_processes": load, "load_average_before": before, "load_average_after": machine_load(), "step": stats(own),
+            "step_with_inputs": stats(with_inputs), "realtime_factor": float(np.median(rtf)), "realtime_factors": rtf}, system
+
+
+def machine_load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
 
 
 def time_calls(fn, args_list, repeat: int = 3) -> dict:
@@ -132,96 +165,133 @@ def main(argv=None) -> int:
     parser.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
     parser.add_argument("--cache", type=Path, default=Path("cache"))
     parser.add_argument("--duration", type=float, default=5.0)
-    parser.add_argument("--repeats", type=int, default=3, help="5 s runs per controller (steps pooled; RTF median)")
-    parser.add_argument("--numba-threads", type=int, default=None, help="numba.set_num_threads (default: numba's, the core count)")
+    parser.add_argument("--repeats", type=int, default=3, help="5 s runs per controller and condition (steps pooled; RTF median)")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1], choices=[1, 2],
+                        help="evaluator threads of the GP controllers (gpfl_drake.fastpath.threads); several: each in turn")
+    parser.add_argument("--load", type=int, default=0, metavar="K",
+                        help="also run every controller while K busy processes compete for the cores (benchmarks/_load.py)")
+    parser.add_argument("--pin", type=int, nargs="+", default=None, metavar="CPU", help="pin this (the control) thread to these CPUs")
+    parser.add_argument("--fifo", type=int, default=None, metavar="PRIORITY", help="run this thread under SCHED_FIFO (where the OS allows it)")
     parser.add_argument("--baseline-calls", type=int, default=100, help="states at which the baselines are timed (3 passes each)")
     parser.add_argument("--json", type=Path, default=Path("benchmarks/results/control.json"))
     args = parser.parse_args(argv)
+    if args.load < 0 or args.repeats < 1:
+        parser.error("--load must be >= 0 and --repeats >= 1")
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a terminated benchmark still runs its clean-up (the busy processes)
 
     config = TrackingConfig(duration=args.duration)
     learning = LearningConfig()
     train = load_or_collect(learning, "train", args.cache)
     import numba
 
-    if args.numba_threads is not None:
-        numba.set_num_threads(args.numba_threads)
-    report = {"command": " ".join(["python"] + sys.argv), "machine_before": machine_record(),
-              "torch_threads": torch.get_num_threads(), "numba_threads": numba.get_num_threads(), "N": len(train), "runs": []}
-    rows = []
-    report["repeats"] = args.repeats
+    scheduling = configure_control_thread(args.pin, args.fifo) if (args.pin or args.fifo) else None
+    conditions = [0] + ([args.load] if args.load else [])
+    limit_s = 60.0 + 30.0 * args.repeats * args.duration  # the busy processes' own deadline: far beyond a loaded phase
+    report = {"command": " ".join(["python"] + sys.argv), "machine_before": machine_record(), "torch_threads": torch.get_num_threads(),
+              "numba_threads": numba.get_num_threads(), "N": len(train), "repeats": args.repeats, "duration_s": args.duration,
+              "busy_processes": args.load, "deadline_ms": DEADLINE_MS, "control_thread": scheduling, "runs": []}
+    if scheduling and scheduling["refused"]:
+        print(f"scheduling refused: {scheduling['refused']}", file=sys.stderr)
 
-    def run_entry(kernel, controller, factory):
-        results, own, with_inputs, system = timed(factory, config, args.repeats)
-        rtf = [r.realtime_factor for r in results]
-        entry = {"kernel": kernel, "controller": controller, "step": stats(own), "step_with_inputs": stats(with_inputs),
-                 "realtime_factor": float(np.median(rtf)), "realtime_factors": rtf}
-        print(f"{kernel} {controller}: step median {entry['step']['median_ms']:.3f} ms, p99 {entry['step']['p99_ms']:.3f} ms, "
-              f"with inputs {entry['step_with_inputs']['median_ms']:.3f} ms, RTF {entry['realtime_factor']:.2f}", file=sys.stderr)
+    def run_entry(kernel, controller, threads, factory):
+        entry, system = {"kernel": kernel, "controller": controller, "threads": threads}, None
+        for load in conditions:
+            record, system = phase(factory, config, args.repeats, load, limit_s)
+            entry["loaded" if load else "quiet"] = record
+            st = record["step"]
+            print(f"{kernel} {controller} threads={threads} {'loaded' if load else 'quiet'}: step median {st['median_ms']:.3f} ms, "
+                  f"p99 {st['p99_ms']:.3f}, p99.9 {st['p999_ms']:.3f}, max {st['max_ms']:.2f} ms, {st['over_1ms']} over 1 ms, "
+                  f"RTF {record['realtime_factor']:.2f}", file=sys.stderr)
         return entry, system
 
-    entry, _ = run_entry("exact", "exact FL", lambda: exact_model_controller(config))
+    entry, _ = run_entry("exact", "exact FL", None, lambda: exact_model_controller(config))
     report["runs"].append(entry)
-    rows.append(entry)
-    exact_median = entry["step"]["median_ms"]
+    exact = entry
     for kernel in args.kernels:
         model = load_or_train(learning, kernel, train, args.cache)
         model.evaluator()  # built (and its passes compiled) before timing
-        report.setdefault("numba_threading_layer", numba.threading_layer())
         gpyt = gpytorch_predictor(model) if kernel == "se" else None
         for controller in ("GP-FL", "GP-FL-DCE"):
-            entry, system = run_entry(kernel, controller, lambda: gp_controller(model, controller, config))
-            entry["step_median_over_exact_fl"] = entry["step"]["median_ms"] / exact_median  # same run, same machine
-            states = system.states[: args.baseline_calls]
-            n = model.num_joints
-            kp, kd = system._kp, system._kd
-            queries = []
-            for x, xd, rdd in states:
-                q, v = x[:n], x[n:]
-                a = rdd + kp * (xd[:n] - q) + kd * (xd[n:] - v)
-                queries.append((q, v, a))
-            if controller == "GP-FL":
-                plain = time_calls(lambda q, v, a: model.predict(q, v, a), queries)
-                fast = time_calls(lambda q, v, a: model.evaluator().inverse_dynamics(q, v, a), queries)
-                diffs = [np.max(np.abs(model.evaluator().inverse_dynamics(*qq) - model.predict(*qq))) for qq in queries]
-                gq = [(np.concatenate(qq)[None],) for qq in queries]
-            else:
-                plain = time_calls(lambda q, v, a: model.components_plain(q, v).torque(a), queries)
-                fast = time_calls(lambda q, v, a: model.evaluator().components(q, v).torque(a), queries)
-                diffs = [np.max(np.abs(model.evaluator().components(q, v).torque(a) - model.components_plain(q, v).torque(a))) for q, v, a in queries]
-                from gpfl_drake.dynamics import component_queries
+            for i, threads in enumerate(args.threads):
+                view = with_threads(model, threads)
+                entry, system = run_entry(kernel, controller, threads, lambda: gp_controller(view, controller, config))
+                for condition in conditions:
+                    name = "loaded" if condition else "quiet"
+                    entry[name]["step_median_over_exact_fl"] = entry[name]["step"]["median_ms"] / exact[name]["step"]["median_ms"]
+                if i == 0:
+                    entry.update(baselines(model, view.evaluator(), controller, system, gpyt, args.baseline_calls))
+                report["runs"].append(entry)
+                if threads == 2 and "numba_threading_layer" not in report:
+                    report["numba_threading_layer"] = numba.threading_layer()
 
-                gq = [(np.hstack(component_queries(q, v)),) for q, v, _ in queries]
-            entry.update(fast_call=fast, plain_call=plain, max_abs_torque_difference_fast_vs_plain=float(np.max(diffs)))
-            if gpyt is not None:
-                gpyt(gq[0][0])  # builds GPyTorch's prediction cache (not timed)
-                entry["gpytorch_call"] = time_calls(gpyt, gq)
-                got = gpyt(gq[0][0]).numpy().T  # [M, J]
-                want = model.predict(*queries[0]) if controller == "GP-FL" else model.posterior.mean(gq[0][0])
-                entry["gpytorch_max_abs_difference"] = float(np.max(np.abs(got - np.atleast_2d(want))))
-            report["runs"].append(entry)
-            rows.append(entry)
-
-    print("| kernel | controller | step median [ms] | step p99 [ms] | step / exact FL step | step with inputs, median [ms] | 5 s run, real-time factor | "
-          "fast call median [ms] | plain batched [ms] | speed-up vs plain | GPyTorch [ms] | speed-up vs GPyTorch | max |Δτ| fast vs plain [N·m] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for e in rows:
-        head = (f"| {e['kernel'].upper() if e['kernel'] != 'exact' else 'exact'} | {e['controller']} | {e['step']['median_ms']:.3f} | "
-                f"{e['step']['p99_ms']:.3f} | {e.get('step_median_over_exact_fl', 1.0):.1f}× | {e['step_with_inputs']['median_ms']:.3f} | {e['realtime_factor']:.2f} | ")
-        if e["kernel"] == "exact":
-            print(head + "– | – | – | – | – | – |")
-            continue
-        g = e.get("gpytorch_call")
-        print(head + f"{e['fast_call']['median_ms']:.3f} | {e['plain_call']['median_ms']:.3f} | {e['plain_call']['median_ms'] / e['fast_call']['median_ms']:.1f}× | "
-              + (f"{g['median_ms']:.2f} | {g['median_ms'] / e['fast_call']['median_ms']:.0f}× | " if g else "– | – | ")
-              + f"{e['max_abs_torque_difference_fast_vs_plain']:.1e} |")
     report["machine_after"] = machine_record()
-    m0, m1 = report["machine_before"], report["machine_after"]
-    print(f"\nmachine: {m0['cpu']}, {m0['cpu_count']} CPUs; speed probe {m0['speed_probe_ms']:.3f} ms before, "
-          f"{m1['speed_probe_ms']:.3f} ms after (benchmarks/_machine.py; larger = slower or busier machine)")
+    print_tables(report, conditions)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2))
     print(f"\nwrote {args.json}")
     return 0
+
+
+def baselines(model, evaluator, controller, system, gpyt, count) -> dict:
+    """The fast call, the plain batched evaluation and (SE) GPyTorch at states from the run, and the fast-vs-plain torque difference."""
+    states = system.states[:count]
+    n = model.num_joints
+    kp, kd = system._kp, system._kd
+    queries = []
+    for x, xd, rdd in states:
+        q, v = x[:n], x[n:]
+        queries.append((q, v, rdd + kp * (xd[:n] - q) + kd * (xd[n:] - v)))
+    if controller == "GP-FL":
+        plain = time_calls(lambda q, v, a: model.predict(q, v, a), queries)
+        fast = time_calls(lambda q, v, a: evaluator.inverse_dynamics(q, v, a), queries)
+        diffs = [np.max(np.abs(evaluator.inverse_dynamics(*qq) - model.predict(*qq))) for qq in queries]
+        gq = [(np.concatenate(qq)[None],) for qq in queries]
+    else:
+        from gpfl_drake.dynamics import component_queries
+
+        plain = time_calls(lambda q, v, a: model.components_plain(q, v).torque(a), queries)
+        fast = time_calls(lambda q, v, a: evaluator.components(q, v).torque(a), queries)
+        diffs = [np.max(np.abs(evaluator.components(q, v).torque(a) - model.components_plain(q, v).torque(a))) for q, v, a in queries]
+        gq = [(np.hstack(component_queries(q, v)),) for q, v, _ in queries]
+    out = {"fast_call": fast, "plain_call": plain, "max_abs_torque_difference_fast_vs_plain": float(np.max(diffs))}
+    if gpyt is not None:
+        gpyt(gq[0][0])  # builds GPyTorch's prediction cache (not timed)
+        out["gpytorch_call"] = time_calls(gpyt, gq)
+        got = gpyt(gq[0][0]).numpy().T  # [M, J]
+        want = model.predict(*queries[0]) if controller == "GP-FL" else model.posterior.mean(gq[0][0])
+        out["gpytorch_max_abs_difference"] = float(np.max(np.abs(got - np.atleast_2d(want))))
+    return out
+
+
+def print_tables(report, conditions) -> None:
+    """The step table (each condition) and the baselines table, markdown."""
+    rows = report["runs"]
+    print("| kernel | controller | threads | condition | step median [ms] | p99 [ms] | p99.9 [ms] | max [ms] | steps > 1 ms | "
+          "median / exact FL | real-time factor |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for e in rows:
+        for condition in conditions:
+            name = "loaded" if condition else "quiet"
+            r = e[name]
+            st = r["step"]
+            label = f"{condition} busy" if condition else "quiet"
+            print(f"| {e['kernel'].upper() if e['kernel'] != 'exact' else 'exact'} | {e['controller']} | {e['threads'] or '–'} | {label} | "
+                  f"{st['median_ms']:.3f} | {st['p99_ms']:.3f} | {st['p999_ms']:.3f} | {st['max_ms']:.2f} | {st['over_1ms']} of {st['count']} | "
+                  f"{r.get('step_median_over_exact_fl', 1.0):.1f}× | {r['realtime_factor']:.2f} |")
+    print("\n| kernel | controller | fast call median [ms] | plain batched [ms] | speed-up vs plain | GPyTorch [ms] | speed-up vs GPyTorch | "
+          "max |Δτ| fast vs plain [N·m] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for e in rows:
+        if "fast_call" not in e:
+            continue
+        f, p, g = e["fast_call"]["median_ms"], e["plain_call"]["median_ms"], e.get("gpytorch_call")
+        print(f"| {e['kernel'].upper()} | {e['controller']} | {f:.3f} | {p:.3f} | {p / f:.0f}× | "
+              + (f"{g['median_ms']:.2f} | {g['median_ms'] / f:.0f}× | " if g else "– | – | ")
+              + f"{e['max_abs_torque_difference_fast_vs_plain']:.1e} |")
+    m0, m1 = report["machine_before"], report["machine_after"]
+    print(f"\nmachine: {m0['cpu']}, {m0['cpu_count']} CPUs; load average {m0['load_average'][0]:.2f} before, {m1['load_average'][0]:.2f} after; "
+          f"speed probe {m0['speed_probe_ms']:.3f} ms before, {m1['speed_probe_ms']:.3f} ms after (benchmarks/_machine.py; larger = "
+          f"slower or busier machine)")
 
 
 if __name__ == "__main__":

@@ -21,10 +21,13 @@ where either is installed; its ``workqueue`` fallback refuses concurrent paralle
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 
-from gpfl_drake.fastpath._gipkernel import CHUNKS, compiled_pass
+from gpfl_drake.fastpath._codegen import CHUNKS, THREADS, check_threads
+from gpfl_drake.fastpath._gipkernel import compiled_pass
 from gpfl_drake.fastpath._sekernel import compiled_passes
 from gpfl_drake.dynamics import DynamicsComponents, estimate_components
 from gpfl_drake.kernels import GIP, SquaredExponential
@@ -42,6 +45,13 @@ class PlainEvaluator:
     def components(self, q, v):
         return estimate_components(self._model.predict, q, v)
 
+    threads = 1  # the plain path is torch's batched evaluation, on torch's threads
+
+    def with_threads(self, threads: int) -> "PlainEvaluator":
+        """This evaluator (the plain path has no passes of its own to split)."""
+        check_threads(threads)
+        return self
+
 
 class SEEvaluator:
     """Posterior mean of SE GPs over ``x = (q, q̇, q̈)``, factored by input group.
@@ -55,7 +65,8 @@ class SEEvaluator:
     exact exponent change, not a difference of two posterior means.
     """
 
-    def __init__(self, kernel: SquaredExponential, X: np.ndarray, alpha: np.ndarray, n: int):
+    def __init__(self, kernel: SquaredExponential, X: np.ndarray, alpha: np.ndarray, n: int, threads: int = 1):
+        threads = check_threads(threads)
         if kernel.dims != list(range(3 * n)):
             raise ValueError("SEEvaluator needs an SE kernel over all 3n inputs")
         ell = kernel.value("lengthscale").numpy()  # [J, 3n]
@@ -84,9 +95,19 @@ class SEEvaluator:
         shift = -0.5 * Wa[:, :, None] * (1.0 - 2.0 * Aq.T[None, :, :])  # [J, n, N]
         D = P0[:, None, :] * np.expm1(shift)  # B̂ weights [J, n, N]
         self.H = np.ascontiguousarray(np.concatenate([P0[:, None, :], D], axis=1))  # [J, n + 1, N]
-        self._passes = compiled_passes(n)
-        self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # compiles now, not in a control step
+        self._threads = threads
+        self._passes = compiled_passes(n, threads)  # loads (or compiles) every variant now, not in a control step
+        self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # and with the arguments' own types
         self.components(np.zeros(n), np.zeros(n))
+
+    threads = property(lambda self: self._threads, doc="Threads each pass runs on (1 or 2; the results do not depend on it).")
+
+    def with_threads(self, threads: int) -> "SEEvaluator":
+        """This evaluator on ``threads`` threads (1 or 2), sharing its training constants."""
+        other = copy.copy(self)
+        other._threads = check_threads(threads)
+        other._passes = compiled_passes(self.n, other._threads)
+        return other
 
     def inverse_dynamics(self, q, v, vdot):
         u = np.concatenate([q, v, vdot]) - self.mu
@@ -115,7 +136,8 @@ class GIPEvaluator:
     output, so one evaluator may serve several threads.
     """
 
-    def __init__(self, kernel: GIP, X: np.ndarray, alpha: np.ndarray, n: int):
+    def __init__(self, kernel: GIP, X: np.ndarray, alpha: np.ndarray, n: int, threads: int = 1):
+        threads = check_threads(threads)
         J, N = alpha.shape
         self.n, self.J = n, J
         Q, V, A = X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]
@@ -144,8 +166,18 @@ class GIPEvaluator:
             self.Fmat = np.ascontiguousarray(wf * (alpha @ V))  # [J, n]
         else:
             self.Fmat = np.zeros((J, n))
-        self._pass = compiled_pass(self.kinds)
-        self.components(np.zeros(n), np.zeros(n))  # compiles now (first use per joint types), not in a control step
+        self._threads = threads
+        self._pass = compiled_pass(self.kinds, threads)  # loads (or compiles) every variant now, not in a control step
+        self.components(np.zeros(n), np.zeros(n))  # and with the arguments' own types
+
+    threads = property(lambda self: self._threads, doc="Threads the pass runs on (1 or 2; the results do not depend on it).")
+
+    def with_threads(self, threads: int) -> "GIPEvaluator":
+        """This evaluator on ``threads`` threads (1 or 2), sharing its training constants."""
+        other = copy.copy(self)
+        other._threads = check_threads(threads)
+        other._pass = compiled_pass(self.kinds, other._threads)
+        return other
 
     def components(self, q, v):
         out = np.empty((CHUNKS, self.J, self.n + 2))  # per call: no state shared between calls
@@ -158,16 +190,21 @@ class GIPEvaluator:
         return self.components(q, v).torque(vdot)
 
 
-def make_fast_evaluator(posterior, num_joints: int, plain=None):
+def make_fast_evaluator(posterior, num_joints: int, plain=None, threads: int = 1):
     """The structured evaluator of ``posterior`` (a :class:`~gpfl_drake.gp.GPPosterior` over
     ``x = (q, q̇, q̈)`` of ``num_joints`` joints): :class:`GIPEvaluator` for a GIP kernel,
     :class:`SEEvaluator` for an SE kernel over all inputs, else :class:`PlainEvaluator` over
-    ``plain`` (an object with ``predict(q, v, vdot)``, the model's plain batched evaluation)."""
+    ``plain`` (an object with ``predict(q, v, vdot)``, the model's plain batched evaluation).
+
+    ``threads``: 1 (default) runs each pass on the calling thread; 2 splits it over numba's
+    threads (:mod:`gpfl_drake.fastpath.threads` says when that pays). The results are the same bits.
+    """
     kernel, X, alpha, n = posterior.kernel, posterior.X, posterior.alpha, num_joints
+    threads = check_threads(threads)
     if isinstance(kernel, GIP):
-        return GIPEvaluator(kernel, X, alpha, n)
+        return GIPEvaluator(kernel, X, alpha, n, threads)
     if isinstance(kernel, SquaredExponential) and kernel.dims == list(range(3 * n)):
-        return SEEvaluator(kernel, X, alpha, n)
+        return SEEvaluator(kernel, X, alpha, n, threads)
     if plain is None:
         raise TypeError(f"no structured evaluator for a {type(kernel).__name__} kernel, and no plain evaluation given")
     return PlainEvaluator(plain)

@@ -1,0 +1,99 @@
+"""Competing busy processes for the control benchmark's load test (``bench_control.py --load K``).
+
+:class:`BusyLoad` starts ``K`` processes that each keep one core busy (``while True: pass``), and
+stops them when its ``with`` block ends — normally, by an exception, or by Ctrl-C. Three things
+bound their life, so that none outlives the benchmark:
+
+1. the ``with`` block: on exit each process is terminated, then killed if it has not ended within
+   a second, and waited for;
+2. a deadline: each process ends itself after ``limit_s`` seconds, whatever happens to its parent;
+3. Linux only: each asks the kernel (``prctl(PR_SET_PDEATHSIG, SIGKILL)``) to be killed when its
+   parent dies, and ends at once if the parent is already gone (a parent killed by SIGKILL runs
+   no clean-up code of its own).
+
+Shared by the benchmark scripts (run as ``python benchmarks/<script>.py``, so this directory is on
+``sys.path``).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+#: The busy process: spins until its deadline; on Linux, dies with its parent.
+_BUSY = r"""
+import os, sys, time
+parent, deadline = int(sys.argv[1]), time.monotonic() + float(sys.argv[2])
+try:
+    import ctypes
+    ctypes.CDLL(None, use_errno=True).prctl(1, 9)  # PR_SET_PDEATHSIG = 1, SIGKILL = 9
+except (OSError, AttributeError):
+    pass
+if os.getppid() != parent:
+    sys.exit(0)  # the parent died before the line above took effect
+print("busy", flush=True)
+while time.monotonic() < deadline:
+    for _ in range(100_000):
+        pass
+"""
+
+
+class BusyLoad:
+    """``processes`` busy processes, each ending itself after ``limit_s`` seconds at the latest.
+
+    Use as a context manager; :meth:`start` returns once every process runs its busy loop.
+    ``processes=0`` starts nothing (a quiet run through the same code).
+    """
+
+    def __init__(self, processes: int, limit_s: float = 600.0):
+        if isinstance(processes, bool) or not isinstance(processes, int) or processes < 0:
+            raise ValueError(f"processes must be a non-negative int, got {processes!r}")
+        if not limit_s > 0:
+            raise ValueError(f"limit_s must be positive, got {limit_s!r}")
+        self.processes, self.limit_s = processes, float(limit_s)
+        self._procs: list[subprocess.Popen] = []
+
+    @property
+    def pids(self) -> list[int]:
+        return [p.pid for p in self._procs]
+
+    def start(self) -> "BusyLoad":
+        try:
+            for _ in range(self.processes):
+                self._procs.append(subprocess.Popen([sys.executable, "-c", _BUSY, str(os.getpid()), repr(self.limit_s)],
+                                                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True))
+            for p in self._procs:  # each has printed once it spins
+                if p.stdout.readline().strip() != "busy":
+                    raise RuntimeError(f"busy process {p.pid} did not start (exit code {p.poll()})")
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def running(self) -> int:
+        """How many of the processes still run."""
+        return sum(p.poll() is None for p in self._procs)
+
+    def stop(self) -> None:
+        """Terminate, then kill, every process still running, and wait for each."""
+        for p in self._procs:
+            if p.poll() is None:
+                p.terminate()
+        deadline = time.monotonic() + 1.0
+        for p in self._procs:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            if p.stdout is not None:
+                p.stdout.close()
+        self._procs = []
+
+    def __enter__(self) -> "BusyLoad":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

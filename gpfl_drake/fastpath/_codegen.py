@@ -1,0 +1,62 @@
+"""What the generated SE and GIP modules share: the thread counts a pass may run on, and the
+``noinline`` marker that makes one machine-code copy of a span serve every wrapper.
+
+Each pass is a *span* (a loop over a range of training points, generated for the joint count or
+joint types) called by two wrappers over the same ``CHUNKS`` fixed chunks, summed in chunk order:
+``threads=1`` loops over the chunks on the calling thread, ``threads=2`` hands them to numba's
+threads (``prange``). Since both call the same noinline span, they give the same results, bit for
+bit.
+"""
+
+from __future__ import annotations
+
+#: Fixed number of training-point chunks (summed in order, whatever the threads).
+CHUNKS = 2
+
+#: The threads a pass may run on: 1 (the calling thread alone) or 2 (numba's ``prange`` over the chunks).
+THREADS = (1, 2)
+
+#: Source of the intrinsic ``noinline()``: called first in a span, it marks that function LLVM
+#: ``noinline``, so the serial and the parallel wrapper call one compiled copy of it.
+NOINLINE_SOURCE = '''
+
+@intrinsic
+def noinline(typingctx):
+    """Mark the calling function noinline (one machine-code copy for every caller)."""
+    def codegen(context, builder, signature, args):
+        builder.function.attributes.add("noinline")
+        return context.get_dummy_value()
+
+    return types.none(), codegen
+'''
+
+
+def check_threads(threads) -> int:
+    """``threads`` as an int from :data:`THREADS`, else ``ValueError``/``TypeError``."""
+    if isinstance(threads, bool) or not isinstance(threads, int):
+        raise TypeError(f"threads must be an int, one of {THREADS}; got {threads!r}")
+    if threads not in THREADS:
+        raise ValueError(f"threads must be one of {THREADS}, got {threads}")
+    return threads
+
+
+def chunked(name: str, span: str, args: str, threads: int, span_args: str | None = None, size_of: str = "U.shape[1]",
+            finish: str = "    return total\n") -> str:
+    """Source of ``name(args, out)``: ``span(span_args, lo, hi, out[i])`` over the ``CHUNKS`` fixed
+    chunks of the ``size_of`` training points, the chunk sums added in chunk order into ``total``,
+    then ``finish``. ``threads=2``: the chunks are a ``numba.prange``; ``threads=1``: a plain loop."""
+    head = "@numba.njit(parallel=True, " if threads == 2 else "@numba.njit("
+    loop = "numba.prange" if threads == 2 else "range"
+    return f"""
+
+{head}nogil=True, error_model="numpy", cache=CACHE)
+def {name}({args}, out):
+    N = {size_of}
+    size = (N + CHUNKS - 1) // CHUNKS
+    for i in {loop}(CHUNKS):
+        lo = min(i * size, N)
+        {span}({span_args or args}, lo, min(lo + size, N), out[i])
+    total = out[0].copy()
+    for i in range(1, CHUNKS):
+        total += out[i]
+{finish}"""

@@ -1,0 +1,90 @@
+"""Tests of benchmarks/_load.py, the control benchmark's busy processes: they run while asked and
+always stop — at the end of the ``with`` block, when it raises or is interrupted, at their own
+deadline, and (Linux) when the benchmark process itself is killed."""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from _load import BusyLoad  # noqa: E402
+
+
+def alive(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+    return state not in ("Z", "X")
+
+
+def wait_gone(pids, timeout=5.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(alive(p) for p in pids):
+        time.sleep(0.02)
+    return [p for p in pids if alive(p)]
+
+
+def test_processes_run_inside_the_block_and_stop_at_its_end():
+    with BusyLoad(2) as load:
+        pids = load.pids
+        assert len(pids) == 2 and load.running() == 2
+        assert all(alive(p) for p in pids)
+    assert wait_gone(pids) == []
+    assert load.running() == 0
+
+
+@pytest.mark.parametrize("error", [RuntimeError, KeyboardInterrupt])
+def test_processes_stop_when_the_block_raises(error):
+    with pytest.raises(error):
+        with BusyLoad(1) as load:
+            pids = load.pids
+            raise error("the benchmark failed")
+    assert wait_gone(pids) == []
+
+
+def test_zero_processes_is_a_quiet_run():
+    with BusyLoad(0) as load:
+        assert load.pids == [] and load.running() == 0
+
+
+def test_a_process_ends_itself_at_its_deadline():
+    load = BusyLoad(1, limit_s=0.3).start()
+    try:
+        (pid,) = load.pids
+        assert wait_gone([pid], timeout=10.0) == []  # without stop()
+    finally:
+        load.stop()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_processes_die_with_a_killed_parent():
+    """A benchmark killed by SIGKILL runs no clean-up; its busy processes still end (parent-death signal)."""
+    parent = subprocess.Popen(
+        [sys.executable, "-c", "import sys, os, signal; sys.path.insert(0, sys.argv[1]); from _load import BusyLoad; "
+         "load = BusyLoad(2, limit_s=120).start(); print(*load.pids, flush=True); os.kill(os.getpid(), signal.SIGKILL)",
+         str(Path(__file__).resolve().parents[1] / "benchmarks")], stdout=subprocess.PIPE, text=True)
+    pids = [int(p) for p in parent.stdout.readline().split()]
+    parent.wait(timeout=30)
+    parent.stdout.close()
+    assert len(pids) == 2
+    assert wait_gone(pids) == []
+
+
+def test_bad_arguments_are_refused():
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError):
+            BusyLoad(bad)
+    with pytest.raises(ValueError):
+        BusyLoad(1, limit_s=0)
