@@ -1,6 +1,8 @@
 """gpfl_drake.fastpath._kernelcache: generated kernels are imported from files so numba's disk cache can keep
 their machine code; only the generated text itself is ever run."""
 
+import os
+import pickle
 import subprocess
 import sys
 import textwrap
@@ -78,6 +80,77 @@ def test_a_folder_others_can_write_is_not_used(tmp_path, monkeypatch):
     monkeypatch.setenv(_kernelcache.ENV, str(own))
     _kernelcache.load("twice", SOURCE)
     assert own.stat().st_mode & 0o777 == 0o700  # created private
+
+
+class _Planted:
+    """A pickle that, when loaded, creates ``marker``: what another user could plant in a cache folder."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def _populate_numba_cache_dir(tmp_path, monkeypatch):
+    """Compile ``twice`` once with ``$NUMBA_CACHE_DIR`` on a shared, sticky, world-writable folder
+    (as /tmp is); returns the folder numba wrote its cache files to and its index file."""
+    import numba.core.config
+
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o1777)
+    monkeypatch.setattr(numba.core.config, "CACHE_DIR", str(shared))
+    monkeypatch.setenv(_kernelcache.ENV, str(tmp_path / "kernels"))
+    module = _kernelcache.load("twice", SOURCE, warm_up=lambda m: m.twice(1.0))
+    assert module.CACHE is True
+    (index,) = shared.rglob("twice_*.nbi")  # numba's own location, not the kernel folder's __pycache__
+    return index.parent, index
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0,
+                    reason="planting as another user needs root here (to give the planted files to another uid)")
+def test_a_pickle_planted_by_another_user_under_numba_cache_dir_is_never_loaded(tmp_path, monkeypatch):
+    folder, index = _populate_numba_cache_dir(tmp_path, monkeypatch)
+    marker = tmp_path / "planted-pickle-ran"
+    index.write_bytes(pickle.dumps(_Planted(marker)))
+    other = 65534  # nobody: the planting user owns the folder and the files in it
+    for path in [folder, *folder.iterdir()]:
+        os.chown(path, other, other)
+    with pytest.warns(RuntimeWarning, match="belongs to another user"):
+        module = _kernelcache.load("twice", SOURCE, warm_up=lambda m: m.twice(1.0))
+    assert module.twice(2.0) == 4.0 and module.CACHE is False
+    assert not marker.exists()
+
+
+def test_a_numba_cache_dir_folder_others_can_write_is_not_loaded_from(tmp_path, monkeypatch):
+    folder, index = _populate_numba_cache_dir(tmp_path, monkeypatch)
+    marker = tmp_path / "planted-pickle-ran"
+    index.write_bytes(pickle.dumps(_Planted(marker)))
+    folder.chmod(0o777)  # anyone could have written the index
+    with pytest.warns(RuntimeWarning, match="writable by other users"):
+        module = _kernelcache.load("twice", SOURCE, warm_up=lambda m: m.twice(1.0))
+    assert module.twice(2.0) == 4.0 and module.CACHE is False
+    assert not marker.exists()
+
+
+def test_numbas_fallback_location_is_checked_when_pycache_cannot_be_used(tmp_path, monkeypatch):
+    """With the kernel folder's ``__pycache__`` a file, numba caches in its user-wide folder
+    (``$XDG_CACHE_HOME/numba``); a folder above it that others may write is refused there too."""
+    kernels = tmp_path / "kernels"
+    kernels.mkdir(mode=0o700)
+    (kernels / "__pycache__").write_text("not a folder")
+    xdg = tmp_path / "xdg"
+    xdg.mkdir()
+    xdg.chmod(0o777)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(xdg))
+    monkeypatch.setenv(_kernelcache.ENV, str(kernels))
+    with pytest.warns(RuntimeWarning, match="writable by other users"):
+        module = _kernelcache.load("twice", SOURCE, warm_up=lambda m: m.twice(1.0))
+    assert module.twice(2.0) == 4.0 and module.CACHE is False
+    xdg.chmod(0o700)  # a private fallback is fine: numba may cache there
+    module = _kernelcache.load("twice", SOURCE, warm_up=lambda m: m.twice(1.0))
+    assert module.CACHE is True and list(xdg.rglob("twice_*.nbi"))
 
 
 def test_a_damaged_numba_cache_entry_is_removed_and_rebuilt_in_memory(tmp_path, monkeypatch):
