@@ -34,7 +34,7 @@ def row(controller, kernel, experiment, seed, failed=False, time=None, late=0.1,
     metrics = {"failed": failed, "failure_time": time, "worst_max_error_after_deg": late, "failure_bound": 0.25}
     return {"task_id": f"{controller}{kernel}{experiment}{seed}{amplitude}{train_seed}", "status": status,
             "label": f"{controller} ({kernel.upper()})" if kernel else controller,
-            "config": {"experiment": experiment, "reference_seed": seed, "learning": learning, "omega": omega,
+            "config": {"experiment": experiment, "controller": controller, "kernel": kernel, "reference_seed": seed, "learning": learning, "omega": omega,
                        "mismatch": "none", "transient": 1.0},
             "metrics": metrics if status == "ok" else None,
             "error": None if status == "ok" else {"type": "ValueError", "message": "boom"}}

@@ -17,7 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from gpfl_drake.gp_model import KERNELS
+from gpfl_drake.paper.study import EXPERIMENTS
 from gpfl_drake.plotting import _save, plt  # the figures' one saver (size, dpi, folder)
+from gpfl_drake.sweep.spec import CONTROLLERS
 
 Z95 = 1.959963984540054
 #: Setting columns: name → (heading, how a row's config gives it).
@@ -54,11 +57,28 @@ def _key(row, names, columns=SETTINGS):
     return tuple(columns[n][1](row["config"]) for n in names)
 
 
+def _order(value) -> tuple:
+    """A sort key for setting values, None first."""
+    return (value is not None, value if value is not None else 0)
+
+
+def _row_order(row) -> tuple:
+    """Experiments, controllers and kernels in the library's order (whatever order the rows arrived in)."""
+    c = row["config"]
+    return (list(EXPERIMENTS).index(c["experiment"]), CONTROLLERS.index(c["controller"]),
+            -1 if c["kernel"] is None else list(KERNELS).index(c["kernel"]))
+
+
+def _experiments(rows) -> list[str]:
+    return [e for e in EXPERIMENTS if any(r["config"]["experiment"] == e for r in rows)]
+
+
 def groups(rows) -> dict:
-    """``{(experiment, label, *settings): rows}`` in the rows' order, the settings those of :func:`_varying`."""
+    """``{(experiment, label, *settings): rows}`` by experiment, controller, kernel and setting; the
+    settings are those of :func:`_varying`."""
     names = _varying(rows, SETTINGS)
     out = {}
-    for row in rows:
+    for row in sorted(rows, key=lambda r: (_row_order(r), tuple(map(_order, _key(r, names))))):
         out.setdefault((row["config"]["experiment"], row["label"], *_key(row, names)), []).append(row)
     return out
 
@@ -119,10 +139,11 @@ def per_seed_table(rows) -> str:
     """One line per setting, training seed and reference seed; one column per controller (docs/results.md's layout)."""
     columns = {**SETTINGS, **_SEEDS}
     names = _varying(rows, SETTINGS) + list(_SEEDS)
-    experiments = list(dict.fromkeys(r["config"]["experiment"] for r in rows))
-    labels = list(dict.fromkeys(r["label"] for r in rows))
+    experiments = _experiments(rows)
+    labels = list(dict.fromkeys(r["label"] for r in sorted(rows, key=_row_order)))
     richest = max(sum(v is not None for v in _key(r, names, columns)) for r in rows)
-    keys = list(dict.fromkeys(_key(r, names, columns) for r in rows if sum(v is not None for v in _key(r, names, columns)) == richest))
+    keys = sorted(dict.fromkeys(_key(r, names, columns) for r in rows if sum(v is not None for v in _key(r, names, columns)) == richest),
+                  key=lambda k: tuple(map(_order, k)))
     index = {}
     for r in rows:
         index.setdefault((r["label"], r["config"]["experiment"]), []).append((_key(r, names, columns), r))
@@ -162,8 +183,9 @@ def boxplot(rows, experiment: str, path) -> Path:
     bound = next((r["metrics"]["failure_bound"] for r in rows if r["status"] == "ok"), None)
     if bound is not None:
         ax.axhline(np.degrees(bound), color="C3", ls="--", lw=1, label=f"failure bound ({np.degrees(bound):.1f}°)")
-        ax.legend(loc="upper left")
+        ax.legend(loc="center left")
     ax.set_xticks(range(1, len(names) + 1), names, fontsize=8)
+    ax.set_xlabel("; ".join(["controller", *(SETTINGS[n][0] for n in _varying(rows, SETTINGS))]))
     ax.set_yscale("log")
     ax.set_ylabel("max |e| after the transient [deg], worst joint")
     ax.set_title(f"{experiment}: one point per run (red: failed)")
@@ -175,7 +197,7 @@ def write_summary(rows, folder, title: str, description: str = "") -> dict:
     """``summary.md`` (both tables), ``summary.json`` (group statistics) and ``boxplot_<experiment>.png`` in ``folder``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    experiments = list(dict.fromkeys(r["config"]["experiment"] for r in rows))
+    experiments = _experiments(rows)
     figures = {e: boxplot(rows, e, folder / f"boxplot_{e}.png") for e in experiments}
     text = [f"# Sweep {title}", "", description, "", rates_table(rows), "", "## Per seed", "", per_seed_table(rows), ""]
     text += [f"![{e}]({p.name})" for e, p in figures.items()]
