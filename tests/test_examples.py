@@ -63,6 +63,27 @@ def test_bad_options_are_usage_errors_before_any_work(script, argv, message, cap
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("script", ["track", "learn"])
+def test_bad_output_and_cache_paths_are_usage_errors_before_any_work(script, tmp_path, capsys, monkeypatch):
+    """``--out`` naming a file or a folder that cannot be written, and such a ``--cache``, are found
+    before the work starts (nothing is collected or trained), as usage errors naming the option."""
+    import gpfl_drake.collection
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("work started before the paths were checked")
+
+    monkeypatch.setattr(gpfl_drake.collection, "collect_dataset", no_work)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    for argv, message in ((["--out", str(a_file)], "--out"), (["--out", str(a_file / "sub")], "--out"),
+                          (["--cache", str(a_file)], "--cache")):
+        with pytest.raises(SystemExit) as exit_:
+            load(script).main(argv + ["--quiet"])
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err
+        assert message in err and str(a_file) in err
+
+
 @pytest.mark.parametrize("script, argv", [
     ("track", ["--exact-only", "--duration", "0.05"]),
     ("learn", QUICK),

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 
-from gpfl_drake.experiments import TrackingConfig, TrackingResult, exact_model_controller, run_tracking
+from gpfl_drake.experiments import TrackingConfig, TrackingResult, check_fits_in_memory, exact_model_controller, log_bytes, run_tracking
 from gpfl_drake.plant import ExactInverseDynamics, add_iiwa, make_controller_plant
 from helpers import DAMPING, N
 
@@ -310,3 +310,15 @@ def test_numpy_numbers_are_accepted_and_stored_as_python_numbers():
     tracking = TrackingConfig(initial_error=np.array(0.1), omega=np.array(100.0), seed=np.int32(2))
     assert tracking.initial_error == 0.1 and type(tracking.omega) is float and type(tracking.seed) is int
     json.dumps(asdict(tracking.plant))
+
+
+def test_a_horizon_whose_logs_would_not_fit_is_refused_before_allocating():
+    """``run_tracking`` and the examples refuse, up front and by name, a horizon whose logs exceed the
+    available memory (a 10⁵ s horizon needs about 94 GiB), instead of failing after minutes."""
+    long = TrackingConfig(duration=1e5)
+    assert log_bytes(long, N) > 64 * 2**30
+    with pytest.raises(ValueError, match="TrackingConfig.duration 100000 s needs about .* GiB"):
+        check_fits_in_memory(long, N)
+    with pytest.raises(ValueError, match="needs about"):
+        run_tracking(exact_model_controller(long), long)
+    check_fits_in_memory(TrackingConfig(duration=5.0), N)  # the paper's horizon is fine

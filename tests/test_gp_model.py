@@ -10,6 +10,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JointIndex, MultibodyForces
 
+from gpfl_drake import npzfile
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.gp import TrainingOptions
 from gpfl_drake.gp_model import FORMAT_VERSION, GPInverseDynamics, ModelFileError, train_inverse_dynamics
@@ -363,3 +364,24 @@ def test_model_calls_refuse_complex_input_and_name_the_right_argument(tiny_model
         tiny_model.predict(q, q, q + 0j)
     with pytest.raises(ValueError, match=rf"q must have shape \({N},\)"):
         tiny_model.components_plain(q[:-1], q)
+
+
+@pytest.mark.parametrize("doctor, match", [
+    (lambda a: {**a, "alpha": a["alpha"] * 1e6}, "does not reproduce its own training targets"),
+    (lambda a: {**a, "alpha": np.where(np.arange(a["alpha"].size).reshape(a["alpha"].shape) == 3, 1e300, a["alpha"])},
+     "does not reproduce its own training targets"),
+    (lambda a: {**a, "Y": a["Y"] + 1.0}, "does not reproduce its own training targets"),
+    (lambda a: {**a, "X": a["X"].astype(np.float16)}, r"\['X'\] are not real float64"),
+    (lambda a: {**a, "alpha": a["alpha"].astype(np.float32)}, r"\['alpha'\] are not real float64"),
+], ids=["alpha_x1e6", "one_alpha_1e300", "targets_moved", "X_float16", "alpha_float32"])
+def test_a_doctored_model_file_is_refused(model_file, tmp_path, doctor, match):
+    """A file whose posterior no longer solves (K + σ²I) α = y at its own training points (checked
+    on load, at a sample of them) predicts nonsense; it is refused, as are non-float64 arrays."""
+    model, path = model_file
+    arrays = npz_arrays(path)
+    header = json.loads(str(arrays.pop("header")))
+    bad = tmp_path / "doctored.npz"
+    npzfile.write(bad, header, doctor(arrays))
+    with pytest.raises(ModelFileError, match=match):
+        GPInverseDynamics.load(bad)
+    assert GPInverseDynamics.load(path).num_joints == model.num_joints  # the original still loads

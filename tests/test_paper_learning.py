@@ -52,6 +52,26 @@ def test_data_set_is_cached_reused_and_recollected_when_unusable(tmp_path, monke
     assert InverseDynamicsDataset.load(path).X.shape == first.X.shape  # and the file was rewritten
 
 
+@pytest.mark.parametrize("alter", ["fingerprint", "joint_names", "config"])
+def test_a_cached_data_set_for_another_robot_or_configuration_is_recollected(tmp_path, alter):
+    first = load_or_collect(SMALL, "train", tmp_path)
+    (path,) = tmp_path.glob("data-train-*.npz")
+    meta = dict(first.meta)
+    names = first.joint_names
+    if alter == "fingerprint":
+        meta["plant_fingerprint"] = "0" * 64
+    elif alter == "joint_names":
+        names = tuple(f"other_{j}" for j in range(N))
+    else:
+        meta["config"] = {**meta["config"], "kp": 1.0}
+    foreign = InverseDynamicsDataset(first.q, first.v, first.vdot, first.tau + 1.0, first.dt, names, meta)
+    foreign.save(path)  # found under this configuration's key
+    with pytest.warns(RuntimeWarning, match="not made for this robot and configuration"):
+        again = load_or_collect(SMALL, "train", tmp_path)
+    np.testing.assert_array_equal(again.tau, first.tau)  # recollected, not the foreign torques
+    assert InverseDynamicsDataset.load(path).meta["plant_fingerprint"] == first.meta["plant_fingerprint"]
+
+
 def test_model_is_cached_reused_and_retrained_when_unusable(tmp_path, monkeypatch, capsys):
     train = load_or_collect(SMALL, "train", tmp_path)
     model = load_or_train(SMALL, "gip", train, tmp_path)

@@ -365,3 +365,66 @@ def test_reference_source_refuses_samples_of_the_wrong_shape(sizes):
         source.GetOutputPort("desired_state").Eval(context)
     with pytest.raises(TypeError, match="trajectory must have evaluate"):
         ReferenceSource(None)
+
+
+def test_a_non_finite_torque_std_raises_naming_time_and_inputs(gp_models):
+    """A std that is not finite (a posterior covariance broken by an extreme state) stops the
+    simulation with an error, instead of holding NaN on the port."""
+    model = gp_models["gip"]
+
+    class BrokenStd:
+        def __init__(self, inner):
+            self._m = inner
+            self.joint_names, self.num_joints, self.fingerprint = inner.joint_names, inner.num_joints, inner.fingerprint
+
+        def __getattr__(self, name):
+            return getattr(self._m, name)
+
+        def joint_covariance(self, Q, V, A):
+            return np.full((N, len(Q), len(Q)), np.nan)
+
+        def inverse_dynamics(self, q, v, vdot):
+            return self._m.inverse_dynamics(q, v, vdot)
+
+        def components(self, q, v):
+            return self._m.components(q, v)
+
+        def evaluator(self):
+            return self._m.evaluator()
+
+        def torque_std(self, q, v, vdot):
+            return self._m.torque_std(q, v, vdot)
+
+        def prepare_uncertainty(self):
+            pass
+
+    system = TorqueUncertainty(BrokenStd(model), "fl_dce", period=0.01, name="broken std")
+    context = system.CreateDefaultContext()
+    fix_inputs(system, context, NOMINAL_Q0, np.zeros(N), NOMINAL_Q0, np.zeros(N), np.zeros(N))
+    simulator = Simulator(system, context)
+    with pytest.raises(RuntimeError, match="broken std: the torque std is not finite at t = 0"):
+        simulator.AdvanceTo(0.005)  # the update at t = 0
+
+
+def test_an_evaluator_overflow_raises_naming_time_and_inputs(exact_model):
+    """An evaluator that overflows on a finite but extreme input (FloatingPointError) is reported by
+    the controller with its name, the time and the inputs."""
+
+    class Overflows:
+        num_joints, joint_names, fingerprint = exact_model.num_joints, exact_model.joint_names, ""
+
+        def inverse_dynamics(self, q, v, vdot):
+            raise FloatingPointError("exponent overflow")
+
+        def components(self, q, v):
+            raise FloatingPointError("exponent overflow")
+
+        def evaluator(self):
+            return self
+
+    controller = ModelBasedController(Overflows(), "fl", name="overflowing FL")
+    context = controller.CreateDefaultContext()
+    q = NOMINAL_Q0.copy()
+    fix_inputs(controller, context, q, np.full(N, 1e155), NOMINAL_Q0, np.zeros(N), np.zeros(N))
+    with pytest.raises(RuntimeError, match=r"(?s)overflowing FL: the torque cannot be computed at t = 0.*exponent overflow"):
+        controller.GetOutputPort("generalized_force").Eval(context)

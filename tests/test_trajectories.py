@@ -2,6 +2,8 @@
 differences and the joint limits, the filtered-noise reference of the data collection (exact
 amplitude, seeding, spectrum), and their refusal of bad input."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -153,3 +155,26 @@ def test_trajectories_refuse_bad_input():
         args = dict(center=np.zeros(N), amplitude=0.3, duration=1.0, dt=1e-3, seed=0) | kwargs
         with pytest.raises(ValueError, match=message):
             filtered_noise_reference(**args)
+
+
+def test_check_limits_runs_in_bounded_memory_on_a_long_horizon():
+    """The check walks the horizon in chunks: a 200 s horizon at its 0.1 ms grid (2 million points)
+    peaks far below the ~700 MB that evaluating it at once takes, and the earliest violation is named."""
+    import tracemalloc
+
+    slow = PaperReference(NOMINAL_Q0, np.full(N, 0.01), amplitude_rate=1e-4)  # stays within ±0.02 rad
+    lower, upper = NOMINAL_Q0 - 1.0, NOMINAL_Q0 + 1.0
+    tracemalloc.start()
+    try:
+        slow.check_limits(lower, upper, 200.0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 100 * 2**20
+    late = upper.copy()
+    late[3] = NOMINAL_Q0[3] + 0.005  # joint 4 crosses late, in a later chunk
+    with pytest.raises(ValueError, match=r"joint 4 reaches .* at t = (\d+\.\d+) s") as err:
+        slow.check_limits(lower, late, 200.0)
+    t = float(re.search(r"at t = (\d+\.\d+) s", str(err.value)).group(1))
+    r, _, _ = slow.evaluate(np.arange(0, round(t / 1e-4) + 1) * 1e-4)
+    assert np.all(r[:-1, 3] <= late[3]) and r[-1, 3] > late[3]  # the earliest grid point past the limit

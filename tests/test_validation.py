@@ -5,7 +5,7 @@ own refusal of bad settings is tested in that module's test file.)"""
 import numpy as np
 import pytest
 
-from gpfl_drake.validation import boolean, integer, real, real_vector
+from gpfl_drake.validation import boolean, integer, real, real_vector, writable_folder
 
 
 def test_validation_helpers():
@@ -37,3 +37,15 @@ def test_numpy_numbers_are_accepted_and_stored_as_python_numbers():
         integer(np.bool_(True), "k")
     with pytest.raises(ValueError, match="x must be finite"):
         real(np.array(np.nan), "x")
+
+
+def test_writable_folder_is_created_and_what_cannot_be_written_is_named(tmp_path):
+    folder = writable_folder(tmp_path / "new" / "deep", "--out")
+    assert folder.is_dir()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="--out .*file is not a folder"):
+        writable_folder(tmp_path / "file", "--out")
+    with pytest.raises(ValueError, match="--cache .* cannot be written"):
+        writable_folder(tmp_path / "file" / "below", "--cache")
+    with pytest.raises(ValueError, match="cannot be written"):
+        writable_folder("/proc/gpfl_drake_cannot_exist", "--out")  # a read-only file system
