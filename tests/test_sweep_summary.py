@@ -4,7 +4,7 @@ layout of docs/results.md, figures."""
 import numpy as np
 import pytest
 
-from gpfl_drake.sweep.summary import group_stats, per_seed_table, rates_table, seed_cell, wilson, write_summary
+from gpfl_drake.sweep.summary import group_stats, paired_agreement, per_seed_table, rates_table, seed_cell, wilson, write_summary
 
 DEG = 180 / np.pi
 
@@ -85,3 +85,10 @@ def test_the_summary_writes_its_tables_and_a_boxplot_per_experiment(tmp_path):
     for path in files["figures"].values():
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert files["json"].is_file()
+
+
+def test_paired_agreement_compares_the_same_runs_of_two_controllers():
+    a = [row("GP-FL", "gip", "no_error", s, failed=s == 0, time=4.54, late=0.2) for s in range(3)]
+    b = [row("GP-FL-DCE", "gip", "no_error", s, failed=s == 0, time=4.54, late=0.2 + 0.01 * (s == 2)) for s in range(3)]
+    b.append(row("GP-FL-DCE", "gip", "no_error", 9))  # no partner
+    assert paired_agreement(a + b, "GP-FL (GIP)", "GP-FL-DCE (GIP)") == (2, 3)

@@ -94,6 +94,29 @@ def group_stats(rows) -> dict:
             "tracking": int(steady.size), "steady_deg_q1_median_q3": quartiles, "errors": len(rows) - len(ok)}
 
 
+def paired_agreement(rows, a: str, b: str, tol_deg: float = 1e-3) -> tuple[int, int]:
+    """``(agree, pairs)``: of the runs of labels ``a`` and ``b`` at the same experiment, seeds and
+    settings, how many agree (both track, steady-state errors within ``tol_deg``, or both fail at
+    the same plant step)."""
+    def key(r):
+        c = dict(r["config"], controller=None, kernel=None)
+        return json.dumps(c, sort_keys=True)
+
+    theirs = {key(r): r for r in rows if r["label"] == b and r["status"] == "ok"}
+    agree = pairs = 0
+    for r in rows:
+        other = theirs.get(key(r)) if r["label"] == a and r["status"] == "ok" else None
+        if other is None:
+            continue
+        pairs += 1
+        m, n = r["metrics"], other["metrics"]
+        if m["failed"] or n["failed"]:
+            agree += m["failed"] == n["failed"] and m["failure_time"] == n["failure_time"]
+        else:
+            agree += abs(m["worst_max_error_after_deg"] - n["worst_max_error_after_deg"]) <= tol_deg
+    return agree, pairs
+
+
 def rates_table(rows) -> str:
     """The markdown table of every group: failures, rate with its 95 % Wilson interval, steady-state error."""
     names = _varying(rows, SETTINGS)
