@@ -7,8 +7,8 @@ All three go through joblib's backend mechanism, so the tasks are the same funct
 - ``Engine("dask", scheduler="tcp://host:8786")``: the workers of a running Dask distributed
   cluster (joblib's ``dask`` backend); without ``scheduler``, a ``LocalCluster`` of ``workers``
   processes on the loopback interface, closed at the end.
-- ``Engine("ray", workers=N)``: Ray's joblib backend on a local ``ray.init(num_cpus=N)``, or on
-  the running cluster at ``scheduler`` (a Ray address).
+- ``Engine("ray", workers=N)``: Ray's joblib backend on a local ``ray.init(num_cpus=N)`` (on the
+  loopback interface), or on the running cluster at ``scheduler`` (a Ray address).
 
 :meth:`Engine.imap_unordered` yields each result as its task finishes (joblib's
 ``return_as="generator_unordered"``). A backend that cannot hand results out one by one (Ray's,
@@ -87,7 +87,7 @@ class Engine:
                 if self.scheduler:
                     ray.init(address=self.scheduler, log_to_driver=False)
                 else:
-                    ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False)
+                    ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
             register_ray()
             try:
                 size = self.workers if not self.scheduler else int(ray.cluster_resources().get("CPU", 1))
