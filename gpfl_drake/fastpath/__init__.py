@@ -117,10 +117,8 @@ class SEEvaluator:
 
     def components(self, q, v):
         n = self.n
-        uq, uv = q - self.mu[:n], v - self.mu[n : 2 * n]
-        z = np.concatenate([self.WT[:, :n] * uq, self.WT[:, n : 2 * n] * uv], axis=1)  # [J, 2n]
-        c = np.stack([-0.5 * (uq * uq) @ self.W[:n], -0.5 * (uv * uv) @ self.W[n : 2 * n]])  # [2, J]
-        acc = self._passes[1](z, c, self.UT, self.C_dce, self.H, self.Pn, np.empty((CHUNKS, self.J, n + 2)))
+        q, v = np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64)  # one compiled signature
+        acc = self._passes[1](q, v, self.mu, self.WT, self.UT, self.C_dce, self.H, self.Pn, np.empty((CHUNKS, self.J, n + 2)))
         return DynamicsComponents(M=acc[:, 1 : n + 1], n=acc[:, n + 1], g=acc[:, 0])
 
 

@@ -31,6 +31,25 @@ def noinline(typingctx):
 '''
 
 
+#: Source of the intrinsic ``vectors_512()``: called in a function, it lets LLVM vectorise that
+#: function's loops with 512-bit registers where the CPU has AVX-512 (LLVM prefers 256 bits on
+#: such CPUs, for the whole process; this is the per-function LLVM attribute
+#: ``"prefer-vector-width"="512"``, which llvmlite's attribute list does not name, hence the
+#: plain ``set.add``). On CPUs without AVX-512 it changes nothing. Passes use it where it was
+#: measured faster (benchmarks/README.md).
+VECTORS_512_SOURCE = '''
+
+@intrinsic
+def vectors_512(typingctx):
+    """Let LLVM use 512-bit vectors in the calling function."""
+    def codegen(context, builder, signature, args):
+        set.add(builder.function.attributes, '"prefer-vector-width"="512"')
+        return context.get_dummy_value()
+
+    return types.none(), codegen
+'''
+
+
 def check_threads(threads) -> int:
     """``threads`` as an int from :data:`THREADS`, else ``ValueError``/``TypeError``."""
     if isinstance(threads, bool) or not isinstance(threads, int):
@@ -41,17 +60,18 @@ def check_threads(threads) -> int:
 
 
 def chunked(name: str, span: str, args: str, threads: int, span_args: str | None = None, size_of: str = "U.shape[1]",
-            finish: str = "    return total\n") -> str:
-    """Source of ``name(args, out)``: ``span(span_args, lo, hi, out[i])`` over the ``CHUNKS`` fixed
-    chunks of the ``size_of`` training points, the chunk sums added in chunk order into ``total``,
-    then ``finish``. ``threads=2``: the chunks are a ``numba.prange``; ``threads=1``: a plain loop."""
+            finish: str = "    return total\n", prologue: str = "") -> str:
+    """Source of ``name(args, out)``: ``prologue``, then ``span(span_args, lo, hi, out[i])`` over the
+    ``CHUNKS`` fixed chunks of the ``size_of`` training points, the chunk sums added in chunk order
+    into ``total``, then ``finish``. ``threads=2``: the chunks are a ``numba.prange``; ``threads=1``:
+    a plain loop."""
     head = "@numba.njit(parallel=True, " if threads == 2 else "@numba.njit("
     loop = "numba.prange" if threads == 2 else "range"
     return f"""
 
 {head}nogil=True, error_model="numpy", cache=CACHE)
 def {name}({args}, out):
-    N = {size_of}
+{prologue}    N = {size_of}
     size = (N + CHUNKS - 1) // CHUNKS
     for i in {loop}(CHUNKS):
         lo = min(i * size, N)

@@ -31,20 +31,23 @@ from functools import lru_cache
 import numpy as np
 
 from gpfl_drake.fastpath import _kernelcache
-from gpfl_drake.fastpath._codegen import CHUNKS, NOINLINE_SOURCE, THREADS, check_threads, chunked
+from gpfl_drake.fastpath._codegen import CHUNKS, NOINLINE_SOURCE, THREADS, VECTORS_512_SOURCE, check_threads, chunked
 
 #: Outputs per loop over the training points: each training point's features, loaded once, serve
 #: two outputs (measured on the 2-core CI machine: 6-19 % faster than one output per loop).
 GROUP = 2
 
-_REVOLUTE = "(k{g}_{i}_2 + s{i} * (k{g}_{i}_0 + k{g}_{i}_3 * s{i} + k{g}_{i}_4 * c{i}) + c{i} * (k{g}_{i}_1 + k{g}_{i}_5 * c{i}))"
+#: A revolute factor ``k·[s, c, 1, s², s c, c²]`` with ``c² = 1 − s²`` folded into the constant and
+#: the ``s²`` weight (``m_a = k_2 + k_5``, ``m_b = k_3 − k_5``): four FMAs instead of five (the
+#: training features' own ``s² + c²`` is 1 to round-off, so this changes the sum by round-off only).
+_REVOLUTE = "(m{g}_{i}_a + s{i} * (k{g}_{i}_0 + m{g}_{i}_b * s{i} + k{g}_{i}_4 * c{i}) + k{g}_{i}_1 * c{i})"
 _PRISMATIC = "(k{g}_{i}_1 + s{i} * (k{g}_{i}_0 + k{g}_{i}_2 * s{i}))"
 
 
 def kernel_source(kinds: tuple[str, ...]) -> str:
     """Source text of ``span(...)`` for joints of the given kinds (``"revolute"``/``"prismatic"``)."""
     n = len(kinds)
-    lines = ["def span(q, v, W, S, Cc, A, V, alpha, w1, w2, lo, hi, acc):", "    noinline()"]
+    lines = ["def span(q, v, W, S, Cc, A, V, alpha, w1, w2, lo, hi, acc):", "    noinline()", "    vectors_512()"]
     w = lines.append
     for i, kind in enumerate(kinds):  # the query's features φ(q_i), as the kernel's features() forms them
         if kind == "revolute":
@@ -58,6 +61,8 @@ def kernel_source(kinds: tuple[str, ...]) -> str:
             for i, kind in enumerate(kinds):
                 width = 6 if kind == "revolute" else 3
                 w("        " + "; ".join(f"k{g}_{i}_{f} = W[{i}, j0 + {g}, {f}] * f{i}_{f}" for f in range(width)))
+                if kind == "revolute":
+                    w(f"        m{g}_{i}_a = k{g}_{i}_2 + k{g}_{i}_5; m{g}_{i}_b = k{g}_{i}_3 - k{g}_{i}_5")
             w("        " + "; ".join(f"p{g}_{d} = w1[j0 + {g}, {d}] * v[{d}]; r{g}_{d} = w2[j0 + {g}, {d}] * v[{d}]" for d in range(n)))
             w(f"        al{g} = alpha[j0 + {g}, lo:hi]")
             w("        " + "; ".join(f"t{g}_{d} = 0.0" for d in range(n + 2)))
@@ -100,7 +105,7 @@ from numba.extending import intrinsic
 
 CACHE = globals().get("CACHE", True)  # set False by gpfl_drake.fastpath._kernelcache for in-memory builds
 CHUNKS = {chunks}
-{noinline}
+{noinline}{vectors_512}
 
 @numba.njit(fastmath={{"reassoc", "contract", "nsz"}}, boundscheck=False, nogil=True, error_model="numpy", cache=CACHE)
 {span}
@@ -118,7 +123,7 @@ def module_source(kinds: tuple[str, ...]) -> str:
     args = "q, v, W, S, Cc, A, V, alpha, w1, w2"
     wrappers = "".join(chunked(f"run_{threads}", "span", args + ", sigma0, wa, F", threads, span_args=args, size_of="S.shape[1]",
                                finish=_FINISH) for threads in THREADS)
-    return _MODULE.format(kinds=list(kinds), chunks=CHUNKS, noinline=NOINLINE_SOURCE, span=kernel_source(kinds), wrappers=wrappers)
+    return _MODULE.format(kinds=list(kinds), chunks=CHUNKS, noinline=NOINLINE_SOURCE, vectors_512=VECTORS_512_SOURCE, span=kernel_source(kinds), wrappers=wrappers)
 
 
 @lru_cache(maxsize=None)

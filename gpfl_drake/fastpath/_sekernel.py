@@ -36,7 +36,7 @@ from functools import lru_cache
 import numpy as np
 
 from gpfl_drake.fastpath import _kernelcache
-from gpfl_drake.fastpath._codegen import CHUNKS, NOINLINE_SOURCE, THREADS, check_threads, chunked
+from gpfl_drake.fastpath._codegen import CHUNKS, NOINLINE_SOURCE, THREADS, VECTORS_512_SOURCE, check_threads, chunked
 
 #: Exponents below this are raised to it before ``exp`` (see the module docstring).
 MIN_EXPONENT = -700.0
@@ -46,6 +46,7 @@ _MAX_EXPONENT = 709.0  # e^709.78 overflows; above this the result is +inf
 _HEADER = """import math
 
 import numba
+import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
@@ -55,8 +56,10 @@ CACHE = globals().get("CACHE", True)  # set False by gpfl_drake.fastpath._kernel
 
 
 def exp_source() -> str:
-    """Source of the vectorisable ``exp`` (and the int64 → float64 bitcast it needs)."""
+    """Source of the vectorisable ``exp`` (and the float64 ↔ int64 bitcasts it needs)."""
     log2e, ln2_hi, ln2_lo = 1.4426950408889634, 6.93147180369123816490e-01, 1.90821492927058770002e-10
+    shift = 1.5 * 2.0**52  # t = y log2e + shift rounds y log2e to an integer k, held in t's last bits
+    bias = 1023 - int(np.float64(shift).view(np.int64))  # (bits(t) + bias) << 52 = bits of 2^k
     inv = [1.0 / math.factorial(i) for i in range(14)]
     horner = "\n".join(f"    p = p * r + {c!r}" for c in inv[12:1:-1])
     # Only "contract" (FMA): reassociation would undo the two-part reduction by ln 2. The flags are
@@ -74,20 +77,30 @@ def as_float(typingctx, bits):
     return types.float64(types.int64), codegen
 
 
+@intrinsic
+def as_int(typingctx, x):
+    \"\"\"Reinterpret float64 bits as an int64 (LLVM bitcast; vectorises).\"\"\"
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
 @numba.njit(fastmath={{"contract"}}, error_model="numpy", cache=CACHE)
 def exp(x):
-    if x != x:
-        return x
-    y = {MIN_EXPONENT!r} if x < {MIN_EXPONENT!r} else x
-    if y > {_MAX_EXPONENT!r}:
-        return math.inf
-    kf = math.floor(y * {log2e!r} + 0.5)
+    y = {MIN_EXPONENT!r} if x < {MIN_EXPONENT!r} else x  # a NaN stays NaN (the comparison is false) and comes out NaN
+    t = y * {log2e!r} + {shift!r}  # k = round(y / ln 2) in t's last bits
+    kf = t - {shift!r}
     r = (y - kf * {ln2_hi!r}) - kf * {ln2_lo!r}  # |r| <= ln2 / 2 (+ rounding)
     p = {inv[13]!r}
 {horner}
     p = p * r + 1.0
     p = p * r + 1.0
-    return p * as_float((numba.int64(kf) + 1023) << 52)  # 2^k, k in [-1010, 1023]: a normal float
+    scale = as_float((as_int(t) + {bias}) << 52)  # 2^k, k in [-1010, 1023]: a normal float
+    return math.inf if y > {_MAX_EXPONENT!r} else p * scale
 """
 
 
@@ -143,7 +156,7 @@ def dce_source(n: int) -> str:
     """``span(z, c, U, C, H, Pn, lo, hi, acc)``: with ``e_q`` over the n positions and ``e_qv`` over
     positions and velocities, ``acc[j, i] = Σ_k exp(e_q) H[j, i, k]`` (i ≤ n) and
     ``acc[j, n + 1] = Σ_k exp(e_qv) Pn[j, k]``."""
-    L = ["def span(z, c, U, C, H, Pn, lo, hi, acc):", _NOINLINE_CALL]
+    L = ["def span(z, c, U, C, H, Pn, lo, hi, acc):", _NOINLINE_CALL, "    vectors_512()"]
     w = L.append
 
     def emit(G):
@@ -173,11 +186,35 @@ def dce_source(n: int) -> str:
 # "reassoc" lets LLVM vectorise the sums over training points (round-off-level changes only);
 # never nnan/ninf, so a NaN reaches the caller's finiteness checks.
 _SPAN = '@numba.njit(fastmath={"reassoc", "contract", "nsz"}, boundscheck=False, nogil=True, error_model="numpy", cache=CACHE)'
-def _wrappers() -> str:
+
+
+def _dce_prologue(n: int) -> str:
+    """The DCE query's constants from ``q, v`` (compiled, in the wrapper): with ``u = (q, v) − μ``,
+    ``z_jd = W_jd u_d`` [J, 2n], ``c[0, j] = −½ Σ_{d<n} W_jd u_d²`` and ``c[1, j]`` the same over the velocities."""
+    return f"""    J = W.shape[0]
+    z = np.empty((J, {2 * n}))
+    c = np.empty((2, J))
+    for j in range(J):
+        cq = 0.0
+        cv = 0.0
+        for d in range({n}):
+            uq = q[d] - mu[d]
+            uv = v[d] - mu[{n} + d]
+            z[j, d] = W[j, d] * uq
+            z[j, {n} + d] = W[j, {n} + d] * uv
+            cq += W[j, d] * uq * uq
+            cv += W[j, {n} + d] * uv * uv
+        c[0, j] = -0.5 * cq
+        c[1, j] = -0.5 * cv
+"""
+
+
+def _wrappers(n: int) -> str:
     text = ""
     for threads in THREADS:
         text += chunked(f"fl_{threads}", "fl_span", "z, c, U, C, la", threads)
-        text += chunked(f"dce_{threads}", "dce_span", "z, c, U, C, H, Pn", threads)
+        text += chunked(f"dce_{threads}", "dce_span", "q, v, mu, W, U, C, H, Pn", threads, span_args="z, c, U, C, H, Pn",
+                        prologue=_dce_prologue(n))
     return text
 
 
@@ -186,8 +223,8 @@ def module_source(n: int) -> str:
     fl_span = fl_source(3 * n).replace("def span(", "def fl_span(", 1)
     dce_span = dce_source(n).replace("def span(", "def dce_span(", 1)
     return (f'"""gpfl_drake SE posterior-mean passes for n = {n} joints (generated by gpfl_drake.fastpath._sekernel; do not edit)."""\n'
-            + _HEADER + f"CHUNKS = {CHUNKS}\n" + exp_source() + NOINLINE_SOURCE + "\n\n" + _SPAN + "\n" + fl_span + "\n\n" + _SPAN + "\n"
-            + dce_span + _wrappers())
+            + _HEADER + f"CHUNKS = {CHUNKS}\n" + exp_source() + NOINLINE_SOURCE + VECTORS_512_SOURCE + "\n\n"
+            + _SPAN + "\n" + fl_span + "\n\n" + _SPAN + "\n" + dce_span + _wrappers(n))
 
 
 @lru_cache(maxsize=None)
@@ -205,8 +242,8 @@ def compiled_passes(n: int, threads: int = 1):
     code cached on disk, :mod:`gpfl_drake.fastpath._kernelcache`):
 
     - ``fl(z [J, 3n], c [J], U [3n, N], C [J, N], la [J, N], out [CHUNKS, J]) -> f̂ [J]``
-    - ``dce(z [J, 2n], c [2, J], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N], out [CHUNKS, J, n + 2])
-      -> [J, n + 2]`` (ĝ, B̂ columns, n̂)
+    - ``dce(q [n], v [n], mu [3n], W [J, 3n], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N],
+      out [CHUNKS, J, n + 2]) -> [J, n + 2]`` (ĝ, B̂ columns, n̂; ``z`` and ``c`` formed inside from ``q, v``)
 
     Both thread counts give the same results, bit for bit.
     """
@@ -224,5 +261,5 @@ def _warm_up(module, n: int, N: int = 4) -> None:
     for threads in THREADS:
         getattr(module, f"fl_{threads}")(np.zeros((J, 3 * n)), np.zeros(J), U, np.zeros((J, N)), np.zeros((J, N)),
                                          np.empty((CHUNKS, J)))
-        getattr(module, f"dce_{threads}")(np.zeros((J, 2 * n)), np.zeros((2, J)), U, np.zeros((2, J, N)),
+        getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, np.zeros((2, J, N)),
                                           np.zeros((J, n + 1, N)), np.zeros((J, N)), np.empty((CHUNKS, J, n + 2)))
