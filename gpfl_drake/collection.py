@@ -24,7 +24,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from gpfl_drake.data import InverseDynamicsDataset, central_difference
 from gpfl_drake.progress import advance
-from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, add_iiwa, joint_limits, joint_names, plant_fingerprint
+from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, add_iiwa, joint_limits, joint_names, make_controller_plant, plant_fingerprint
 from gpfl_drake.trajectories import filtered_noise_reference
 from gpfl_drake.validation import integer, real, real_vector
 
@@ -92,7 +92,7 @@ class CollectionConfig:
         return d
 
 
-def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: bool | None = None) -> InverseDynamicsDataset:
+def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: bool | None = None, robot=None) -> InverseDynamicsDataset:
     """Run the PD data-collection experiment and return the down-sampled data set.
 
     ``progress``: a bar over simulated time (None: on a terminal only).
@@ -100,10 +100,27 @@ def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: boo
     The torque of each sample is the one applied over the step that starts at that sample's state
     (the plant does not clamp it unless ``config.plant.enforce_effort_limits``; then the logged
     value is clipped the same way).
+
+    ``robot``: a :class:`gpfl_drake.mismatch.TrueRobot` to collect on instead of the nominal iiwa
+    (payload, friction, scaled links: :func:`gpfl_drake.mismatch.world.add_true_robot`). Its sensor
+    noise is in the data: the PD controller sees and the logs record the noisy ``q, q̇`` (so the
+    accelerations are central differences of noisy velocities), and the logged torques carry its
+    torque noise (then ``config.torque_noise_std`` must be 0). The metadata's ``plant_fingerprint``
+    is the true robot's, ``nominal_fingerprint`` the nominal plant's, ``robot`` its options.
     """
     dt = config.plant.time_step
     builder = DiagramBuilder()
-    plant, _, _ = add_iiwa(builder, config.plant)
+    if robot is None:
+        plant, _, _ = add_iiwa(builder, config.plant)
+        measured, fingerprint = plant.get_state_output_port(), None
+    else:
+        from gpfl_drake.mismatch.world import add_true_robot
+
+        if config.torque_noise_std > 0 and robot.noise.torque_std > 0:
+            raise ValueError("torque noise is given twice (CollectionConfig.torque_noise_std and the robot's "
+                             "SensorNoise.torque_std); give it in one place")
+        world = add_true_robot(builder, robot, config.plant, run_seed=config.seed, duration=config.duration)
+        plant, measured, fingerprint = world.plant, world.measured_state, world.fingerprint
     n = plant.num_positions()
     if config.center.shape != (n,):
         raise ValueError(f"CollectionConfig.center must have shape ({n},) for this plant, got {config.center.shape}")
@@ -121,10 +138,10 @@ def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: boo
     source = builder.AddSystem(TrajectorySource(traj))
     pid = builder.AddSystem(PidController(np.full(n, config.kp), np.zeros(n), np.full(n, config.kd)))
     pid.set_name("pd")
-    builder.Connect(plant.get_state_output_port(), pid.get_input_port_estimated_state())
+    builder.Connect(measured, pid.get_input_port_estimated_state())
     builder.Connect(source.get_output_port(), pid.get_input_port_desired_state())
     builder.Connect(pid.get_output_port_control(), plant.get_actuation_input_port())
-    x_log = LogVectorOutput(plant.get_state_output_port(), builder, dt)
+    x_log = LogVectorOutput(measured, builder, dt)
     u_log = LogVectorOutput(pid.get_output_port_control(), builder, dt)
     diagram = builder.Build()
     simulator = Simulator(diagram)
@@ -151,7 +168,12 @@ def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: boo
         "config": config.to_meta(),
         "acceleration": "central difference of logged velocities",
         "raw_dt": dt,
-        "plant_fingerprint": plant_fingerprint(plant),
+        "plant_fingerprint": plant_fingerprint(plant) if fingerprint is None else fingerprint,
         "max_abs_tracking_error": float(np.max(np.abs(ref.r[: x.shape[0]] - x[:, :n]))),
     }
+    if robot is not None:
+        if robot.noise.torque_std > 0:
+            tau = tau + robot.noise.torque_noise(config.seed, tau.shape)
+        meta["robot"] = robot.to_dict()
+        meta["nominal_fingerprint"] = plant_fingerprint(make_controller_plant(config.plant))
     return InverseDynamicsDataset(q, v, vdot, tau, dt * config.downsample, joint_names(plant), meta)

@@ -168,6 +168,7 @@ def run_tracking(
     recording: str | Path | None = None,
     reference=None,
     progress: bool | None = False,
+    robot=None,
 ) -> TrackingResult:
     """Simulate reference → controller → iiwa for ``config.duration`` seconds.
 
@@ -188,11 +189,22 @@ def run_tracking(
         ``config.reference()``, checked here.
     progress : bool or None
         A bar over simulated time (None: on a terminal only).
+    robot : gpfl_drake.mismatch.TrueRobot, optional
+        Simulate this robot instead of the nominal iiwa (payload, friction, scaled links:
+        :func:`gpfl_drake.mismatch.world.add_true_robot`); the controller sees its noisy ``q, q̇``
+        (noise drawn from the robot's seed and ``config.seed``), the result holds the true state.
     """
     if recording is not None and meshcat is None:
         raise ValueError("recording needs a meshcat to record from")
     builder = DiagramBuilder()
-    plant, scene_graph, _ = add_iiwa(builder, config.plant)
+    if robot is None:
+        plant, scene_graph, _ = add_iiwa(builder, config.plant)
+        measured = plant.get_state_output_port()
+    else:
+        from gpfl_drake.mismatch.world import add_true_robot
+
+        world = add_true_robot(builder, robot, config.plant, run_seed=config.seed, duration=config.duration)
+        plant, scene_graph, measured = world.plant, world.scene_graph, world.measured_state
     n = plant.num_positions()
     if np.shape(config.q0) != (n,):
         raise ValueError(f"TrackingConfig.q0 must have shape ({n},) for this plant, got {np.shape(config.q0)}")
@@ -206,7 +218,7 @@ def run_tracking(
     system = controller(plant) if callable(controller) and not hasattr(controller, "get_input_port") else controller
     builder.AddSystem(system)
     source = builder.AddSystem(ReferenceSource(reference))
-    builder.Connect(plant.get_state_output_port(), system.GetInputPort("estimated_state"))
+    builder.Connect(measured, system.GetInputPort("estimated_state"))
     builder.Connect(source.GetOutputPort("desired_state"), system.GetInputPort("desired_state"))
     builder.Connect(source.GetOutputPort("desired_acceleration"), system.GetInputPort("desired_acceleration"))
     builder.Connect(system.GetOutputPort("generalized_force"), plant.get_actuation_input_port())

@@ -17,7 +17,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 from pydrake.multibody.parsing import Parser
@@ -97,36 +97,52 @@ def _configure(plant: MultibodyPlant, options: PlantOptions) -> None:
                 joint.set_default_damping(options.joint_damping)
 
 
-def _load_iiwa(plant: MultibodyPlant, options: PlantOptions, model_file: Path | None):
-    path = Path(model_file) if model_file is not None else IIWA14_URDF
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"robot model file not found: {path}. The iiwa14 model ships in the repository's models/ "
-            "folder; install gpfl_drake from a checkout with `pip install -e .`"
-        )
-    (instance,) = Parser(plant).AddModels(str(path))
+def _load_iiwa(plant: MultibodyPlant, options: PlantOptions, model_file: Path | None, model_text: str | None = None,
+               before_finalize: Callable | None = None):
+    if model_text is not None:
+        if model_file is not None:
+            raise ValueError("give model_file or model_text, not both")
+        (instance,) = Parser(plant).AddModelsFromString(model_text, "urdf")
+    else:
+        path = Path(model_file) if model_file is not None else IIWA14_URDF
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"robot model file not found: {path}. The iiwa14 model ships in the repository's models/ "
+                "folder; install gpfl_drake from a checkout with `pip install -e .`"
+            )
+        (instance,) = Parser(plant).AddModels(str(path))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", instance))
     _configure(plant, options)
+    if before_finalize is not None:
+        before_finalize(plant, instance)
     plant.Finalize()
     return instance
 
 
-def add_iiwa(builder: DiagramBuilder, options: PlantOptions = PlantOptions(), model_file: Path | None = None):
+def add_iiwa(builder: DiagramBuilder, options: PlantOptions = PlantOptions(), model_file: Path | None = None, *,
+             model_text: str | None = None, before_finalize: Callable | None = None):
     """Add the simulated iiwa (base welded, gravity on) and a SceneGraph to ``builder``.
 
     Returns ``(plant, scene_graph, model_instance)``; the plant is finalized and named "plant".
+    ``model_text``: the URDF as a string instead of a file (e.g. with edited masses; it must not
+    name mesh files). ``before_finalize(plant, model_instance)``: called after the options are
+    applied and before ``Finalize`` (e.g. to weld a payload; :mod:`gpfl_drake.mismatch`).
     """
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, options.time_step)
     plant.set_name("plant")
-    instance = _load_iiwa(plant, options, model_file)
+    instance = _load_iiwa(plant, options, model_file, model_text, before_finalize)
     return plant, scene_graph, instance
 
 
-def make_controller_plant(options: PlantOptions = PlantOptions(), model_file: Path | None = None) -> MultibodyPlant:
-    """A separate, continuous, finalized plant with the same model: the controller's "true model"."""
+def make_controller_plant(options: PlantOptions = PlantOptions(), model_file: Path | None = None, *,
+                          model_text: str | None = None, before_finalize: Callable | None = None) -> MultibodyPlant:
+    """A separate, continuous, finalized plant with the same model: the controller's "true model".
+
+    ``model_text`` and ``before_finalize`` as in :func:`add_iiwa`.
+    """
     plant = MultibodyPlant(0.0)
     plant.set_name("controller_plant")
-    _load_iiwa(plant, options, model_file)
+    _load_iiwa(plant, options, model_file, model_text, before_finalize)
     return plant
 
 

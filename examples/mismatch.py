@@ -1,0 +1,61 @@
+"""GP control when the nominal model is wrong (issue #13): the study of docs/mismatch.md.
+
+On a true iiwa14 that differs from its URDF (a 5 kg payload, joint friction, link masses ±15 %,
+noisy sensors: gpfl_drake.mismatch.default_robot) collects data, fits SE and GIP models black-box
+and residual (over the URDF's rigid-body model), scores them, and runs nominal FL, oracle FL,
+GP-FL, GP-FL-DCE and FF-PD in the paper's two experiments at several ω. Prints the tables,
+writes mismatch.json and steady_state_vs_omega.png to --out.
+
+    python examples/mismatch.py
+    python examples/mismatch.py --payload-sweep     # also: against payload mass, 0 to 14 kg (longer)
+"""
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from gpfl_drake.mismatch.options import default_robot
+from gpfl_drake.mismatch.report import write_payload_report, write_study_report
+from gpfl_drake.mismatch.study import MismatchConfig, payload_sweep, run_mismatch_study
+from gpfl_drake.validation import writable_folder
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--payload", type=float, default=5.0, help="payload mass [kg] of the true robot")
+    p.add_argument("--friction-scale", type=float, default=1.0, help="times the identified friction of Stürz et al. (2017)")
+    p.add_argument("--omegas", type=float, nargs="+", default=[10.0, 30.0, 100.0], help="ω of the FL gains (must hold 100)")
+    p.add_argument("--low-omega", type=float, default=10.0, help="the compliant ω of the summary table")
+    p.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
+    p.add_argument("--train-duration", type=float, default=15.0, help="seconds of training data (100 samples per s)")
+    p.add_argument("--test-duration", type=float, default=10.0)
+    p.add_argument("--subset", type=int, default=250, help="points for the hyperparameter search")
+    p.add_argument("--iterations", type=int, default=50, help="L-BFGS iterations")
+    p.add_argument("--horizon", type=float, default=5.0, help="tracking horizon [s]")
+    p.add_argument("--payload-sweep", action="store_true", help="also sweep the payload mass (0, 3.5, 7, 10.5, 14 kg)")
+    p.add_argument("--masses", type=float, nargs="+", default=[0.0, 3.5, 7.0, 10.5, 14.0])
+    p.add_argument("--out", type=Path, default=Path("out/mismatch"))
+    p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
+    args = p.parse_args(argv)
+    progress = False if args.quiet else None
+    start = time.perf_counter()
+    try:  # every setting checked before any work: a bad value is a usage error, named
+        config = MismatchConfig(robot=default_robot(args.payload, args.friction_scale), omegas=tuple(args.omegas),
+                                low_omega=args.low_omega, kernels=tuple(args.kernels), train_duration=args.train_duration,
+                                test_duration=args.test_duration, subset_size=args.subset, max_iterations=args.iterations,
+                                horizon=args.horizon)
+        writable_folder(args.out, "--out")
+    except (TypeError, ValueError) as exc:
+        p.error(str(exc))
+    print(write_study_report(run_mismatch_study(config, progress), args.out))
+    if args.payload_sweep:
+        sweep_config = replace(config, omegas=tuple(sorted({args.low_omega, 100.0})))
+        print(write_payload_report(payload_sweep(sweep_config, args.masses, progress=progress), args.out))
+    print(f"\nwrote {args.out} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,305 @@
+"""The true robot's options: what it has that its nominal model (the shipped URDF) lacks (no pydrake).
+
+:class:`TrueRobot` is one frozen, validated object shared by data collection
+(:func:`gpfl_drake.collection.collect_dataset`) and tracking (:func:`gpfl_drake.experiments.run_tracking`):
+
+- :class:`Payload`: a rigid body welded to the last link (mass, centre of mass, rotational inertia);
+- :class:`JointFriction`: Coulomb friction with a smooth sign, ``F_c tanh(q̇/ε)``, plus viscous
+  friction ``F_v q̇`` beyond the URDF's joint damping, per joint;
+- ``link_mass_scale``: each named link's mass and rotational inertia scaled by a factor (the
+  centre of mass kept), as a URDF whose CAD masses are off;
+- :class:`SensorNoise`: Gaussian noise on the logged torques and on the ``q, q̇`` the controller
+  sees (seeded: the same seed gives the same run).
+
+Every value is checked when the object is made; a bad one is refused by name. :func:`default_robot`
+is the study's scenario, each value with its source (docs/mismatch.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from gpfl_drake.validation import integer, real, real_vector
+
+#: Gravitational acceleration of the scenario [m/s²] (MultibodyPlant's default).
+GRAVITY = 9.81
+#: Smallest tanh width of the Coulomb term [rad/s]: narrower is stiff for the explicit 1 ms step
+#: (measured stable down to 1e-3 rad/s with the iiwa's reflected rotor inertia).
+MIN_FRICTION_WIDTH = 1e-3
+
+
+def _check_names(cls, values: Mapping[str, Any], what: str) -> None:
+    if not isinstance(values, Mapping):
+        raise TypeError(f"{what} must be a mapping of option names to values, got {values!r}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown {what} option(s) {unknown}; valid options are {sorted(known)}")
+
+
+def _nonnegative_vector(value, name: str) -> tuple[float, ...]:
+    arr = real_vector(np.atleast_1d(value) if np.ndim(value) == 0 else value, name)
+    if np.any(arr < 0):
+        raise ValueError(f"{name} must be >= 0 on every joint, got {arr.tolist()}")
+    return tuple(float(x) for x in arr)
+
+
+def check_rotational_inertia(inertia, name: str) -> np.ndarray:
+    """``inertia`` ``(Ixx, Iyy, Izz, Ixy, Ixz, Iyz)`` [kg·m²] about the centre of mass as a symmetric
+    3×3 matrix, refused (naming ``name``) unless it could be a body's: principal moments ``λ ≥ 0``
+    and the triangle inequality ``λ_i ≤ λ_j + λ_k`` (to 1e-12 of the largest)."""
+    values = real_vector(inertia, name, 6)
+    Ixx, Iyy, Izz, Ixy, Ixz, Iyz = values
+    I = np.array([[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]])
+    lam = np.linalg.eigvalsh(I)
+    tol = 1e-12 * max(1.0, float(np.max(np.abs(lam))))
+    if lam[0] < -tol:
+        raise ValueError(f"{name} {values.tolist()} is not a physical inertia: principal moment {lam[0]:.3g} < 0")
+    if lam[2] > lam[0] + lam[1] + tol:
+        raise ValueError(f"{name} {values.tolist()} is not a physical inertia: principal moments {lam.tolist()} "
+                         "break the triangle inequality (the largest exceeds the sum of the other two)")
+    return I
+
+
+@dataclass(frozen=True)
+class Payload:
+    """A rigid body welded to ``link`` (a tool, a grasped part) that the nominal model lacks.
+
+    Attributes
+    ----------
+    mass : float
+        [kg], ≥ 0; 0 adds nothing (then ``inertia`` must be zero too).
+    com : tuple of 3 floats
+        Centre of mass in the frame of ``link`` [m]. The iiwa's flange (``iiwa_link_ee_kuka``) is
+        0.045 m along z of ``iiwa_link_7``.
+    inertia : tuple of 6 floats
+        ``(Ixx, Iyy, Izz, Ixy, Ixz, Iyz)`` about the centre of mass, in the axes of ``link``
+        [kg·m²]; principal moments ≥ 0 satisfying the triangle inequality.
+    link : str
+        The body the payload is welded to (the last link).
+    """
+
+    mass: float = 0.0
+    com: tuple = (0.0, 0.0, 0.0)
+    inertia: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    link: str = "iiwa_link_7"
+
+    def __post_init__(self):
+        put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        put("mass", real(self.mass, "Payload.mass", nonnegative=True))
+        put("com", tuple(float(x) for x in real_vector(self.com, "Payload.com", 3)))
+        check_rotational_inertia(self.inertia, "Payload.inertia")
+        put("inertia", tuple(float(x) for x in self.inertia))
+        if self.mass == 0 and any(self.inertia):
+            raise ValueError(f"Payload.inertia {self.inertia} is given for a payload of zero mass")
+        if not isinstance(self.link, str) or not self.link:
+            raise TypeError(f"Payload.link must be a body name, got {self.link!r}")
+
+    @property
+    def inertia_matrix(self) -> np.ndarray:
+        """The rotational inertia about the centre of mass as a 3×3 matrix [kg·m²]."""
+        return check_rotational_inertia(self.inertia, "Payload.inertia")
+
+    @classmethod
+    def solid_cylinder(cls, mass: float, radius: float, length: float, com=(0.0, 0.0, 0.0), link: str = "iiwa_link_7") -> "Payload":
+        """A uniform cylinder along z: ``Ixx = Iyy = m (3 r² + L²)/12``, ``Izz = m r²/2``."""
+        m, r, L = (real(x, f"Payload.solid_cylinder {k}", nonnegative=True) for k, x in (("mass", mass), ("radius", radius), ("length", length)))
+        side = m * (3 * r * r + L * L) / 12.0
+        return cls(mass=m, com=com, inertia=(side, side, m * r * r / 2.0, 0.0, 0.0, 0.0), link=link)
+
+
+@dataclass(frozen=True)
+class JointFriction:
+    """Per-joint friction the rigid-body model lacks: ``τ_f(q̇) = F_c ∘ tanh(q̇/ε) + F_v ∘ q̇``.
+
+    The torque the joint loses (the plant receives ``−τ_f``). ``tanh(q̇/ε)`` is the smooth sign of
+    the Coulomb term: within 1 % of ``sign(q̇)`` for ``|q̇| > 2.65 ε``.
+
+    Attributes
+    ----------
+    coulomb : tuple of floats, one per joint (or empty: none)
+        ``F_c`` [N·m], ≥ 0.
+    viscous : tuple of floats, one per joint (or empty: none)
+        ``F_v`` [N·m·s/rad], ≥ 0, in addition to the URDF's joint damping.
+    width : float
+        ``ε`` [rad/s], at least :data:`MIN_FRICTION_WIDTH`.
+    """
+
+    coulomb: tuple = ()
+    viscous: tuple = ()
+    width: float = 0.01
+
+    def __post_init__(self):
+        put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        for name in ("coulomb", "viscous"):
+            value = getattr(self, name)
+            put(name, () if np.size(value) == 0 else _nonnegative_vector(value, f"JointFriction.{name}"))
+        if self.coulomb and self.viscous and len(self.coulomb) != len(self.viscous):
+            raise ValueError(f"JointFriction.coulomb has {len(self.coulomb)} joints, JointFriction.viscous {len(self.viscous)}")
+        put("width", real(self.width, "JointFriction.width", positive=True))
+        if self.width < MIN_FRICTION_WIDTH:
+            raise ValueError(f"JointFriction.width must be >= {MIN_FRICTION_WIDTH} rad/s (a narrower tanh is too stiff "
+                             f"for the 1 ms step), got {self.width}")
+
+    @property
+    def is_zero(self) -> bool:
+        return not any(self.coulomb) and not any(self.viscous)
+
+    @property
+    def num_joints(self) -> int | None:
+        """Joints the friction is given for (None when it is given for none)."""
+        return len(self.coulomb or self.viscous) or None
+
+    def vectors(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(F_c, F_v)`` as vectors for ``n`` joints (zeros where not given); refuses another size."""
+        if self.num_joints not in (None, n):
+            raise ValueError(f"JointFriction is given for {self.num_joints} joints, the robot has {n}")
+        Fc = np.array(self.coulomb) if self.coulomb else np.zeros(n)
+        Fv = np.array(self.viscous) if self.viscous else np.zeros(n)
+        return Fc, Fv
+
+    def torque(self, v) -> np.ndarray:
+        """``τ_f(q̇) = F_c ∘ tanh(q̇/ε) + F_v ∘ q̇`` for ``v`` [n] or [B, n]."""
+        v = np.asarray(v, dtype=float)
+        Fc, Fv = self.vectors(v.shape[-1])
+        return Fc * np.tanh(v / self.width) + Fv * v
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """White Gaussian measurement noise, independent per sample and joint.
+
+    Attributes
+    ----------
+    torque_std : float
+        On the torques logged for training [N·m].
+    position_std, velocity_std : float
+        On the ``q`` [rad] and ``q̇`` [rad/s] the controller sees in the loop and that are logged
+        for training (the tracking error is measured on the true state).
+    seed : int
+        Seed of every draw; a run's draws also depend on its own seed (a data set's or a
+        reference's), so training and test sets get different noise.
+    """
+
+    torque_std: float = 0.0
+    position_std: float = 0.0
+    velocity_std: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("torque_std", "position_std", "velocity_std"):
+            object.__setattr__(self, name, real(getattr(self, name), f"SensorNoise.{name}", nonnegative=True))
+        object.__setattr__(self, "seed", integer(self.seed, "SensorNoise.seed", minimum=0))
+
+    @property
+    def on_state(self) -> bool:
+        return self.position_std > 0 or self.velocity_std > 0
+
+    def state_noise(self, run_seed: int, steps: int, n: int) -> np.ndarray:
+        """The noise added to ``[q, q̇]`` at each of ``steps`` plant steps of one run, ``[steps, 2n]``."""
+        std = np.concatenate([np.full(n, self.position_std), np.full(n, self.velocity_std)])
+        return np.random.default_rng([self.seed, int(run_seed), 0]).standard_normal((steps, 2 * n)) * std
+
+    def torque_noise(self, run_seed: int, shape) -> np.ndarray:
+        """The noise added to the logged torques of one data set, of ``shape``."""
+        return np.random.default_rng([self.seed, int(run_seed), 1]).normal(0.0, self.torque_std, shape)
+
+
+def _link_scales(value) -> tuple[tuple[str, float], ...]:
+    items = value.items() if isinstance(value, Mapping) else value
+    out = {}
+    for entry in items:
+        if not (isinstance(entry, (tuple, list)) and len(entry) == 2 and isinstance(entry[0], str)):
+            raise TypeError(f"TrueRobot.link_mass_scale must map link names to factors, got the entry {entry!r}")
+        name, factor = entry
+        if name in out:
+            raise ValueError(f"TrueRobot.link_mass_scale names {name!r} twice")
+        out[name] = real(factor, f"TrueRobot.link_mass_scale[{name!r}]", positive=True)
+    return tuple(sorted(out.items()))
+
+
+@dataclass(frozen=True)
+class TrueRobot:
+    """The robot as it is, against its nominal model (the shipped URDF with :class:`~gpfl_drake.plant.PlantOptions`).
+
+    ``TrueRobot()`` is the nominal robot itself: nothing added, no noise.
+
+    Attributes
+    ----------
+    payload : Payload
+    friction : JointFriction
+    link_mass_scale : mapping of link name → factor, or pairs
+        Each link's mass and rotational inertia multiplied by its factor (> 0); stored as sorted
+        ``(name, factor)`` pairs. Names are checked against the model when a plant is built.
+    noise : SensorNoise
+    """
+
+    payload: Payload = Payload()
+    friction: JointFriction = JointFriction()
+    link_mass_scale: Any = ()
+    noise: SensorNoise = SensorNoise()
+
+    def __post_init__(self):
+        for name, cls in (("payload", Payload), ("friction", JointFriction), ("noise", SensorNoise)):
+            if not isinstance(getattr(self, name), cls):
+                raise TypeError(f"TrueRobot.{name} must be a {cls.__name__}, got {getattr(self, name)!r}")
+        object.__setattr__(self, "link_mass_scale", _link_scales(self.link_mass_scale))
+
+    @property
+    def rigid_body_changed(self) -> bool:
+        """Whether the masses differ from the URDF's (a payload or a scaled link)."""
+        return self.payload.mass > 0 or any(f != 1.0 for _, f in self.link_mass_scale)
+
+    def to_dict(self) -> dict:
+        """JSON-able, as :meth:`from_dict` reads it."""
+        d = dataclasses.asdict(self)
+        d["link_mass_scale"] = dict(self.link_mass_scale)
+        return d
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "TrueRobot":
+        """From nested mappings (as :meth:`to_dict` writes); unknown options are refused by name."""
+        _check_names(cls, values, "TrueRobot")
+        values = dict(values)
+        for name, sub in (("payload", Payload), ("friction", JointFriction), ("noise", SensorNoise)):
+            if isinstance(values.get(name), Mapping):
+                _check_names(sub, values[name], sub.__name__)
+                values[name] = sub(**values[name])
+        return cls(**values)
+
+
+#: Rated payload of the KUKA LBR iiwa 14 R820 [kg] (KUKA data sheet; the robot's name).
+RATED_PAYLOAD = 14.0
+
+#: Link-side joint friction of an iiwa 14 R820 identified by Stürz, Affolter and Smith, "Parameter
+#: identification of the KUKA LBR iiwa robot including constraints on physical feasibility",
+#: IFAC-PapersOnLine 50-1 (2017) 6863-6868, Table 3 (physical parameters): F_s (Coulomb) [N·m]
+#: and F_v (viscous) [N·m·s/rad], joints 1-7.
+STURZ_2017_COULOMB = (0.31909, 0.18130, 0.07302, 0.17671, 0.03463, 0.13391, 0.08710)
+STURZ_2017_VISCOUS = (0.24150, 0.37328, 0.11025, 0.10000, 0.10000, 0.12484, 0.10000)
+
+
+def default_robot(payload_mass: float = 5.0, friction_scale: float = 1.0) -> TrueRobot:
+    """The study's scenario (every value justified in docs/mismatch.md).
+
+    - payload: ``payload_mass`` (5 kg: about a third of the rated 14 kg), a uniform cylinder of
+      radius 0.05 m and length 0.15 m on the flange axis, its centre 0.12 m along z of
+      ``iiwa_link_7`` (0.045 m to the flange, then half the cylinder);
+    - friction: Stürz et al. (2017)'s identified Coulomb and viscous values times
+      ``friction_scale``, ``ε = 0.01 rad/s``;
+    - link masses and inertias ±15 %, alternating (links 1, 3, 5, 7 × 0.85; 2, 4, 6 × 1.15), which
+      keeps the total within 1.2 % of the URDF's;
+    - noise: 0.2 N·m on torques, 1e-5 rad on positions, 1e-4 rad/s on velocities, seed 0.
+    """
+    scale = real(friction_scale, "friction_scale", nonnegative=True)
+    return TrueRobot(
+        payload=Payload.solid_cylinder(payload_mass, 0.05, 0.15, com=(0.0, 0.0, 0.12)) if payload_mass > 0 else Payload(),
+        friction=JointFriction(coulomb=tuple(scale * c for c in STURZ_2017_COULOMB),
+                               viscous=tuple(scale * c for c in STURZ_2017_VISCOUS), width=0.01),
+        link_mass_scale={f"iiwa_link_{i}": (0.85 if i % 2 else 1.15) for i in range(1, 8)},
+        noise=SensorNoise(torque_std=0.2, position_std=1e-5, velocity_std=1e-4, seed=0),
+    )
