@@ -11,6 +11,9 @@ bound their life, so that none outlives the benchmark:
    parent dies, and ends at once if the parent is already gone (a parent killed by SIGKILL runs
    no clean-up code of its own).
 
+Each runs as an ordinary (SCHED_OTHER) process allowed on every CPU, even when the benchmark has
+pinned itself or taken SCHED_FIFO (``--pin``, ``--fifo``), which its children would inherit.
+
 Shared by the benchmark scripts (run as ``python benchmarks/<script>.py``, so this directory is on
 ``sys.path``).
 """
@@ -33,6 +36,11 @@ except (OSError, AttributeError):
     pass
 if os.getppid() != parent:
     sys.exit(0)  # the parent died before the line above took effect
+try:  # compete as an ordinary process on every CPU, whatever the benchmark set for itself (--pin, --fifo)
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    os.sched_setaffinity(0, range(os.cpu_count()))
+except (AttributeError, OSError):
+    pass
 print("busy", flush=True)
 while time.monotonic() < deadline:
     for _ in range(100_000):

@@ -88,3 +88,16 @@ def test_bad_arguments_are_refused():
             BusyLoad(bad)
     with pytest.raises(ValueError):
         BusyLoad(1, limit_s=0)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2, reason="needs CPU affinity and 2 CPUs")
+def test_processes_compete_on_every_cpu_even_when_the_benchmark_is_pinned():
+    previous = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {min(previous)})  # as --pin does; children inherit it
+        with BusyLoad(1) as load:
+            (pid,) = load.pids
+            assert os.sched_getaffinity(pid) == set(range(os.cpu_count()))
+            assert os.sched_getscheduler(pid) == os.SCHED_OTHER
+    finally:
+        os.sched_setaffinity(0, previous)

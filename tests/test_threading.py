@@ -1,6 +1,7 @@
 """Tests of the evaluators' thread choice (gpfl_drake.fastpath.threads): one thread by default,
 two on request, per evaluator and per controller, and the same results bit for bit either way (the
-same fixed chunks, summed in the same order, by one compiled span)."""
+same fixed chunks, summed in the same order, by one compiled span) — for the SE passes with the
+training constants folded into the weights and without (short lengthscales), and for GIP."""
 
 import os
 
@@ -17,11 +18,13 @@ from gpfl_drake.kernels import GIP, Linear, SquaredExponential
 from gpfl_drake.systems import ModelBasedController
 
 
-def synthetic(kernel, types, seed=4, N=120):
-    """A GP model over random data and random hyperparameters (no training)."""
+def synthetic(kernel, types, seed=4, N=120, log_lengthscale=0.0):
+    """A GP model over random data and random hyperparameters (no training); SE lengthscales around
+    ``exp(log_lengthscale)``."""
     rng = np.random.default_rng(seed)
     n = len(types)
-    kernel.load_parameters({k: torch.as_tensor(rng.normal(0, 0.5, tuple(t.shape))) for k, t in kernel.named_parameters().items()})
+    kernel.load_parameters({k: torch.as_tensor(rng.normal(log_lengthscale if k == "lengthscale" else 0.0, 0.5, tuple(t.shape)))
+                            for k, t in kernel.named_parameters().items()})
     revolute = np.array(types) == "revolute"
     X = np.hstack([np.where(revolute, rng.uniform(-3, 3, (N, n)), rng.uniform(-1, 1, (N, n))), rng.normal(0, 1, (N, n)), rng.normal(0, 2, (N, n))])
     post = GPPosterior(kernel, X, rng.normal(0, 5.0, (n, N)), np.full(n, 1e-2))
@@ -32,6 +35,7 @@ def synthetic(kernel, types, seed=4, N=120):
 MODELS = {
     "se-1": lambda: synthetic(SquaredExponential(range(3), 1), ("revolute",)),
     "se-2": lambda: synthetic(SquaredExponential(range(6), 2), ("revolute", "revolute")),
+    "se-2-short": lambda: synthetic(SquaredExponential(range(6), 2), ("revolute", "revolute"), log_lengthscale=-2.5),
     "gip-pr": lambda: synthetic(GIP(("prismatic", "revolute"), 2, friction=True), ("prismatic", "revolute")),
     "gip-prr": lambda: synthetic(GIP(("prismatic", "revolute", "revolute"), 3, friction=False), ("prismatic", "revolute", "revolute")),
 }
@@ -74,6 +78,33 @@ def test_results_are_the_same_bits_on_one_and_two_threads(model):
                 assert same_bits(c1.M, c2.M) and same_bits(c1.n, c2.n) and same_bits(c1.g, c2.g)
     finally:
         numba.set_num_threads(previous)
+
+
+def test_se_folds_its_constants_only_where_no_exponent_leaves_the_safe_range():
+    assert MODELS["se-2"]().evaluator().folded
+    assert not MODELS["se-2-short"]().evaluator().folded  # lengthscales ~0.08 against data spread over ±3
+
+
+def test_folding_the_constants_changes_se_results_by_round_off_only(monkeypatch):
+    """The same model through the folded and the general SE passes: equal to the sum's rounding,
+    ``eps · Σ_k |λ α_k| e^{…}`` (the scale on which any two summation orders differ)."""
+    from gpfl_drake.fastpath import _sekernel
+
+    model = MODELS["se-2"]()
+    folded = SEEvaluator(model.posterior.kernel, model.posterior.X, model.posterior.alpha, 2)
+    monkeypatch.setattr(_sekernel, "FOLD_LIMIT", -1.0)  # nothing may be folded
+    general = SEEvaluator(model.posterior.kernel, model.posterior.X, model.posterior.alpha, 2)
+    assert folded.folded and not general.folded
+    post = model.posterior
+    for q, v, a in states(2, count=5, seed=6):
+        X = np.hstack([q, v, a])[None]
+        with torch.no_grad():
+            K = post.kernel.forward(torch.as_tensor(X), torch.as_tensor(post.X)).numpy()[:, 0]  # [J, N]
+        scale = 1e3 * np.finfo(float).eps * (np.abs(K * post.alpha).sum(1) + 1.0)
+        assert np.all(np.abs(folded.inverse_dynamics(q, v, a) - general.inverse_dynamics(q, v, a)) <= scale)
+        c1, c2 = folded.components(q, v), general.components(q, v)
+        assert np.all(np.abs(c1.g - c2.g) <= scale) and np.all(np.abs(c1.n - c2.n) <= 10 * scale)
+        assert np.all(np.abs(c1.M - c2.M) <= scale[:, None])
 
 
 def test_two_threads_from_the_constructor_equal_the_default(model):

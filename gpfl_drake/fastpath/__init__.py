@@ -28,7 +28,7 @@ import torch
 
 from gpfl_drake.fastpath._codegen import CHUNKS, THREADS, check_threads
 from gpfl_drake.fastpath._gipkernel import compiled_pass
-from gpfl_drake.fastpath._sekernel import compiled_passes
+from gpfl_drake.fastpath._sekernel import compiled_passes, foldable
 from gpfl_drake.dynamics import DynamicsComponents, estimate_components
 from gpfl_drake.kernels import GIP, SquaredExponential
 
@@ -77,26 +77,42 @@ class SEEvaluator:
         U = X - self.mu
         self.W = (1.0 / ell**2).T  # [3n, J]
         self.WT = np.ascontiguousarray(self.W.T)  # [J, 3n]
+        self._W_half = -0.5 * self.W  # c = (u ∘ u) @ (−½ W), exactly −½ ((u ∘ u) @ W)
         self.UT = np.ascontiguousarray(U.T)  # [3n, N]
         half_sq = -0.5 * U**2  # [N, 3n]
-        self.C_fl = np.ascontiguousarray((half_sq @ self.W).T)  # [J, N]
+        C_fl = (half_sq @ self.W).T  # [J, N]
         Wq, Wv = self.W[:n], self.W[n : 2 * n]
-        self.C_dce = np.ascontiguousarray(np.stack([(half_sq[:, :n] @ Wq).T, (half_sq[:, n : 2 * n] @ Wv).T]))  # [2, J, N]
+        C_dce = np.stack([(half_sq[:, :n] @ Wq).T, (half_sq[:, n : 2 * n] @ Wv).T])  # [2, J, N]
         lam_alpha = lam[:, None] * alpha  # [J, N]
-        self.lam_alpha = np.ascontiguousarray(lam_alpha)
         # Constant factors at q̇ = 0 and q̈ ∈ {0, 1_j} (exact, from the definition).
         Wa = self.W[2 * n :].T  # [J, n]
         Vq, Aq = X[:, n : 2 * n], X[:, 2 * n :]
         log_v0 = -0.5 * np.einsum("nd,jd->jn", Vq**2, Wv.T)  # [J, N]
         log_a0 = -0.5 * np.einsum("nd,jd->jn", Aq**2, Wa)  # [J, N]
         P0 = lam_alpha * np.exp(log_v0 + log_a0)  # ĝ weights (with E_q)
-        self.Pn = np.ascontiguousarray(lam_alpha * np.exp(log_a0))  # n̂ weights (with E_q E_v)
+        Pn = lam_alpha * np.exp(log_a0)  # n̂ weights (with E_q E_v)
         # f_i(q, 0, 1_j): the q̈ exponent changes by −½ W_a,ij (1 − 2 A_nj).
+        # B̂ weights P0 (e^shift − 1) [J, n, N]: expm1 keeps the digits of a small shift; a large one
+        # (short q̈ lengthscales) would overflow it, so there e^{log_a0 + shift} − e^{log_a0} (≤ 1
+        # each: the exponent of the point (q̈ = 1_j) itself, and nothing cancels when e^shift > e).
         shift = -0.5 * Wa[:, :, None] * (1.0 - 2.0 * Aq.T[None, :, :])  # [J, n, N]
-        D = P0[:, None, :] * np.expm1(shift)  # B̂ weights [J, n, N]
-        self.H = np.ascontiguousarray(np.concatenate([P0[:, None, :], D], axis=1))  # [J, n + 1, N]
+        with np.errstate(over="ignore", invalid="ignore"):
+            small = P0[:, None, :] * np.expm1(np.minimum(shift, 1.0))
+            large = (lam_alpha * np.exp(log_v0))[:, None, :] * (np.exp(log_a0[:, None, :] + shift) - np.exp(log_a0)[:, None, :])
+        D = np.where(shift <= 1.0, small, large)
+        H = np.concatenate([P0[:, None, :], D], axis=1)  # [J, n + 1, N]
+        # Where no exponent can leave a safe range (_sekernel.foldable), e^C rides in the weights:
+        # one array read and one addition fewer per output and training point.
+        self.folded = foldable(C_fl, C_dce[0], C_dce[0] + C_dce[1])
+        c = np.ascontiguousarray
+        if self.folded:
+            self._fl_constants = (self.UT, c(lam_alpha * np.exp(C_fl)))
+            self._dce_constants = (self.UT, c(H * np.exp(C_dce[0])[:, None, :]), c(Pn * np.exp(C_dce[0] + C_dce[1])))
+        else:
+            self._fl_constants = (self.UT, c(C_fl), c(lam_alpha))
+            self._dce_constants = (self.UT, c(C_dce), c(H), c(Pn))
         self._threads = threads
-        self._passes = compiled_passes(n, threads)  # loads (or compiles) every variant now, not in a control step
+        self._passes = compiled_passes(n, threads, self.folded)  # loads (or compiles) every variant now, not in a control step
         self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # and with the arguments' own types
         self.components(np.zeros(n), np.zeros(n))
 
@@ -106,19 +122,19 @@ class SEEvaluator:
         """This evaluator on ``threads`` threads (1 or 2), sharing its training constants."""
         other = copy.copy(self)
         other._threads = check_threads(threads)
-        other._passes = compiled_passes(self.n, other._threads)
+        other._passes = compiled_passes(self.n, other._threads, self.folded)
         return other
 
     def inverse_dynamics(self, q, v, vdot):
         u = np.concatenate([q, v, vdot]) - self.mu
         z = self.WT * u  # [J, 3n]
-        c = -0.5 * (u * u) @ self.W  # [J]
-        return self._passes[0](z, c, self.UT, self.C_fl, self.lam_alpha, np.empty((CHUNKS, self.J)))
+        c = (u * u) @ self._W_half  # [J]
+        return self._passes[0](z, c, *self._fl_constants, np.empty((CHUNKS, self.J)))
 
     def components(self, q, v):
         n = self.n
         q, v = np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64)  # one compiled signature
-        acc = self._passes[1](q, v, self.mu, self.WT, self.UT, self.C_dce, self.H, self.Pn, np.empty((CHUNKS, self.J, n + 2)))
+        acc = self._passes[1](q, v, self.mu, self.WT, *self._dce_constants, np.empty((CHUNKS, self.J, n + 2)))
         return DynamicsComponents(M=acc[:, 1 : n + 1], n=acc[:, n + 1], g=acc[:, 0])
 
 

@@ -132,46 +132,51 @@ def _groups(lines: list[str], emit) -> None:
     emit(1)
 
 
-def fl_source(D: int) -> str:
-    """``span(z, c, U, C, la, lo, hi, acc)``: ``acc[j] = Σ_k exp(C_jk + c_j + Σ_d z_jd U_dk) la_jk``."""
-    L = ["def span(z, c, U, C, la, lo, hi, acc):", _NOINLINE_CALL]
+def fl_source(D: int, folded: bool = False) -> str:
+    """``span(z, c, U, C, la, lo, hi, acc)``: ``acc[j] = Σ_k exp(C_jk + c_j + Σ_d z_jd U_dk) la_jk``;
+    ``folded``: ``span(z, c, U, la, lo, hi, acc)`` with ``e^C`` already in ``la`` (:func:`foldable`)."""
+    L = [f"def span(z, c, U, {'' if folded else 'C, '}la, lo, hi, acc):", _NOINLINE_CALL]
     w = L.append
 
     def emit(G):
         for g in range(G):
             w("        " + "; ".join(f"z{g}_{d} = z[j0 + {g}, {d}]" for d in range(D)))
-            w(f"        c{g} = c[j0 + {g}]; C{g} = C[j0 + {g}, lo:hi]; l{g} = la[j0 + {g}, lo:hi]; t{g} = 0.0")
+            load_C = "" if folded else f"C{g} = C[j0 + {g}, lo:hi]; "
+            w(f"        c{g} = c[j0 + {g}]; {load_C}l{g} = la[j0 + {g}, lo:hi]; t{g} = 0.0")
         w("        " + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(D)))
         w("        for k in range(hi - lo):")
         w("            " + "; ".join(f"u{d} = U{d}[k]" for d in range(D)))
         for g in range(G):
-            w(f"            t{g} += exp(C{g}[k] + c{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(D)])}) * l{g}[k]")
+            C = "" if folded else f"C{g}[k] + "
+            w(f"            t{g} += exp({C}c{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(D)])}) * l{g}[k]")
         w("        " + "; ".join(f"acc[j0 + {g}] = t{g}" for g in range(G)))
 
     _groups(L, emit)
     return "\n".join(L) + "\n"
 
 
-def dce_source(n: int) -> str:
+def dce_source(n: int, folded: bool = False) -> str:
     """``span(z, c, U, C, H, Pn, lo, hi, acc)``: with ``e_q`` over the n positions and ``e_qv`` over
     positions and velocities, ``acc[j, i] = Σ_k exp(e_q) H[j, i, k]`` (i ≤ n) and
-    ``acc[j, n + 1] = Σ_k exp(e_qv) Pn[j, k]``."""
-    L = ["def span(z, c, U, C, H, Pn, lo, hi, acc):", _NOINLINE_CALL, "    vectors_512()"]
+    ``acc[j, n + 1] = Σ_k exp(e_qv) Pn[j, k]``; ``folded``: ``span(z, c, U, H, Pn, lo, hi, acc)``
+    with ``e^{C_q}`` in ``H`` and ``e^{C_q + C_v}`` in ``Pn`` (:func:`foldable`)."""
+    L = [f"def span(z, c, U, {'' if folded else 'C, '}H, Pn, lo, hi, acc):", _NOINLINE_CALL, "    vectors_512()"]
     w = L.append
 
     def emit(G):
         for g in range(G):
             w("        " + "; ".join(f"z{g}_{d} = z[j0 + {g}, {d}]" for d in range(2 * n)))
-            w(f"        cq{g} = c[0, j0 + {g}]; cv{g} = c[1, j0 + {g}]; Cq{g} = C[0, j0 + {g}, lo:hi]; "
-              f"Cv{g} = C[1, j0 + {g}, lo:hi]; p{g} = Pn[j0 + {g}, lo:hi]")
+            load_C = "" if folded else f"Cq{g} = C[0, j0 + {g}, lo:hi]; Cv{g} = C[1, j0 + {g}, lo:hi]; "
+            w(f"        cq{g} = c[0, j0 + {g}]; cv{g} = c[1, j0 + {g}]; {load_C}p{g} = Pn[j0 + {g}, lo:hi]")
             w("        " + "; ".join(f"H{g}_{i} = H[j0 + {g}, {i}, lo:hi]" for i in range(n + 1)))
             w("        " + "; ".join(f"t{g}_{i} = 0.0" for i in range(n + 2)))
         w("        " + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(2 * n)))
         w("        for k in range(hi - lo):")
         w("            " + "; ".join(f"u{d} = U{d}[k]" for d in range(2 * n)))
         for g in range(G):
-            w(f"            e{g} = Cq{g}[k] + cq{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n)])}")
-            w(f"            f{g} = e{g} + Cv{g}[k] + cv{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n, 2 * n)])}")
+            Cq, Cv = ("", "") if folded else (f"Cq{g}[k] + ", f"Cv{g}[k] + ")
+            w(f"            e{g} = {Cq}cq{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n)])}")
+            w(f"            f{g} = e{g} + {Cv}cv{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n, 2 * n)])}")
             w(f"            a{g} = exp(e{g})")
             for i in range(n + 1):
                 w(f"            t{g}_{i} += a{g} * H{g}_{i}[k]")
@@ -181,6 +186,19 @@ def dce_source(n: int) -> str:
 
     _groups(L, emit)
     return "\n".join(L) + "\n"
+
+
+#: Folding ``e^C`` into the weights is exact while no exponent leaves a safe range: the full
+#: exponent ``C + c + z·U`` is ≤ 0, so the query part ``c + z·U`` is at most ``−C``; with
+#: ``−C ≤ FOLD_LIMIT`` it stays ≤ 350 (``e^350 ≈ 1e152``) and the folded weight ``w e^C`` keeps
+#: its sign and at least ``1e-152`` of its size. Beyond that the general passes (``C`` in the
+#: exponent) are used.
+FOLD_LIMIT = 350.0
+
+
+def foldable(*C: np.ndarray) -> bool:
+    """Whether training constants ``C`` (each ≤ 0; their sum per point for GP-FL-DCE's n̂) may be folded."""
+    return all(bool(np.all(np.isfinite(c)) and np.min(c, initial=0.0) >= -FOLD_LIMIT) for c in C)
 
 
 # "reassoc" lets LLVM vectorise the sums over training points (round-off-level changes only);
@@ -209,35 +227,39 @@ def _dce_prologue(n: int) -> str:
 """
 
 
-def _wrappers(n: int) -> str:
+def _wrappers(n: int, folded: bool) -> str:
+    C = "" if folded else "C, "
     text = ""
     for threads in THREADS:
-        text += chunked(f"fl_{threads}", "fl_span", "z, c, U, C, la", threads)
-        text += chunked(f"dce_{threads}", "dce_span", "q, v, mu, W, U, C, H, Pn", threads, span_args="z, c, U, C, H, Pn",
+        text += chunked(f"fl_{threads}", "fl_span", f"z, c, U, {C}la", threads)
+        text += chunked(f"dce_{threads}", "dce_span", f"q, v, mu, W, U, {C}H, Pn", threads, span_args=f"z, c, U, {C}H, Pn",
                         prologue=_dce_prologue(n))
     return text
 
 
-def module_source(n: int) -> str:
-    """The whole generated module for ``n`` joints: ``exp``, the two spans and their parallel wrappers."""
-    fl_span = fl_source(3 * n).replace("def span(", "def fl_span(", 1)
-    dce_span = dce_source(n).replace("def span(", "def dce_span(", 1)
-    return (f'"""gpfl_drake SE posterior-mean passes for n = {n} joints (generated by gpfl_drake.fastpath._sekernel; do not edit)."""\n'
+def module_source(n: int, folded: bool = False) -> str:
+    """The whole generated module for ``n`` joints: ``exp``, the two spans and their wrappers
+    (``folded``: the spans without ``C``, for weights that carry ``e^C``)."""
+    fl_span = fl_source(3 * n, folded).replace("def span(", "def fl_span(", 1)
+    dce_span = dce_source(n, folded).replace("def span(", "def dce_span(", 1)
+    kind = ", training constants folded into the weights" if folded else ""
+    return (f'"""gpfl_drake SE posterior-mean passes for n = {n} joints{kind} (generated by gpfl_drake.fastpath._sekernel; do not edit)."""\n'
             + _HEADER + f"CHUNKS = {CHUNKS}\n" + exp_source() + NOINLINE_SOURCE + VECTORS_512_SOURCE + "\n\n"
-            + _SPAN + "\n" + fl_span + "\n\n" + _SPAN + "\n" + dce_span + _wrappers(n))
+            + _SPAN + "\n" + fl_span + "\n\n" + _SPAN + "\n" + dce_span + _wrappers(n, folded))
 
 
 @lru_cache(maxsize=None)
-def _module(n: int):
+def _module(n: int, folded: bool):
     if isinstance(n, bool):
         raise TypeError(f"the number of joints must be an integer, got {n!r}")
     n = operator.index(n)
     if n < 1:
         raise ValueError(f"need a positive number of joints, got n={n}")
-    return _kernelcache.load(f"se_n{n}", module_source(n), warm_up=lambda m: _warm_up(m, n))
+    name = f"se_n{n}_folded" if folded else f"se_n{n}"
+    return _kernelcache.load(name, module_source(n, folded), warm_up=lambda m: _warm_up(m, n, folded))
 
 
-def compiled_passes(n: int, threads: int = 1):
+def compiled_passes(n: int, threads: int = 1, folded: bool = False):
     """``(fl, dce)`` for ``n`` joints on ``threads`` threads (:data:`THREADS`), compiled (machine
     code cached on disk, :mod:`gpfl_drake.fastpath._kernelcache`):
 
@@ -245,21 +267,20 @@ def compiled_passes(n: int, threads: int = 1):
     - ``dce(q [n], v [n], mu [3n], W [J, 3n], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N],
       out [CHUNKS, J, n + 2]) -> [J, n + 2]`` (ĝ, B̂ columns, n̂; ``z`` and ``c`` formed inside from ``q, v``)
 
-    Both thread counts give the same results, bit for bit.
+    ``folded``: the same without ``C``, for weights that carry ``e^C`` (:func:`foldable`). Both
+    thread counts give the same results, bit for bit.
     """
-    module = _module(n)
     threads = check_threads(threads)
+    module = _module(n, bool(folded))
     return getattr(module, f"fl_{threads}"), getattr(module, f"dce_{threads}")
-
-
 
 compiled_passes.cache_clear = _module.cache_clear  # forgets the loaded modules (a later call loads them again)
 
-def _warm_up(module, n: int, N: int = 4) -> None:
+def _warm_up(module, n: int, folded: bool, N: int = 4) -> None:
     """Call every pass once with the argument types the evaluator uses (loads or compiles them)."""
     J, U = n, np.zeros((3 * n, N))
+    C_fl, C_dce = (() if folded else (np.zeros((J, N)),)), (() if folded else (np.zeros((2, J, N)),))
     for threads in THREADS:
-        getattr(module, f"fl_{threads}")(np.zeros((J, 3 * n)), np.zeros(J), U, np.zeros((J, N)), np.zeros((J, N)),
-                                         np.empty((CHUNKS, J)))
-        getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, np.zeros((2, J, N)),
+        getattr(module, f"fl_{threads}")(np.zeros((J, 3 * n)), np.zeros(J), U, *C_fl, np.zeros((J, N)), np.empty((CHUNKS, J)))
+        getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_dce,
                                           np.zeros((J, n + 1, N)), np.zeros((J, N)), np.empty((CHUNKS, J, n + 2)))
