@@ -143,3 +143,28 @@ def test_numpy_numbers_are_accepted_and_stored_as_python_numbers():
                               plant=PlantOptions(time_step=np.float32(1e-3), joint_damping=np.array(0.5)))
     assert type(config.seed) is int and type(config.kp) is float and type(config.plant.time_step) is float
     json.dumps(config.to_meta(), allow_nan=False)
+
+
+def test_collecting_on_a_robot_with_nothing_added_is_collecting_on_the_nominal_robot(collected):
+    """``robot=TrueRobot()`` (gpfl_drake.mismatch) builds the same plant and loop: the same samples, bit for bit."""
+    from gpfl_drake.mismatch import SensorNoise, TrueRobot
+
+    config, ds = collected
+    again = collect_dataset(config, progress=False, robot=TrueRobot())
+    for column in ("q", "v", "vdot", "tau"):
+        assert np.array_equal(getattr(again, column), getattr(ds, column)), column
+    assert again.meta["plant_fingerprint"] == ds.meta["plant_fingerprint"] == again.meta["nominal_fingerprint"]
+    noisy = TrueRobot(noise=SensorNoise(torque_std=0.1))
+    with pytest.raises(ValueError, match="torque noise is given twice"):
+        collect_dataset(CollectionConfig(duration=0.1, torque_noise_std=0.1), progress=False, robot=noisy)
+
+
+def test_noisy_collection_is_reproducible_by_seed():
+    from gpfl_drake.mismatch import SensorNoise, TrueRobot
+
+    robot = TrueRobot(noise=SensorNoise(torque_std=0.2, position_std=1e-5, velocity_std=1e-4, seed=1))
+    a, b = (collect_dataset(CollectionConfig(duration=0.3, seed=4), progress=False, robot=robot) for _ in range(2))
+    for column in ("q", "v", "vdot", "tau"):
+        assert np.array_equal(getattr(a, column), getattr(b, column)), column
+    c = collect_dataset(CollectionConfig(duration=0.3, seed=4), progress=False, robot=TrueRobot(noise=SensorNoise(seed=1)))
+    assert 0 < np.std(a.tau - c.tau) < 1.0 and 0 < np.abs(a.q - c.q).max() < 1e-3

@@ -405,3 +405,13 @@ def test_enforced_effort_limits_clamp_the_applied_torque_in_simulation():
     unclamped = one_step(PlantOptions(), command)
     np.testing.assert_allclose(clamped, at_limit, rtol=1e-12, atol=1e-12)
     assert np.abs(unclamped - at_limit).max() > 0.5  # rad/s after one step (measured 0.72): the option matters
+
+
+def test_model_text_and_before_finalize_build_the_same_plant_as_the_file(controller_plant):
+    """The hooks the true robot of gpfl_drake.mismatch uses: the URDF as a string, and a call before Finalize."""
+    seen = []
+    plant = make_controller_plant(model_text=IIWA14_URDF.read_text(), before_finalize=lambda p, i: seen.append(p.is_finalized()))
+    assert seen == [False] and plant.is_finalized()
+    assert plant_fingerprint(plant) == plant_fingerprint(controller_plant)
+    with pytest.raises(ValueError, match="model_file or model_text, not both"):
+        make_controller_plant(model_file=IIWA14_URDF, model_text=IIWA14_URDF.read_text())

@@ -296,8 +296,9 @@ def default_robot(payload_mass: float = 5.0, friction_scale: float = 1.0) -> Tru
     - noise: 0.2 N·m on torques, 1e-5 rad on positions, 1e-4 rad/s on velocities, seed 0.
     """
     scale = real(friction_scale, "friction_scale", nonnegative=True)
+    mass = real(payload_mass, "payload_mass", nonnegative=True)
     return TrueRobot(
-        payload=Payload.solid_cylinder(payload_mass, 0.05, 0.15, com=(0.0, 0.0, 0.12)) if payload_mass > 0 else Payload(),
+        payload=Payload.solid_cylinder(mass, 0.05, 0.15, com=(0.0, 0.0, 0.12)) if mass > 0 else Payload(),
         friction=JointFriction(coulomb=tuple(scale * c for c in STURZ_2017_COULOMB),
                                viscous=tuple(scale * c for c in STURZ_2017_VISCOUS), width=0.01),
         link_mass_scale={f"iiwa_link_{i}": (0.85 if i % 2 else 1.15) for i in range(1, 8)},

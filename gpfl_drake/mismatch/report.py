@@ -15,6 +15,8 @@ TITLES = {"no_error": "experiment 1 (e(0) = 0)", "initial_error": "experiment 2 
 
 
 def _cell(s: dict) -> str:
+    if "stopped" in s:
+        return "**stopped**: torque not finite"
     text = f"{s['error_deg']:.3g} (j{s['joint']})"
     return f"**failed ({s['failure_time']:.2f} s)** {text}" if s["failed"] else text
 
@@ -23,15 +25,20 @@ def _at(runs: dict, omega):
     return runs.get("any") or runs.get(omega) or runs.get(str(omega)) or runs.get(float(omega))
 
 
-def steady_state_table(steady: dict, omegas) -> str:
-    """One row per controller: its steady-state error at each ``ω`` of ``omegas``, per experiment."""
+def steady_state_table(steady: dict, omegas, early: bool = False) -> str:
+    """One row per controller: its steady-state error at each ``ω`` of ``omegas``, per experiment
+    (``early``: over the early window, 1 s < t ≤ 2 s, instead of t > 1 s)."""
     experiments = list(steady)
     head = " | ".join(f"{e.replace('_', ' ')}, ω = {w:g}" for e in experiments for w in omegas)
     lines = [f"| controller | {head} |", "|---" * (1 + len(experiments) * len(omegas)) + "|"]
     for label in steady[experiments[0]]:
-        cells = [_cell(_at(steady[e][label], w)) for e in experiments for w in omegas]
+        cells = [_early(_at(steady[e][label], w)) if early else _cell(_at(steady[e][label], w)) for e in experiments for w in omegas]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _early(s: dict) -> str:
+    return "–" if s.get("early_deg") is None else f"{s['early_deg']:.3g}"
 
 
 def nmse_table(nmse: dict) -> str:
@@ -111,6 +118,8 @@ def write_study_report(results: dict, out) -> str:
         nmse_table(results["nmse_percent"]),
         "\nSteady-state error: max |e| for t > 1 s, worst joint [deg] (failed: |e| > 0.25 rad at some time)",
         steady_state_table(results["steady_state"], omegas),
+        "\nThe same over 1 s < t ≤ 2 s only (the reference still inside the training data's ±0.3 rad) [deg]",
+        steady_state_table(results["steady_state"], omegas, early=True),
     ])
 
 

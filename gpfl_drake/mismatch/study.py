@@ -41,7 +41,7 @@ from gpfl_drake.plant import PlantOptions, joint_limits, joint_types
 from gpfl_drake.progress import bar
 from gpfl_drake.residual import train_residual
 from gpfl_drake.systems import ModelBasedController
-from gpfl_drake.validation import integer, real
+from gpfl_drake.validation import real
 
 DEG = 180.0 / np.pi
 NOMINAL, ORACLE, FF_PD = "nominal FL", "oracle FL", "FF-PD (nominal)"
@@ -212,12 +212,24 @@ def controllers(models: dict, nominal, oracle, true_fingerprint: str, config: Tr
     return jobs
 
 
+#: The early window [s] of :func:`steady_state`: after the transient, before the reference's
+#: amplitude (0.165 t) leaves the ±0.3 rad that the training data cover.
+EARLY_WINDOW = (1.0, 2.0)
+
+
 def steady_state(result) -> dict:
-    """``{"error_deg", "joint", "failed", "failure_time"}``: max |e| for t > 1 s (worst joint, degrees)."""
+    """``{"error_deg", "joint", "early_deg", "failed", "failure_time"}``: max |e| for t > 1 s (worst
+    joint, degrees), and ``early_deg`` the same over :data:`EARLY_WINDOW` (None if the horizon ends first).
+
+    A run whose controller raised (a non-finite torque) has ``error_deg = nan`` and ``stopped``, the message.
+    """
     m = tracking_metrics(result.t, result.error, result.tau)
     after = np.asarray(m["max_error_after"], dtype=float)
     worst = int(np.nanargmax(after)) if np.any(np.isfinite(after)) else 0
-    return {"error_deg": float(after[worst] * DEG), "joint": worst + 1, "failed": m["failed"], "failure_time": m["failure_time"]}
+    early = (result.t > EARLY_WINDOW[0]) & (result.t <= EARLY_WINDOW[1])
+    early_deg = float(np.abs(result.error[early]).max() * DEG) if result.t[-1] >= EARLY_WINDOW[1] else None
+    return {"error_deg": float(after[worst] * DEG), "joint": worst + 1, "early_deg": early_deg, "failed": m["failed"],
+            "failure_time": m["failure_time"]}
 
 
 def track(config: MismatchConfig, models: dict, nominal, oracle, true_fingerprint: str, robot: TrueRobot,
@@ -239,8 +251,12 @@ def track(config: MismatchConfig, models: dict, nominal, oracle, true_fingerprin
             for omega in omegas:
                 tracking = replace(base, omega=omega)
                 for label, make in controllers(models, nominal, oracle, true_fingerprint, tracking):
-                    result = run_tracking(make(), tracking, label=label, reference=reference, robot=robot)
-                    runs.setdefault(label, {})[omega] = steady_state(result)
+                    try:
+                        entry = steady_state(run_tracking(make(), tracking, label=label, reference=reference, robot=robot))
+                    except RuntimeError as exc:  # the controller could not compute a finite torque: the run stops
+                        entry = {"error_deg": float("nan"), "joint": 0, "early_deg": None, "failed": True, "failure_time": None,
+                                 "stopped": str(exc)}
+                    runs.setdefault(label, {})[omega] = entry
                     shown.set_postfix_str(f"{experiment} ω={omega:g}: {label}")
                     shown.update(1)
     return out
@@ -282,7 +298,8 @@ def payload_sweep(config: MismatchConfig = MismatchConfig(), masses=(0.0, 3.5, 7
     {label: {ω: ...}}}, "nmse_percent": {mass: ...}, "seconds"}``."""
     omegas = tuple(omegas) if omegas is not None else (config.low_omega, 100.0)
     masses = tuple(real(m, "payload mass", nonnegative=True) for m in masses)
-    integer(len(masses), "number of masses", minimum=1)
+    if not masses:
+        raise ValueError("payload_sweep needs at least one payload mass")
     say = _say(progress)
     start = time.perf_counter()
     out = {"masses": list(masses), "omegas": list(omegas), "experiment": experiment, "steady_state": {}, "nmse_percent": {}}

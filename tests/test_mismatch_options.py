@@ -1,0 +1,126 @@
+"""Tests of gpfl_drake.mismatch.options: every option checked and refused by name, the inertia
+check against Drake's own, the friction's closed form, the default scenario's stated values."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from pydrake.multibody.tree import RotationalInertia
+
+from gpfl_drake.mismatch.options import (
+    MIN_FRICTION_WIDTH,
+    RATED_PAYLOAD,
+    STURZ_2017_COULOMB,
+    STURZ_2017_VISCOUS,
+    JointFriction,
+    Payload,
+    SensorNoise,
+    TrueRobot,
+    check_rotational_inertia,
+    default_robot,
+)
+from helpers import N
+
+
+@pytest.mark.parametrize("make, error, message", [
+    (lambda: Payload(mass=-1.0), ValueError, "Payload.mass must be >= 0"),
+    (lambda: Payload(mass=float("nan")), ValueError, "Payload.mass must be finite"),
+    (lambda: Payload(mass=True), TypeError, "Payload.mass must be a number"),
+    (lambda: Payload(mass=1.0, com=(0.0, 0.0)), ValueError, "Payload.com must have shape (3,)"),
+    (lambda: Payload(mass=1.0, com=(0.0, 0.0, np.inf)), ValueError, "Payload.com has non-finite"),
+    (lambda: Payload(mass=1.0, inertia=(-0.1, 0.1, 0.1, 0, 0, 0)), ValueError, "principal moment"),
+    (lambda: Payload(mass=1.0, inertia=(0.01, 0.01, 0.05, 0, 0, 0)), ValueError, "triangle inequality"),
+    (lambda: Payload(mass=1.0, inertia=(0.01, 0.01, 0.01, 0.02, 0, 0)), ValueError, "principal moment"),
+    (lambda: Payload(mass=1.0, inertia=(0.01, 0.01)), ValueError, "Payload.inertia must have shape (6,)"),
+    (lambda: Payload(mass=0.0, inertia=(0.01, 0.01, 0.01, 0, 0, 0)), ValueError, "zero mass"),
+    (lambda: Payload(mass=1.0, link=""), TypeError, "Payload.link"),
+    (lambda: JointFriction(coulomb=(1.0, -0.5)), ValueError, "JointFriction.coulomb must be >= 0"),
+    (lambda: JointFriction(viscous=(0.1, -0.1)), ValueError, "JointFriction.viscous must be >= 0"),
+    (lambda: JointFriction(coulomb=(1.0, np.nan)), ValueError, "JointFriction.coulomb has non-finite"),
+    (lambda: JointFriction(coulomb=(1.0, 1.0), viscous=(0.1,) * 3), ValueError, "JointFriction.coulomb has 2 joints"),
+    (lambda: JointFriction(width=0.0), ValueError, "JointFriction.width must be > 0"),
+    (lambda: JointFriction(width=1e-4), ValueError, f"JointFriction.width must be >= {MIN_FRICTION_WIDTH}"),
+    (lambda: SensorNoise(torque_std=-0.1), ValueError, "SensorNoise.torque_std must be >= 0"),
+    (lambda: SensorNoise(position_std=-1e-5), ValueError, "SensorNoise.position_std must be >= 0"),
+    (lambda: SensorNoise(velocity_std=np.inf), ValueError, "SensorNoise.velocity_std must be finite"),
+    (lambda: SensorNoise(seed=-1), ValueError, "SensorNoise.seed must be >= 0"),
+    (lambda: SensorNoise(seed=1.5), TypeError, "SensorNoise.seed must be an integer"),
+    (lambda: TrueRobot(link_mass_scale={"iiwa_link_2": 0.0}), ValueError, "link_mass_scale['iiwa_link_2'] must be > 0"),
+    (lambda: TrueRobot(link_mass_scale={"iiwa_link_2": -1.1}), ValueError, "link_mass_scale['iiwa_link_2'] must be > 0"),
+    (lambda: TrueRobot(link_mass_scale=[("iiwa_link_2", 1.1), ("iiwa_link_2", 1.2)]), ValueError, "names 'iiwa_link_2' twice"),
+    (lambda: TrueRobot(link_mass_scale=[1.1]), TypeError, "must map link names to factors"),
+    (lambda: TrueRobot(payload={"mass": 1.0}), TypeError, "TrueRobot.payload must be a Payload"),
+    (lambda: TrueRobot(noise=None), TypeError, "TrueRobot.noise must be a SensorNoise"),
+    (lambda: TrueRobot.from_dict({"payload": {}, "gravity": 9.8}), ValueError, "unknown TrueRobot option(s) ['gravity']"),
+    (lambda: TrueRobot.from_dict({"friction": {"stiction": 1.0}}), ValueError, "unknown JointFriction option(s) ['stiction']"),
+    (lambda: default_robot(friction_scale=-1.0), ValueError, "friction_scale must be >= 0"),
+], ids=lambda x: x if isinstance(x, str) else "")
+def test_bad_values_are_refused_by_name(make, error, message):
+    with pytest.raises(error) as err:
+        make()
+    assert message in str(err.value)
+
+
+@pytest.mark.parametrize("moments", [
+    (0.01, 0.02, 0.025, 0.0, 0.0, 0.0), (0.01, 0.01, 0.02, 0.0, 0.0, 0.0), (0.01, 0.01, 0.0201, 0.0, 0.0, 0.0),
+    (0.02, 0.03, 0.04, 0.005, -0.002, 0.001), (0.02, 0.03, 0.04, 0.02, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    (0.01, 0.01, 0.01, 0.0, 0.0, 0.011), (1e-4, 0.5, 0.5, 0.0, 0.0, 0.0),
+])
+def test_inertia_check_agrees_with_drakes(moments):
+    drake_says = RotationalInertia(*moments).CouldBePhysicallyValid()
+    try:
+        check_rotational_inertia(moments, "I")
+        ours = True
+    except ValueError:
+        ours = False
+    assert ours == drake_says, f"{moments}: Drake {drake_says}, ours {ours}"
+
+
+def test_solid_cylinder_inertia_is_the_closed_form():
+    p = Payload.solid_cylinder(2.0, 0.1, 0.3)
+    assert p.inertia[:3] == pytest.approx((2.0 * (3 * 0.01 + 0.09) / 12.0,) * 2 + (2.0 * 0.01 / 2.0,))
+    assert np.allclose(p.inertia_matrix, np.diag(p.inertia[:3]))
+
+
+def test_friction_torque_is_its_closed_form(rng):
+    Fc, Fv = rng.uniform(0.1, 3.0, N), rng.uniform(0.0, 0.5, N)
+    friction = JointFriction(coulomb=Fc, viscous=Fv, width=0.02)
+    v = rng.normal(0.0, 0.05, (5, N))
+    expected = np.array([[Fc[j] * math.tanh(v[b, j] / 0.02) + Fv[j] * v[b, j] for j in range(N)] for b in range(5)])
+    assert np.allclose(friction.torque(v), expected, rtol=1e-14, atol=0)
+    assert np.allclose(friction.torque(v[0]), expected[0], rtol=1e-14, atol=0)
+    assert np.abs(friction.torque(np.full(N, 2.65 * 0.02)) / (Fc + Fv * 2.65 * 0.02) - 1).max() < 0.01
+    with pytest.raises(ValueError, match=f"given for {N} joints, the robot has 3"):
+        friction.torque(np.zeros(3))
+    assert JointFriction().is_zero and JointFriction().torque(np.ones(N)).tolist() == [0.0] * N
+
+
+def test_noise_is_reproducible_by_seed():
+    noise = SensorNoise(torque_std=0.3, position_std=1e-5, velocity_std=1e-3, seed=7)
+    a, b = noise.state_noise(4, 100, N), noise.state_noise(4, 100, N)
+    assert np.array_equal(a, b) and a.shape == (100, 2 * N)
+    assert not np.array_equal(a, noise.state_noise(5, 100, N))  # another run of the same robot
+    assert not np.array_equal(a, dataclasses.replace(noise, seed=8).state_noise(4, 100, N))
+    assert np.std(a[:, :N]) == pytest.approx(1e-5, rel=0.1) and np.std(a[:, N:]) == pytest.approx(1e-3, rel=0.1)
+    assert np.array_equal(noise.torque_noise(4, (50, N)), noise.torque_noise(4, (50, N)))
+
+
+def test_options_round_trip_through_a_dict_and_are_stored_as_python_numbers():
+    robot = default_robot()
+    again = TrueRobot.from_dict(robot.to_dict())
+    assert again == robot
+    assert all(type(x) is float for x in robot.friction.coulomb + robot.payload.com + robot.payload.inertia)
+    assert TrueRobot(link_mass_scale={"b": 1.1, "a": np.float64(0.9)}).link_mass_scale == (("a", 0.9), ("b", 1.1))
+    assert not TrueRobot().rigid_body_changed and robot.rigid_body_changed
+
+
+def test_default_scenario_holds_its_stated_values():
+    robot = default_robot()
+    assert robot.payload.mass == 5.0 < RATED_PAYLOAD and robot.payload.com == (0.0, 0.0, 0.12)
+    assert robot.friction.coulomb == STURZ_2017_COULOMB and robot.friction.viscous == STURZ_2017_VISCOUS
+    assert robot.friction.width == 0.01
+    assert dict(robot.link_mass_scale) == {f"iiwa_link_{i}": 0.85 if i % 2 else 1.15 for i in range(1, 8)}
+    assert (robot.noise.torque_std, robot.noise.position_std, robot.noise.velocity_std) == (0.2, 1e-5, 1e-4)
+    assert default_robot(0.0).payload == Payload()
+    assert default_robot(friction_scale=2.0).friction.coulomb == tuple(2.0 * c for c in STURZ_2017_COULOMB)

@@ -1,0 +1,91 @@
+"""The mismatch study end to end on tiny settings (examples/mismatch.py, the payload sweep), its
+settings refused by name, and the bookkeeping it rests on (payload masses, steady-state entries)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpfl_drake.mismatch.options import Payload, TrueRobot, default_robot
+from gpfl_drake.mismatch.report import write_payload_report
+from gpfl_drake.mismatch.study import FF_PD, NOMINAL, ORACLE, MismatchConfig, payload_sweep, with_payload_mass
+
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "mismatch.py"
+TINY = dict(train_duration=1.0, test_duration=0.5, subset_size=30, max_iterations=2, horizon=1.1, kernels=("gip",))
+
+
+def example():
+    spec = importlib.util.spec_from_file_location("example_mismatch", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_example_runs_every_controller_and_writes_its_tables_and_figure(tmp_path, capsys):
+    out = tmp_path / "mismatch"
+    argv = ["--train-duration", "1", "--test-duration", "0.5", "--subset", "30", "--iterations", "2", "--horizon", "1.1",
+            "--kernels", "gip", "--omegas", "10", "100", "--out", str(out), "--quiet"]
+    assert example().main(argv) == 0
+    printed = capsys.readouterr()
+    assert "| nominal (URDF) |" in printed.out and "| GP-FL-DCE (GIP residual) |" in printed.out and printed.err == ""
+    report = json.loads((out / "mismatch.json").read_text())
+    labels = {NOMINAL, ORACLE, FF_PD, "GP-FL (GIP)", "GP-FL-DCE (GIP)", "GP-FL (GIP residual)", "GP-FL-DCE (GIP residual)"}
+    for experiment in ("no_error", "initial_error"):
+        assert set(report["steady_state"][experiment]) == labels
+        assert set(report["steady_state"][experiment][NOMINAL]) == {"10.0", "100.0"}
+        assert set(report["steady_state"][experiment][FF_PD]) == {"any"}
+    assert set(report["nmse_percent"]) == {"nominal (URDF)", "oracle", "GIP", "GIP residual"}
+    assert report["config"]["robot"] == json.loads(json.dumps(default_robot().to_dict()))
+    assert (out / "steady_state_vs_omega.png").stat().st_size > 10_000
+
+
+def test_payload_sweep_learns_and_tracks_on_each_robot(tmp_path):
+    sweep = payload_sweep(MismatchConfig(**TINY), masses=(0.0, 6.0), omegas=(100.0,), progress=False)
+    assert sweep["masses"] == [0.0, 6.0] and set(sweep["steady_state"]) == {"0.0", "6.0"}
+    nominal_at = {m: sweep["nmse_percent"][m]["nominal (URDF)"] for m in ("0.0", "6.0")}
+    assert np.mean(nominal_at["6.0"]) > np.mean(nominal_at["0.0"])  # the heavier payload, the worse the URDF's model
+    printed = write_payload_report(sweep, tmp_path)
+    assert "| nominal FL |" in printed and (tmp_path / "steady_state_vs_payload.png").is_file()
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    ({"omegas": (10.0, 30.0)}, ValueError, "must hold the paper's ω = 100"),
+    ({"omegas": (-10.0, 100.0)}, ValueError, "MismatchConfig.omegas must be > 0"),
+    ({"low_omega": 20.0}, ValueError, "low_omega 20.0 must be one of omegas"),
+    ({"kernels": ("se", "rbf")}, ValueError, "MismatchConfig.kernels must be a sequence from"),
+    ({"kernels": "se"}, ValueError, "MismatchConfig.kernels must be a sequence from"),
+    ({"robot": {"payload": {}}}, TypeError, "MismatchConfig.robot must be a TrueRobot"),
+    ({"train_duration": 0.0}, ValueError, "CollectionConfig.duration must be > 0"),
+    ({"amplitude": -0.1}, ValueError, "CollectionConfig.amplitude must be > 0"),
+    ({"subset_size": 1}, ValueError, "TrainingOptions.subset_size must be >= 2"),
+    ({"horizon": float("nan")}, ValueError, "TrackingConfig.duration must be finite"),
+    ({"zeta": 0.0}, ValueError, "TrackingConfig.zeta must be > 0"),
+], ids=lambda x: str(x) if isinstance(x, dict) else "")
+def test_study_settings_are_refused_by_name(kwargs, error, message):
+    with pytest.raises(error) as err:
+        MismatchConfig(**kwargs)
+    assert message in str(err.value)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--omegas", "10", "30"], "must hold the paper's ω = 100"),
+    (["--payload", "-1"], "payload_mass"),
+    (["--friction-scale", "-2"], "friction_scale must be >= 0"),
+])
+def test_bad_options_are_usage_errors_before_any_work(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        example().main(argv)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_payload_mass_keeps_the_shape_and_scales_the_inertia():
+    robot = default_robot()
+    heavier = with_payload_mass(robot, 10.0)
+    assert heavier.payload.mass == 10.0 and heavier.payload.com == robot.payload.com
+    assert np.allclose(heavier.payload.inertia, 2.0 * np.array(robot.payload.inertia))
+    assert with_payload_mass(robot, 0.0).payload == Payload()
+    assert with_payload_mass(TrueRobot(), 5.0).payload == robot.payload  # the default shape
+    assert heavier.friction == robot.friction and heavier.noise == robot.noise

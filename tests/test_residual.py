@@ -1,0 +1,98 @@
+"""Tests of gpfl_drake.residual: a zero GP gives the nominal model exactly; the sum's components are
+the sums of components; the residual's data, fingerprints and refusals; on noise-free data from a
+robot with a payload the residual model beats the nominal model."""
+
+import numpy as np
+import pytest
+
+from gpfl_drake.collection import CollectionConfig, collect_dataset
+from gpfl_drake.dynamics import IncompatibleModelError
+from gpfl_drake.gp import GPPosterior, TrainingOptions
+from gpfl_drake.gp_model import GPInverseDynamics
+from gpfl_drake.metrics import nmse_percent
+from gpfl_drake.mismatch.options import Payload, TrueRobot
+from gpfl_drake.mismatch.world import nominal_model
+from gpfl_drake.plant import PlantOptions, joint_types
+from gpfl_drake.residual import ResidualInverseDynamics, residual_dataset, train_residual
+from gpfl_drake.systems import ModelBasedController
+from helpers import controller_torque, inputs_near_data
+
+pytestmark = pytest.mark.usefixtures("single_thread_math")
+
+
+def zeroed(model: GPInverseDynamics) -> GPInverseDynamics:
+    """The same GP with α = 0: a posterior mean of exactly zero everywhere."""
+    p = model.posterior
+    return GPInverseDynamics(GPPosterior(p.kernel, p.X, p.Y, p.noise_var, alpha=np.zeros_like(p.alpha)), model.kernel_name,
+                             model.joint_names, model.joint_types, model.fingerprint)
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return nominal_model()
+
+
+@pytest.mark.parametrize("kernel", ["se", "gip"])
+def test_a_zero_gp_residual_is_the_nominal_model_exactly(gp_models, nominal, kernel, rng):
+    model = ResidualInverseDynamics(nominal, zeroed(gp_models[kernel]))
+    step, nominal_step = model.evaluator(), nominal.evaluator()
+    for _ in range(3):
+        q, v, r, rd, rdd = inputs_near_data(rng)
+        assert np.array_equal(model.inverse_dynamics(q, v, rdd), nominal.inverse_dynamics(q, v, rdd))
+        assert np.array_equal(step.inverse_dynamics(q, v, rdd), nominal_step.inverse_dynamics(q, v, rdd))
+        c, cn = model.components(q, v), nominal.components(q, v)
+        assert np.array_equal(c.M, cn.M) and np.array_equal(c.n, cn.n) and np.array_equal(c.g, cn.g)
+        fl = [controller_torque(ModelBasedController(m, "fl"), q, v, r, rd, rdd) for m in (model, nominal)]
+        assert np.array_equal(*fl)
+        # GP-FL-DCE's B̂ a is a BLAS product, whose rounding may follow the arrays' memory alignment:
+        # equal components, torques equal to a few ulp
+        dce = [controller_torque(ModelBasedController(m, "fl_dce"), q, v, r, rd, rdd) for m in (model, nominal)]
+        assert np.allclose(*dce, rtol=1e-14, atol=1e-12)
+    Q = np.stack([inputs_near_data(rng)[0] for _ in range(4)])
+    assert np.array_equal(model.inverse_dynamics(Q, 0 * Q, Q), nominal.inverse_dynamics(Q, 0 * Q, Q))
+
+
+@pytest.mark.parametrize("kernel", ["se", "gip"])
+def test_components_are_the_sums_of_the_nominal_and_the_gp_components(gp_models, nominal, kernel, rng):
+    gp = gp_models[kernel]
+    model = ResidualInverseDynamics(nominal, gp)
+    q, v, _, _, a = inputs_near_data(rng)
+    c, cn, cg = model.components(q, v), nominal.components(q, v), gp.components(q, v)  # eq. 8-10 on the GP
+    for got, want in ((c.M, cn.M + cg.M), (c.n, cn.n + cg.n), (c.g, cn.g + cg.g)):
+        assert np.array_equal(got, want)
+    assert np.array_equal(model.evaluator().inverse_dynamics(q, v, a), nominal.inverse_dynamics(q, v, a) + gp.inverse_dynamics(q, v, a))
+    assert model.fingerprint == gp.fingerprint and model.kernel_name == kernel
+
+
+def test_residual_dataset_holds_the_residual_and_records_the_nominal(tiny_dataset, nominal):
+    res = residual_dataset(tiny_dataset, nominal)
+    assert np.allclose(res.tau + nominal.inverse_dynamics(res.q, res.v, res.vdot), tiny_dataset.tau, rtol=1e-12, atol=1e-9)
+    assert res.meta["nominal_fingerprint"] == nominal.fingerprint and res.meta["target"] == "residual"
+    assert res.meta["plant_fingerprint"] == tiny_dataset.meta["plant_fingerprint"]
+    assert "target" not in tiny_dataset.meta  # the original is untouched
+
+
+def test_a_residual_learned_against_another_nominal_model_is_refused(tiny_dataset, nominal):
+    options = TrainingOptions(subset_size=40, max_iterations=2, verbose=False)
+    model = train_residual(tiny_dataset, nominal, "gip", options=options)
+    ResidualInverseDynamics(nominal_model(), model.residual)  # the same URDF and options: accepted
+    with pytest.raises(IncompatibleModelError, match="learned against another nominal model"):
+        ResidualInverseDynamics(nominal_model(PlantOptions(joint_damping=0.1)), model.residual)
+    with pytest.raises(TypeError, match="must be an InverseDynamicsModel"):
+        ResidualInverseDynamics(nominal, object())
+
+
+def test_on_noise_free_data_the_residual_model_beats_the_nominal_model(nominal):
+    robot = TrueRobot(payload=Payload.solid_cylinder(6.0, 0.05, 0.15, com=(0.0, 0.0, 0.12)))
+    data = {}
+    for which, seed, duration in (("train", 11, 3.0), ("test", 12, 1.5)):
+        data[which] = collect_dataset(CollectionConfig(duration=duration, seed=seed), progress=False, robot=robot)
+        data[which].meta["joint_types"] = list(joint_types(nominal.plant))
+    model = train_residual(data["train"], nominal, "gip", options=TrainingOptions(subset_size=100, max_iterations=15, verbose=False))
+    test = data["test"]
+    ours = nmse_percent(model.inverse_dynamics(test.q, test.v, test.vdot), test.tau)
+    theirs = nmse_percent(nominal.inverse_dynamics(test.q, test.v, test.vdot), test.tau)
+    assert np.mean(ours) < 0.2 * np.mean(theirs), f"residual {ours}, nominal {theirs}"
+    wrong = theirs > 1.0  # the joints whose nominal torque the payload makes wrong (not j7: the payload is on its axis)
+    assert wrong.sum() >= 5 and np.all(ours[wrong] < theirs[wrong]), f"residual {ours}, nominal {theirs}"
+    assert np.all(ours[1:4] < 0.1 * theirs[1:4])  # the joints that carry the payload's weight
