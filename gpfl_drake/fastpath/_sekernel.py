@@ -55,13 +55,21 @@ CACHE = globals().get("CACHE", True)  # set False by gpfl_drake.fastpath._kernel
 """
 
 
+#: ``e^r`` on ``|r| ≤ ln 2 / 2`` as a degree-11 polynomial, highest power first: the
+#: near-minimax (Chebyshev) fit ``mpmath.chebyfit(mpmath.exp, [−a, a], 12)`` with
+#: ``a = (ln 2 / 2)(1 + 1e-6)``, 40 digits, rounded to float64; relative error 4.5e-18 (0.04 ulp),
+#: where a Taylor polynomial needs degree 13 for the same (two FMAs more per exponential).
+EXP_POLYNOMIAL = (2.5110037721946562e-08, 2.7632639789868395e-07, 2.7557240918265525e-06, 2.480148548192088e-05,
+                  0.00019841269890047406, 0.0013888888952315155, 0.008333333333319601, 0.04166666666648809,
+                  0.1666666666666668, 0.5000000000000019, 1.0, 1.0)
+
+
 def exp_source() -> str:
     """Source of the vectorisable ``exp`` (and the float64 ↔ int64 bitcasts it needs)."""
     log2e, ln2_hi, ln2_lo = 1.4426950408889634, 6.93147180369123816490e-01, 1.90821492927058770002e-10
     shift = 1.5 * 2.0**52  # t = y log2e + shift rounds y log2e to an integer k, held in t's last bits
     bias = 1023 - int(np.float64(shift).view(np.int64))  # (bits(t) + bias) << 52 = bits of 2^k
-    inv = [1.0 / math.factorial(i) for i in range(14)]
-    horner = "\n".join(f"    p = p * r + {c!r}" for c in inv[12:1:-1])
+    horner = "\n".join(f"    p = p * r + {c!r}" for c in EXP_POLYNOMIAL[1:])
     # Only "contract" (FMA): reassociation would undo the two-part reduction by ln 2. The flags are
     # per instruction, so they hold where LLVM inlines this into the passes.
     return f"""
@@ -95,10 +103,8 @@ def exp(x):
     t = y * {log2e!r} + {shift!r}  # k = round(y / ln 2) in t's last bits
     kf = t - {shift!r}
     r = (y - kf * {ln2_hi!r}) - kf * {ln2_lo!r}  # |r| <= ln2 / 2 (+ rounding)
-    p = {inv[13]!r}
+    p = {EXP_POLYNOMIAL[0]!r}
 {horner}
-    p = p * r + 1.0
-    p = p * r + 1.0
     scale = as_float((as_int(t) + {bias}) << 52)  # 2^k, k in [-1010, 1023]: a normal float
     return math.inf if y > {_MAX_EXPONENT!r} else p * scale
 """
@@ -135,7 +141,7 @@ def _groups(lines: list[str], emit) -> None:
 def fl_source(D: int, folded: bool = False) -> str:
     """``span(z, c, U, C, la, lo, hi, acc)``: ``acc[j] = Σ_k exp(C_jk + c_j + Σ_d z_jd U_dk) la_jk``;
     ``folded``: ``span(z, c, U, la, lo, hi, acc)`` with ``e^C`` already in ``la`` (:func:`foldable`)."""
-    L = [f"def span(z, c, U, {'' if folded else 'C, '}la, lo, hi, acc):", _NOINLINE_CALL]
+    L = [f"def span(z, c, U, {'' if folded else 'C, '}la, lo, hi, acc):", _NOINLINE_CALL, "    vectors_512()"]
     w = L.append
 
     def emit(G):
