@@ -20,7 +20,7 @@ from pydrake.geometry import StartMeshcat
 from gpfl_drake.experiments import TrackingConfig, check_fits_in_memory
 from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
 from gpfl_drake.paper.report import write_tracking_report
-from gpfl_drake.paper.study import EXPERIMENTS, GP_CONTROLLERS, run_study
+from gpfl_drake.paper.study import EXPERIMENTS, GP_CONTROLLERS, OPT_IN_CONTROLLERS, run_study
 from gpfl_drake.validation import writable_folder
 from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
 
@@ -28,7 +28,7 @@ from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
-    p.add_argument("--controllers", nargs="+", default=list(GP_CONTROLLERS), choices=list(GP_CONTROLLERS))
+    p.add_argument("--controllers", nargs="+", default=list(GP_CONTROLLERS), choices=[*GP_CONTROLLERS, *OPT_IN_CONTROLLERS])
     p.add_argument("--experiments", nargs="+", default=list(EXPERIMENTS), choices=list(EXPERIMENTS))
     p.add_argument("--exact-only", action="store_true", help="run only the exact-model baseline (no GP training)")
     p.add_argument("--seed", type=int, default=0, help="seed of the reference frequencies F_j ~ N(0.5, 1)")

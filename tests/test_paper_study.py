@@ -57,3 +57,35 @@ def test_study_recordings_need_a_meshcat(tmp_path):
     with pytest.raises(ValueError, match="recordings need a meshcat"):
         run_study({}, base=TrackingConfig(duration=0.01), recordings=tmp_path)
     assert not list(tmp_path.iterdir())
+
+
+def test_opt_in_controllers_are_not_in_the_default_study():
+    from gpfl_drake.paper.study import GP_CONTROLLERS, OPT_IN_CONTROLLERS
+
+    assert tuple(GP_CONTROLLERS) == ("GP-FL", "GP-FL-DCE", "FF-PD")
+    assert run_study.__defaults__[0] == tuple(GP_CONTROLLERS)
+    assert OPT_IN_CONTROLLERS == ("GP-FL (supervised)", "GP-FL-DCE (PD B̂)")
+    assert not set(OPT_IN_CONTROLLERS) & set(GP_CONTROLLERS)
+
+
+def test_pd_b_hat_dce_equals_gp_fl_dce_where_b_hat_is_positive_definite(gp_models):
+    config = TrackingConfig(duration=0.3)
+    for kernel in ("se", "gip"):
+        pd = run_tracking(gp_controller(gp_models[kernel], "GP-FL-DCE (PD B̂)", config), config)
+        plain = run_tracking(gp_controller(gp_models[kernel], "GP-FL-DCE", config), config)
+        np.testing.assert_array_equal(pd.tau, plain.tau)
+
+
+def test_supervised_study_entry_switches_before_the_unsupervised_failure_and_reports_it(gp_models):
+    from gpfl_drake.paper.report import study_metrics, supervision_records, supervision_table
+
+    base = TrackingConfig(duration=0.4)
+    results = run_study({"se": gp_models["se"]}, ("GP-FL", "GP-FL (supervised)"), ("initial_error",), base, progress=False)
+    runs = results["initial_error"]
+    assert set(runs) == {"exact FL", "GP-FL (SE)", "GP-FL (supervised) (SE)"}
+    metrics = study_metrics(results)
+    assert metrics["initial_error"]["GP-FL (SE)"]["failed"] and not metrics["initial_error"]["GP-FL (supervised) (SE)"]["failed"]
+    record = supervision_records(results, metrics, {"se": gp_models["se"]}, base)["initial_error"]["GP-FL (supervised) (SE)"]
+    assert record["switches"][0]["time"] < record["unsupervised_failure_time"] and record["first_switch_before_unsupervised_failure"]
+    assert record["num_switches"] == len(record["switches"]) and record["failure_time"] is None
+    assert "GP-FL (supervised) (SE)" in supervision_table({"initial_error": {"GP-FL (supervised) (SE)": record}})

@@ -7,6 +7,7 @@ Used by ``examples/track.py`` and ``examples/learn.py``; everything here works o
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ import numpy as np
 from gpfl_drake.metrics import tracking_metrics
 from gpfl_drake.paper.diagnostics import run_diagnostics
 from gpfl_drake.paper.numbers import PAPER_NMSE, PAPER_TRACKING
-from gpfl_drake.paper.study import EXACT, EXPERIMENTS
+from gpfl_drake.paper.study import EXACT, EXPERIMENTS, SUPERVISED, supervised_replay
 from gpfl_drake.plotting import error_boxplot, plot_tracking
 
 DEG = 180.0 / np.pi
@@ -83,6 +84,44 @@ def diagnostics_table(diagnostics: dict) -> str:
     return "\n".join(lines)
 
 
+def supervision_records(results: dict, metrics: dict, models: dict, base) -> dict:
+    """``{experiment: {label: record}}`` for every supervised run (:data:`~gpfl_drake.paper.study.SUPERVISED`):
+    its switches (time, from, to, score; :func:`~gpfl_drake.paper.study.supervised_replay`), their
+    number, its failure time, and the failure time of the unsupervised GP-FL run with the same
+    kernel in the same experiment (when the study ran it). Empty when no run was supervised."""
+    out = {}
+    for experiment, runs in results.items():
+        for label, r in runs.items():
+            if r.controller != SUPERVISED or r.kernel not in models:
+                continue
+            config = replace(base, initial_error=EXPERIMENTS[experiment])
+            replay = supervised_replay(r, models[r.kernel], config)
+            plain = metrics[experiment].get(f"GP-FL ({r.kernel.upper()})")
+            first = replay.switches[0].time if replay.switches else None
+            failure = None if plain is None else plain["failure_time"]
+            out.setdefault(experiment, {})[label] = {
+                "switches": [{"time": s.time, "from": s.source, "to": s.target, "score": s.score} for s in replay.switches],
+                "num_switches": len(replay.switches),
+                "failure_time": metrics[experiment][label]["failure_time"],
+                "unsupervised_failure_time": failure,
+                "first_switch_before_unsupervised_failure": None if failure is None or first is None else first < failure,
+                "fraction_in_mode": [float(np.mean(replay.mode == j)) for j in range(int(replay.mode.max()) + 1)],
+            }
+    return out
+
+
+def supervision_table(supervision: dict) -> str:
+    """The records of :func:`supervision_records` as markdown: switch times against the unsupervised failure."""
+    lines = ["| experiment | run | failed | switches (t [s]: from → to, score) | unsupervised GP-FL failed at [s] |", "|---|---|---|---|---|"]
+    for experiment, runs in supervision.items():
+        for label, rec in runs.items():
+            switches = "; ".join(f"{s['time']:.3f}: {s['from']} → {s['to']} ({s['score']:.3g})" for s in rec["switches"]) or "none"
+            failed = "no" if rec["failure_time"] is None else f"yes ({rec['failure_time']:.3f} s)"
+            plain = "–" if rec["unsupervised_failure_time"] is None else f"{rec['unsupervised_failure_time']:.3f}"
+            lines.append(f"| {experiment} | {label} | {failed} | {switches} | {plain} |")
+    return "\n".join(lines)
+
+
 def tracking_figures(results: dict, out: Path) -> list[Path]:
     """Every run per experiment (``{experiment}_{joints,torques,errors}.png``) and the paper's
     selections (``paper_{experiment}_{q,tau,error}.png``, as its Fig. 3-5)."""
@@ -114,10 +153,15 @@ def write_tracking_report(results: dict, models: dict, true_model, base, out: Pa
     if diagnostics:
         parts += ["\nDiagnostics (state leaves the training inputs' range; smallest eigenvalue of B⁻¹B̂ along the run, up to failure)",
                   diagnostics_table(diagnostics)]
+    supervision = supervision_records(results, metrics, models, base) if models else {}
+    if supervision:
+        parts += ["\nSupervision (modes: 0 = GP-FL, 1 = GP-FL-DCE with PD B̂; switches replayed from the run's inputs)",
+                  supervision_table(supervision)]
     report = {"config": {"seed": base.seed, "duration": base.duration, "omega": base.omega, "zeta": base.zeta,
                          "frequencies": base.reference().frequencies.tolist()},
               **(extra or {}), "metrics": metrics, "diagnostics": diagnostics,
-              "realtime_factor": {e: {label: r.realtime_factor for label, r in runs.items()} for e, runs in results.items()}}
+              "realtime_factor": {e: {label: r.realtime_factor for label, r in runs.items()} for e, runs in results.items()},
+              **({"supervision": supervision} if supervision else {})}
     (out / "metrics.json").write_text(json.dumps(report, indent=2))
     return "\n".join(parts)
 

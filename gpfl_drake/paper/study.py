@@ -13,12 +13,18 @@ from dataclasses import replace
 from pathlib import Path
 
 from gpfl_drake.experiments import TrackingConfig, TrackingResult, exact_model_controller, run_tracking
+from gpfl_drake.laws import FeedbackLinearizationDCE
 from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
 from gpfl_drake.progress import bar
 from gpfl_drake.systems import ModelBasedController
 
 #: Controllers of the study: name → control law (:mod:`gpfl_drake.laws`).
 GP_CONTROLLERS = {"GP-FL": "fl", "GP-FL-DCE": "fl_dce", "FF-PD": "ff_pd"}
+#: Opt-in controllers (run when named, never by default; docs/supervisor.md): GP-FL under the
+#: novelty supervisor (:class:`~gpfl_drake.supervisor.Supervisor`, its default modes), and
+#: GP-FL-DCE with B̂ made positive definite at the floor of the model's own training states.
+SUPERVISED, PD_DCE = "GP-FL (supervised)", "GP-FL-DCE (PD B̂)"
+OPT_IN_CONTROLLERS = (SUPERVISED, PD_DCE)
 #: Joint-space PD gains of the feed-forward + PD comparison [N·m/rad], [N·m·s/rad]: those of the
 #: hand-tuned data-collection controller.
 FF_PD_GAINS = (1500.0, 80.0)
@@ -30,23 +36,41 @@ EXACT = "exact FL"
 
 def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfig(), joint_names=None,
                   plant_fingerprint=None) -> ModelBasedController:
-    """A GP controller by name (``"GP-FL"``, ``"GP-FL-DCE"`` or ``"FF-PD"``) with ``config``'s gains.
+    """A GP controller by name (``"GP-FL"``, ``"GP-FL-DCE"``, ``"FF-PD"`` or one of
+    :data:`OPT_IN_CONTROLLERS`) with ``config``'s gains.
 
     A model for another robot than the one ``config`` simulates (other joints, or another
     :func:`~gpfl_drake.plant.plant_fingerprint`) is refused; ``joint_names`` and
     ``plant_fingerprint`` default to those of that plant.
     """
-    if controller not in GP_CONTROLLERS:
-        raise ValueError(f"unknown controller {controller!r}; choose from {sorted(GP_CONTROLLERS)}")
-    law = GP_CONTROLLERS[controller]
+    if controller not in GP_CONTROLLERS and controller not in OPT_IN_CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; choose from {sorted(GP_CONTROLLERS) + sorted(OPT_IN_CONTROLLERS)}")
+    law = GP_CONTROLLERS.get(controller)
     kp, kd = FF_PD_GAINS if law == "ff_pd" else config.gains()
     kernel = getattr(model, "kernel_name", "model").upper()
     if joint_names is None or plant_fingerprint is None:  # the plant that run_tracking simulates for this config
         exact = ExactInverseDynamics(make_controller_plant(config.plant))
         joint_names = exact.joint_names if joint_names is None else joint_names
         plant_fingerprint = exact.fingerprint if plant_fingerprint is None else plant_fingerprint
+    if controller == SUPERVISED:
+        from gpfl_drake.supervisor import Supervisor
+
+        return Supervisor(model, kp=kp, kd=kd, period=config.plant.time_step, joint_names=joint_names,
+                          plant_fingerprint=plant_fingerprint, name=f"{controller} ({kernel})")
+    if controller == PD_DCE:
+        from gpfl_drake.supervisor import training_pd_floor
+
+        law = FeedbackLinearizationDCE(pd_floor=training_pd_floor(model))
     return ModelBasedController(model, law, kp, kd, joint_names=joint_names, plant_fingerprint=plant_fingerprint,
                                 name=f"{controller} ({kernel})")
+
+
+def supervised_replay(result: TrackingResult, model, config: TrackingConfig = TrackingConfig()):
+    """What the supervisor of a ``"GP-FL (supervised)"`` run did, step by step
+    (:meth:`~gpfl_drake.supervisor.Supervisor.replay` on the run's logged inputs): its modes,
+    novelty scores and switches, from the run's result alone."""
+    supervisor = gp_controller(model, SUPERVISED, config)
+    return supervisor.replay(result.t, result.q, result.v, result.r, result.rd, result.rdd)
 
 
 def _names(what: str, names, known) -> tuple[str, ...]:
@@ -72,7 +96,7 @@ def run_study(models: dict, controllers=tuple(GP_CONTROLLERS), experiments=tuple
     """
     if recordings is not None and meshcat is None:
         raise ValueError("recordings need a meshcat to record from")
-    controllers = _names("controllers", controllers, GP_CONTROLLERS)
+    controllers = _names("controllers", controllers, (*GP_CONTROLLERS, *OPT_IN_CONTROLLERS))
     experiments = _names("experiments", experiments, EXPERIMENTS)
     exact = ExactInverseDynamics(make_controller_plant(base.plant))
     reference = base.reference()
