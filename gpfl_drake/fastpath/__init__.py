@@ -77,7 +77,6 @@ class SEEvaluator:
         U = X - self.mu
         self.W = (1.0 / ell**2).T  # [3n, J]
         self.WT = np.ascontiguousarray(self.W.T)  # [J, 3n]
-        self._W_half = -0.5 * self.W  # c = (u ∘ u) @ (−½ W), exactly −½ ((u ∘ u) @ W)
         self.UT = np.ascontiguousarray(U.T)  # [3n, N]
         half_sq = -0.5 * U**2  # [N, 3n]
         C_fl = (half_sq @ self.W).T  # [J, N]
@@ -126,10 +125,8 @@ class SEEvaluator:
         return other
 
     def inverse_dynamics(self, q, v, vdot):
-        u = np.concatenate([q, v, vdot]) - self.mu
-        z = self.WT * u  # [J, 3n]
-        c = (u * u) @ self._W_half  # [J]
-        return self._passes[0](z, c, *self._fl_constants, np.empty((CHUNKS, self.J)))
+        q, v, vdot = (np.ascontiguousarray(x, dtype=np.float64) for x in (q, v, vdot))  # one compiled signature
+        return self._passes[0](q, v, vdot, self.mu, self.WT, *self._fl_constants, np.empty((CHUNKS, self.J)))
 
     def components(self, q, v):
         n = self.n

@@ -212,34 +212,31 @@ def foldable(*C: np.ndarray) -> bool:
 _SPAN = '@numba.njit(fastmath={"reassoc", "contract", "nsz"}, boundscheck=False, nogil=True, error_model="numpy", cache=CACHE)'
 
 
-def _dce_prologue(n: int) -> str:
-    """The DCE query's constants from ``q, v`` (compiled, in the wrapper): with ``u = (q, v) − μ``,
-    ``z_jd = W_jd u_d`` [J, 2n], ``c[0, j] = −½ Σ_{d<n} W_jd u_d²`` and ``c[1, j]`` the same over the velocities."""
-    return f"""    J = W.shape[0]
-    z = np.empty((J, {2 * n}))
-    c = np.empty((2, J))
-    for j in range(J):
-        cq = 0.0
-        cv = 0.0
-        for d in range({n}):
-            uq = q[d] - mu[d]
-            uv = v[d] - mu[{n} + d]
-            z[j, d] = W[j, d] * uq
-            z[j, {n} + d] = W[j, {n} + d] * uv
-            cq += W[j, d] * uq * uq
-            cv += W[j, {n} + d] * uv * uv
-        c[0, j] = -0.5 * cq
-        c[1, j] = -0.5 * cv
-"""
+def _prologue(n: int, groups: int, one_sum: bool) -> str:
+    """A query's constants, formed inside the compiled wrapper from its ``groups`` input vectors
+    (``x0 = q, x1 = v[, x2 = q̈]``): with ``u = x − μ``, ``z_jd = W_jd u_d`` [J, groups · n] and
+    ``c[g, j] = −½ Σ_d W_jd u_d²`` over the inputs of group ``g`` (``one_sum``: ``c[j]``, over all)."""
+    D = groups * n
+    lines = ["    J = W.shape[0]", f"    z = np.empty((J, {D}))", "    c = np.empty(J)" if one_sum else f"    c = np.empty(({groups}, J))",
+             "    for j in range(J):"]
+    for g in range(groups):
+        acc = "s0" if one_sum else f"s{g}"
+        if g == 0 or not one_sum:
+            lines.append(f"        {acc} = 0.0")
+        lines += [f"        for d in range({n}):", f"            u = x{g}[d] - mu[{g * n} + d]",
+                  f"            z[j, {g * n} + d] = W[j, {g * n} + d] * u", f"            {acc} += W[j, {g * n} + d] * u * u"]
+    lines += ["        c[j] = -0.5 * s0"] if one_sum else [f"        c[{g}, j] = -0.5 * s{g}" for g in range(groups)]
+    return "\n".join(lines) + "\n"
 
 
 def _wrappers(n: int, folded: bool) -> str:
     C = "" if folded else "C, "
     text = ""
     for threads in THREADS:
-        text += chunked(f"fl_{threads}", "fl_span", f"z, c, U, {C}la", threads)
-        text += chunked(f"dce_{threads}", "dce_span", f"q, v, mu, W, U, {C}H, Pn", threads, span_args=f"z, c, U, {C}H, Pn",
-                        prologue=_dce_prologue(n))
+        text += chunked(f"fl_{threads}", "fl_span", f"x0, x1, x2, mu, W, U, {C}la", threads, span_args=f"z, c, U, {C}la",
+                        prologue=_prologue(n, 3, one_sum=True))
+        text += chunked(f"dce_{threads}", "dce_span", f"x0, x1, mu, W, U, {C}H, Pn", threads, span_args=f"z, c, U, {C}H, Pn",
+                        prologue=_prologue(n, 2, one_sum=False))
     return text
 
 
@@ -269,9 +266,11 @@ def compiled_passes(n: int, threads: int = 1, folded: bool = False):
     """``(fl, dce)`` for ``n`` joints on ``threads`` threads (:data:`THREADS`), compiled (machine
     code cached on disk, :mod:`gpfl_drake.fastpath._kernelcache`):
 
-    - ``fl(z [J, 3n], c [J], U [3n, N], C [J, N], la [J, N], out [CHUNKS, J]) -> f̂ [J]``
+    - ``fl(q [n], v [n], q̈ [n], mu [3n], W [J, 3n], U [3n, N], C [J, N], la [J, N], out [CHUNKS, J]) -> f̂ [J]``
     - ``dce(q [n], v [n], mu [3n], W [J, 3n], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N],
-      out [CHUNKS, J, n + 2]) -> [J, n + 2]`` (ĝ, B̂ columns, n̂; ``z`` and ``c`` formed inside from ``q, v``)
+      out [CHUNKS, J, n + 2]) -> [J, n + 2]`` (ĝ, B̂ columns, n̂)
+
+    (``μ`` the training mean, ``W = 1/ℓ²``; each forms its ``z`` and ``c`` inside.)
 
     ``folded``: the same without ``C``, for weights that carry ``e^C`` (:func:`foldable`). Both
     thread counts give the same results, bit for bit.
@@ -287,6 +286,7 @@ def _warm_up(module, n: int, folded: bool, N: int = 4) -> None:
     J, U = n, np.zeros((3 * n, N))
     C_fl, C_dce = (() if folded else (np.zeros((J, N)),)), (() if folded else (np.zeros((2, J, N)),))
     for threads in THREADS:
-        getattr(module, f"fl_{threads}")(np.zeros((J, 3 * n)), np.zeros(J), U, *C_fl, np.zeros((J, N)), np.empty((CHUNKS, J)))
+        getattr(module, f"fl_{threads}")(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_fl,
+                                         np.zeros((J, N)), np.empty((CHUNKS, J)))
         getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_dce,
                                           np.zeros((J, n + 1, N)), np.zeros((J, N)), np.empty((CHUNKS, J, n + 2)))
