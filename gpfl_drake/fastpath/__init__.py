@@ -9,14 +9,17 @@ The controllers query the posterior mean at points that share structure:
   and n̂ come from one pass over the training points.
 
 Nothing here is approximate: results equal the plain kernel evaluation to round-off. Training
-inputs are centred, scaled and combined with α once, at construction. A step is one to three
-compiled passes over the training points (numba, private modules of this package, generated for the joint count so that they vectorise), each split into
-two fixed halves that run on two threads where numba has them; results do not depend on the
-number of threads.
+inputs are centred, scaled and combined with α once, at construction. A step is one or two
+compiled passes over the training points (numba, private modules of this package, generated for
+the joint count or joint types so that they vectorise), each over two fixed chunks summed in a
+fixed order: on the calling thread (``threads=1``, the default) or on two of numba's threads
+(``threads=2``; :mod:`gpfl_drake.fastpath.threads` says when that pays). The results are the same
+bits either way.
 
 Each call allocates its own (small) output arrays, so an evaluator holds no per-call state and may
-be used from several threads at once (with numba's ``omp`` or ``tbb`` threading layer, the default
-where either is installed; its ``workqueue`` fallback refuses concurrent parallel calls).
+be used from several threads at once (for ``threads=2`` with numba's ``omp`` or ``tbb`` threading
+layer, the default where either is installed; its ``workqueue`` fallback refuses concurrent
+parallel calls).
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@ For output ``j`` and training point ``k`` the pass forms
 
 with the position features of the training point generated in registers from ``sin Q_ki`` and
 ``cos Q_ki`` (revolute: ``[s, c, 1, s², s c, c²]``) or from ``Q_ki`` (prismatic: ``[x, 1, x²]``),
-exactly as :meth:`~gpfl_drake.kernels.RevoluteFactor.features` forms them, and accumulates
+as :meth:`~gpfl_drake.kernels.RevoluteFactor.features` forms them (a revolute factor with
+``c² = 1 − s²`` folded into its weights: four FMAs), and accumulates
 
     acc[j, d]     = Σ_k P_jk A_kd          (d < n; B̂ before the weights ``wa``)
     acc[j, n]     = Σ_k P_jk               (ĝ before the offset ``σ0``)
@@ -16,8 +17,10 @@ in one pass, without intermediate arrays. The loop body is generated as source t
 joint types (every sum over joints written out), so LLVM vectorises it over training points;
 a Python loop or a runtime-length inner loop would not vectorise.
 
-The training points are split into ``CHUNKS`` fixed halves summed in a fixed order, run on two
-threads when numba has them: the result does not depend on the number of threads.
+The training points are split into ``CHUNKS`` fixed halves summed in a fixed order, with two
+wrappers over one noinline span (:mod:`gpfl_drake.fastpath._codegen`): on the calling thread or on
+two of numba's threads, the same bits either way. The span uses 512-bit vectors where the CPU has
+them.
 
 Compilation happens when the first evaluator for a joint-type signature is built (tens of seconds;
 benchmarks/README.md); the generated module is a file in the kernel cache

@@ -12,19 +12,27 @@ with no intermediate arrays:
   ``H`` of the training-set constants at ``q̇ = 0``, ``q̈ ∈ {0, 1_j}``) and over positions and
   velocities (n̂, against ``Pn``).
 
+Where no exponent can leave ±350 (:func:`foldable`; the iiwa models are far inside), ``e^C`` is
+folded into the weights once, at construction, and the passes read one array and add one term
+fewer per output and training point (the *folded* module); otherwise the general module keeps
+``C`` in the exponent. Each is built only for the models that need it.
+
 The sums over inputs are written out in generated source, so that LLVM vectorises over training
-points, and each loop serves two outputs (:data:`GROUP`), so that every training input it loads
-feeds two exponents. The exponential is :func:`exp`, written here so that it vectorises too (numba's own
+points (512-bit vectors where the CPU has them, a per-function attribute,
+:data:`~gpfl_drake.fastpath._codegen.VECTORS_512_SOURCE`), and each loop serves two outputs
+(:data:`GROUP`), so that every training input it loads feeds two exponents. The query's ``z`` and
+``c`` are formed in the compiled wrapper too. The exponential is :func:`exp`, written here so that it vectorises (numba's own
 ``math.exp`` is a scalar libm call, 3× slower than the whole rest of the pass): Cody-Waite
-reduction by ln 2 and a degree-13 Taylor polynomial, within 1 ulp of ``numpy.exp`` over
+reduction by ln 2, rounded by the ``1.5 · 2^52`` shift whose bits also give ``2^k``, and a
+degree-11 near-minimax polynomial (:data:`EXP_POLYNOMIAL`), within 1 ulp of ``numpy.exp`` over
 ``[−700, 709]`` (tested). Exponents below −700 are raised to −700 (e^−700 ≈ 1e−304 is still a
 normal float; subnormal results would slow every later operation 100×); a NaN is passed through.
 
-Each pass splits the training points into ``CHUNKS`` fixed halves, on two threads when numba has
-them; the chunk sums are added in a fixed order, so results do not depend on the number of
-threads. Compilation: once per joint count (tens of seconds; benchmarks/README.md); the generated
-module is a file in the kernel cache (:mod:`gpfl_drake.fastpath._kernelcache`), so later processes load
-numba's machine code instead.
+Each pass splits the training points into ``CHUNKS`` fixed halves, summed in a fixed order, and has
+two wrappers over one noinline span (:mod:`gpfl_drake.fastpath._codegen`): on the calling thread or
+on two of numba's threads, the same bits either way. Compilation: once per joint count and module
+(tens of seconds; benchmarks/README.md); the generated module is a file in the kernel cache
+(:mod:`gpfl_drake.fastpath._kernelcache`), so later processes load numba's machine code instead.
 """
 
 from __future__ import annotations
