@@ -9,6 +9,8 @@ from gpfl_drake.plotting import _save  # first: it selects matplotlib's headless
 
 import matplotlib.pyplot as plt  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from gpfl_drake.mismatch.study import FF_PD  # noqa: E402
 
 TITLES = {"no_error": "experiment 1 (e(0) = 0)", "initial_error": "experiment 2 (e(0) = 0.1 rad)"}
@@ -62,46 +64,54 @@ def _style(label: str) -> dict:
             "alpha": 1.0 if "residual" in label else 0.55}
 
 
-def _line(ax, xs, values, label) -> None:
-    """One controller's steady-state errors over ``xs``; failed runs ringed."""
-    ax.plot(xs, [v["error_deg"] for v in values], label=label, **_style(label))
-    failed = [(x, v["error_deg"]) for x, v in zip(xs, values) if v["failed"]]
+def _line(ax, xs, values, label, key: str = "error_deg") -> None:
+    """One controller's steady-state errors (``key``) over ``xs``; failed runs ringed; the y axis
+    logarithmic once it holds a positive value (a window the horizon does not reach has none)."""
+    ys = [np.nan if v.get(key) is None else v[key] for v in values]
+    ax.plot(xs, ys, label=label, **_style(label))
+    failed = [(x, y) for x, y, v in zip(xs, ys, values) if v["failed"] and np.isfinite(y)]
     if failed:
         ax.scatter(*zip(*failed), s=70, facecolors="none", edgecolors=_style(label)["color"], zorder=5)
+    if np.any(np.asarray(ys, dtype=float) > 0):
+        ax.set_yscale("log")
+
+
+#: The two rows of :func:`omega_figure`: result key → what it measures.
+WINDOWS = {"error_deg": "max |e|, t > 1 s", "early_deg": "max |e|, 1 s < t ≤ 2 s (near the data)"}
 
 
 def omega_figure(steady: dict, omegas, path) -> Path:
-    """Steady-state error against ω for every controller, one panel per experiment (log-log);
-    failed runs (|e| > 0.25 rad at some time) drawn hollow."""
-    fig, axes = plt.subplots(1, len(steady), figsize=(6.5 * len(steady), 4.8), squeeze=False)
-    for ax, (experiment, runs) in zip(axes.flat, steady.items()):
-        for label, by_omega in runs.items():
-            _line(ax, omegas, [_at(by_omega, w) for w in omegas], label)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xticks(omegas, [f"{w:g}" for w in omegas])
-        ax.set_xlabel("ω [rad/s]  (Kp = ω², Kd = 2ζω)")
-        ax.set_ylabel("max |e|, t > 1 s, worst joint [deg]")
-        ax.set_title(TITLES.get(experiment, experiment))
-        ax.grid(alpha=0.3, which="both")
-    axes.flat[0].legend(fontsize=7, ncol=2)
+    """Steady-state error against ω for every controller (log-log): one column per experiment, one
+    row per window (t > 1 s; 1 s < t ≤ 2 s); failed runs (|e| > 0.25 rad at some time) ringed."""
+    fig, axes = plt.subplots(len(WINDOWS), len(steady), figsize=(6.5 * len(steady), 4.4 * len(WINDOWS)), squeeze=False)
+    for row, (key, what) in enumerate(WINDOWS.items()):
+        for ax, (experiment, runs) in zip(axes[row], steady.items()):
+            for label, by_omega in runs.items():
+                _line(ax, omegas, [_at(by_omega, w) for w in omegas], label, key)
+            ax.set_xscale("log")
+            ax.set_xticks(omegas, [f"{w:g}" for w in omegas])
+            ax.set_xlabel("ω [rad/s]  (Kp = ω², Kd = 2ζω)")
+            ax.set_ylabel(f"{what}, worst joint [deg]", fontsize=8)
+            ax.set_title(TITLES.get(experiment, experiment))
+            ax.grid(alpha=0.3, which="both")
+    axes[0, 0].legend(fontsize=7, ncol=2)
     return _save(fig, path)
 
 
 def payload_figure(sweep: dict, path) -> Path:
-    """Steady-state error against payload mass, one panel per ω."""
+    """Steady-state error against payload mass: one column per ω, one row per window (as :func:`omega_figure`)."""
     masses, omegas = sweep["masses"], sweep["omegas"]
-    fig, axes = plt.subplots(1, len(omegas), figsize=(6.5 * len(omegas), 4.8), squeeze=False)
+    fig, axes = plt.subplots(len(WINDOWS), len(omegas), figsize=(6.5 * len(omegas), 4.4 * len(WINDOWS)), squeeze=False)
     labels = list(sweep["steady_state"][str(masses[0])])
-    for ax, omega in zip(axes.flat, omegas):
-        for label in labels:
-            _line(ax, masses, [_at(sweep["steady_state"][str(m)][label], omega) for m in masses], label)
-        ax.set_yscale("log")
-        ax.set_xlabel("payload mass [kg] (rated: 14)")
-        ax.set_ylabel("max |e|, t > 1 s, worst joint [deg]")
-        ax.set_title(f"{TITLES.get(sweep['experiment'], sweep['experiment'])}, ω = {omega:g}")
-        ax.grid(alpha=0.3, which="both")
-    axes.flat[0].legend(fontsize=7, ncol=2)
+    for row, (key, what) in enumerate(WINDOWS.items()):
+        for ax, omega in zip(axes[row], omegas):
+            for label in labels:
+                _line(ax, masses, [_at(sweep["steady_state"][str(m)][label], omega) for m in masses], label, key)
+            ax.set_xlabel("payload mass [kg] (rated: 14)")
+            ax.set_ylabel(f"{what}, worst joint [deg]", fontsize=8)
+            ax.set_title(f"{TITLES.get(sweep['experiment'], sweep['experiment'])}, ω = {omega:g}")
+            ax.grid(alpha=0.3, which="both")
+    axes[0, 0].legend(fontsize=7, ncol=2)
     return _save(fig, path)
 
 
@@ -118,7 +128,7 @@ def write_study_report(results: dict, out) -> str:
         nmse_table(results["nmse_percent"]),
         "\nSteady-state error: max |e| for t > 1 s, worst joint [deg] (failed: |e| > 0.25 rad at some time)",
         steady_state_table(results["steady_state"], omegas),
-        "\nThe same over 1 s < t ≤ 2 s only (the reference still inside the training data's ±0.3 rad) [deg]",
+        "\nThe same over 1 s < t ≤ 2 s only (the reference still near the training data: |r − q0| ≤ 0.33 rad) [deg]",
         steady_state_table(results["steady_state"], omegas, early=True),
     ])
 

@@ -212,8 +212,9 @@ def controllers(models: dict, nominal, oracle, true_fingerprint: str, config: Tr
     return jobs
 
 
-#: The early window [s] of :func:`steady_state`: after the transient, before the reference's
-#: amplitude (0.165 t) leaves the ±0.3 rad that the training data cover.
+#: The early window [s] of :func:`steady_state`: after the transient, while the reference stays near
+#: the training data (its amplitude 0.165 t within their ±0.3 rad to 10 %; its speed, under their
+#: 0.8-1.6 rad/s per joint until about 1.5 s, reaches 3 rad/s at 2 s).
 EARLY_WINDOW = (1.0, 2.0)
 
 
