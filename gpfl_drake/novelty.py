@@ -136,7 +136,8 @@ class NoveltyScore:
         self._m = (-2.0 * sa).astype(np.float32)
         from gpfl_drake.fastpath.novelty import compiled_scores
 
-        self._pass = compiled_scores(n)  # loads (or compiles) now, not in a control step
+        self._pass, self._monitor = compiled_scores(n)  # loads (or compiles) now, not in a control step
+        self._constants = (self.mu, self.s, self._ZT, self._V0, self._A0, self._c, self._m)
         self.scores(np.zeros(n), np.zeros(n), np.zeros(n))
 
     @classmethod
@@ -152,13 +153,27 @@ class NoveltyScore:
         """``(fl, dce)``: the score of the GP-FL query ``(q, q̇, a)`` and the largest score of the
         ``n + 2`` GP-FL-DCE queries at ``(q, q̇)``. Inputs: finite float64 vectors [n], unchecked
         (the controller's step has checked them)."""
-        return self._pass(q, v, a, self.mu, self.s, self._ZT, self._V0, self._A0, self._c, self._m, np.empty(self.n + 3, np.float32))
+        return self._pass(q, v, a, *self._constants, np.empty(self.n + 3, np.float32))
+
+    def monitor(self, x, xd, rdd, kp, kd) -> np.ndarray:
+        """``[fl, dce]`` at the measured state ``x = [q, q̇]`` [2n] and the commanded acceleration
+        ``a = r̈ + Kp (r − q) + Kd (ṙ − q̇)`` (``xd = [r, ṙ]`` [2n], ``rdd``, ``kp``, ``kd`` [n]; float64):
+        a controller step's scores in one compiled call (inputs checked there: NaN if one is not finite)."""
+        res = np.empty(2)
+        self._monitor(x, xd, rdd, kp, kd, *self._constants, np.empty(self.n + 3, np.float32), res)
+        return res
+
+    def monitor_batch(self, X, XD, RDD, kp, kd) -> np.ndarray:
+        """:meth:`monitor` for each row of ``X, XD`` [T, 2n] and ``RDD`` [T, n]: ``[T, 2]``, the same bits
+        as a controller step at those inputs."""
+        X, XD, RDD = (np.ascontiguousarray(np.atleast_2d(a), dtype=float) for a in (X, XD, RDD))
+        kp, kd = (np.ascontiguousarray(k, dtype=float) for k in (kp, kd))
+        return np.array([self.monitor(x, xd, rdd, kp, kd) for x, xd, rdd in zip(X, XD, RDD)]).reshape(-1, 2)
 
     def query_scores(self, q, v, a) -> np.ndarray:
         """Every query's score ``[n + 3]``: GP-FL, then ``(q,0,0)``, ``(q,0,1_1..n)``, ``(q,q̇,0)``."""
         out = np.empty(self.n + 3, np.float32)
-        self._pass(*(np.ascontiguousarray(x, dtype=float) for x in (q, v, a)), self.mu, self.s, self._ZT, self._V0, self._A0,
-                   self._c, self._m, out)
+        self._pass(*(np.ascontiguousarray(x, dtype=float) for x in (q, v, a)), *self._constants, out)
         return np.maximum(out.astype(float), 0.0)
 
     def batch(self, Q, V, A) -> np.ndarray:
@@ -167,8 +182,8 @@ class NoveltyScore:
         return np.array([self.scores(q, v, a) for q, v, a in zip(Q, V, A)]).reshape(-1, 2)
 
     def subset(self, rows) -> "NoveltyScore":
-        """A scorer of the training points ``rows`` alone, in this scorer's metric (same μ-free
-        weights; scores do not depend on the centring)."""
+        """A scorer of the training points ``rows`` alone, with this scorer's weights (a distance
+        does not depend on where the inputs are centred)."""
         return NoveltyScore(self.X[rows], self.n, self.weights)
 
     def heldout_scores(self, folds: int = 5) -> np.ndarray:

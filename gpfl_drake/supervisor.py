@@ -36,7 +36,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem, ValueProducer
 
 from gpfl_drake.dynamics import all_finite
-from gpfl_drake.laws import FeedbackLinearizationDCE, commanded_acceleration, make_law, resolve_gains
+from gpfl_drake.laws import FeedbackLinearizationDCE, make_law, resolve_gains
 from gpfl_drake.novelty import CHANNELS, Hysteresis, NoveltyScore
 from gpfl_drake.systems import ModelBasedController
 from gpfl_drake.validation import integer, real
@@ -143,6 +143,17 @@ class Switch:
     score: float
 
 
+class SwitchLog(tuple):
+    """The switch log: an immutable tuple of :class:`Switch` records. Drake copies abstract state at
+    every unrestricted update; an immutable log can be shared instead of deep-copied."""
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __copy__(self):
+        return self
+
+
 def decide(mode: int, calm: np.ndarray, t: float, scores, watch, thresholds, dwell: float) -> tuple[int, np.ndarray]:
     """The switching rule: ``(new mode, new calm timers)`` from the committed ``mode`` and ``calm``
     (per mode: the time since which its watched score has been below ``low``; NaN if it is not),
@@ -194,15 +205,14 @@ class NoveltyMonitor(LeafSystem):
         return self._scorer
 
     def _CalcNovelty(self, context, output: BasicVector):
-        n = self._n
         x, xd, rdd = self._x.Eval(context), self._xd.Eval(context), self._ad.Eval(context)
-        if not (all_finite(x) and all_finite(xd) and all_finite(rdd)):
+        scores = self._scorer.monitor(x, xd, rdd, self._kp, self._kd)  # NaN when an input is not finite
+        if math.isnan(scores[0]):
             for port, value in (("estimated_state", x), ("desired_state", xd), ("desired_acceleration", rdd)):
                 if not all_finite(value):
                     raise RuntimeError(f"{self.get_name()}: input port {port} is not finite at t = {context.get_time()}: {value}")
-        q, v = x[:n], x[n:]
-        a = commanded_acceleration(q, v, xd[:n], xd[n:], rdd, self._kp, self._kd)
-        output.SetFromVector(self._scorer.scores(q, v, a))
+            raise RuntimeError(f"{self.get_name()}: the novelty score is not finite at t = {context.get_time()}")
+        output.SetFromVector(scores)
 
 
 class ModeSwitch(LeafSystem):
@@ -254,7 +264,7 @@ class ModeSwitch(LeafSystem):
         self._novelty = self.DeclareVectorInputPort("novelty", len(CHANNELS))
         self._torques = [self.DeclareVectorInputPort(f"generalized_force_{j}", n) for j in range(M)]
         self._xd_index = self.DeclareDiscreteState(np.concatenate([[0.0], np.full(M, np.nan)]))
-        self._log_index = self.DeclareAbstractState(AbstractValue.Make(()))
+        self._log_index = self.DeclareAbstractState(AbstractValue.Make(SwitchLog()))
         self._decision = self.DeclareCacheEntry(
             "decision [mode, calm timers]",
             ValueProducer(allocate=AbstractValue.Make(np.zeros(1 + M)).Clone, calc=self._CalcDecision),
@@ -300,7 +310,7 @@ class ModeSwitch(LeafSystem):
             channel = self._watch[old] if new > old else self._watch[new]
             record = Switch(float(context.get_time()), old, new, float(scores[channel]))
             log = context.get_abstract_state(self._log_index).get_value()
-            state.get_mutable_abstract_state(self._log_index).set_value(tuple(log) + (record,))
+            state.get_mutable_abstract_state(self._log_index).set_value(SwitchLog((*log, record)))
 
     def switches(self, context) -> tuple[Switch, ...]:
         """The switches logged so far in ``context`` (this system's own context)."""
@@ -410,9 +420,7 @@ class Supervisor(Diagram):
         times ``t`` [T] (a :class:`~gpfl_drake.experiments.TrackingResult`'s ``t, q, v, r, rd, rdd``,
         which are exactly what its inputs were, step by step): the same rule, offline."""
         t = np.asarray(t, dtype=float)
-        q, v, r, rd, rdd = (np.asarray(x, dtype=float) for x in (q, v, r, rd, rdd))
-        a = commanded_acceleration(q, v, r, rd, rdd, self._kp, self._kd)
-        scores = self.scorer.batch(q, v, a)
+        scores = self.scorer.monitor_batch(np.hstack([q, v]), np.hstack([r, rd]), rdd, self._kp, self._kd)  # the step's own bits
         mode, calm = 0, np.full(len(self._modes), np.nan)
         modes = np.empty(len(t), dtype=int)
         log = []

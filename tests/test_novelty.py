@@ -182,3 +182,17 @@ def test_novelty_ranks_queries_like_the_exact_posterior_std(gp_models, quality_s
     relative = (std / np.median(std[: len(inside[::4])], axis=0)).mean(axis=1)  # mean over joints, each in its in-data units
     scores = NoveltyScore.from_model(model).batch(X[:, :N], X[:, N : 2 * N], X[:, 2 * N :])[:, 0]
     assert spearmanr(scores, relative)[0] > 0.8
+
+
+def test_the_monitor_entry_point_is_the_scores_at_the_commanded_acceleration_bit_for_bit(random_scorer, rng):
+    kp, kd = rng.uniform(1, 1e4, N), rng.uniform(1, 400, N)
+    for _ in range(50):
+        x, xd, rdd = rng.normal(size=2 * N), rng.normal(size=2 * N), rng.normal(size=N)
+        a = commanded_acceleration(x[:N], x[N:], xd[:N], xd[N:], rdd, kp, kd)
+        assert tuple(random_scorer.monitor(x, xd, rdd, kp, kd)) == random_scorer.scores(x[:N], x[N:], a)
+    X, XD, RDD = rng.normal(size=(5, 2 * N)), rng.normal(size=(5, 2 * N)), rng.normal(size=(5, N))
+    np.testing.assert_array_equal(random_scorer.monitor_batch(X, XD, RDD, kp, kd),
+                                  [random_scorer.monitor(x, xd, rdd, kp, kd) for x, xd, rdd in zip(X, XD, RDD)])
+    bad = np.ones(2 * N)
+    bad[3] = np.inf
+    assert np.isnan(random_scorer.monitor(bad, xd, rdd, kp, kd)).all()

@@ -132,6 +132,14 @@ def test_supervisor_has_the_controller_ports_and_switches_on_its_inputs(gp_model
         np.testing.assert_allclose(se_supervisor.GetOutputPort("novelty").Eval(context), se_supervisor.scorer.scores(q, v, a))
 
 
+def test_a_non_finite_input_is_refused_naming_the_port(se_supervisor, rng):
+    q, v, r, rd, rdd = inputs_near_data(rng)
+    context = se_supervisor.CreateDefaultContext()
+    fix_inputs(se_supervisor, context, q, v, r, rd, np.full(N, np.nan))
+    with pytest.raises(RuntimeError, match="novelty monitor: input port desired_acceleration is not finite"):
+        se_supervisor.GetOutputPort("novelty").Eval(context)
+
+
 def test_every_switch_is_logged_in_the_context(se_supervisor, rng):
     q, v, _, _, rdd = inputs_near_data(rng)
     simulator = Simulator(se_supervisor)

@@ -99,9 +99,16 @@ def span_source(n: int) -> str:
 
 
 def score_source(n: int) -> str:
-    """Source of ``scores(q, v, a, mu, s, ZT, V0, A0, c, m, out) -> (fl, dce)``: the query scaled,
-    centred and clipped in float64, the pass in float32, the two scores as float64 (``dce`` the
-    largest of the ``n + 2`` component queries', each of them in ``out[1:]``)."""
+    """Source of the two entry points (no fast-math: the arithmetic before the pass is IEEE, the
+    same bits as numpy's):
+
+    - ``scores(q, v, a, mu, s, ZT, V0, A0, c, m, out) -> (fl, dce)``: the query scaled, centred and
+      clipped in float64, the pass in float32, the two scores as float64 (``dce`` the largest of
+      the ``n + 2`` component queries', each of them in ``out[1:]``);
+    - ``monitor(x, xd, rdd, kp, kd, mu, s, ZT, V0, A0, c, m, out, res)``: the same at the measured
+      state ``x = [q, q̇]`` and the commanded acceleration ``a = r̈ + Kp (r − q) + Kd (ṙ − q̇)``
+      (``xd = [r, ṙ]``), written to ``res`` [2]; NaN there when an input is not finite.
+    """
     D = 3 * n
     return f'''
 @numba.njit(boundscheck=False, nogil=True, error_model="numpy", cache=CACHE)
@@ -116,6 +123,22 @@ def scores(q, v, a, mu, s, ZT, V0, A0, c, m, out):
     for i in range(2, {n + 3}):
         dce = max(dce, out[i])
     return max(np.float64(out[0]), 0.0), max(np.float64(dce), 0.0)
+
+
+@numba.njit(boundscheck=False, nogil=True, error_model="numpy", cache=CACHE)
+def monitor(x, xd, rdd, kp, kd, mu, s, ZT, V0, A0, c, m, out, res):
+    for i in range({2 * n}):
+        if not (np.isfinite(x[i]) and np.isfinite(xd[i])):
+            res[0] = np.nan; res[1] = np.nan
+            return
+    for i in range({n}):
+        if not np.isfinite(rdd[i]):
+            res[0] = np.nan; res[1] = np.nan
+            return
+    a = np.empty({n})
+    for i in range({n}):
+        a[i] = rdd[i] + kp[i] * (xd[i] - x[i]) + kd[i] * (xd[{n} + i] - x[{n} + i])
+    res[0], res[1] = scores(x[:{n}], x[{n}:], a, mu, s, ZT, V0, A0, c, m, out)
 '''
 
 
@@ -135,13 +158,15 @@ def _module(n: int):
 
 
 def compiled_scores(n: int):
-    """``scores(q, v, a, mu, s, ZT, V0, A0, c, m, out) -> (fl, dce)`` for ``n`` joints, compiled
-    (machine code cached on disk, :mod:`gpfl_drake.fastpath._kernelcache`).
+    """``(scores, monitor)`` for ``n`` joints (:func:`score_source`), compiled (machine code cached
+    on disk, :mod:`gpfl_drake.fastpath._kernelcache`).
 
-    ``q, v, a, mu, s`` float64 [n], [n], [n], [3n], [3n]; ``ZT`` float32 [3n, N]; ``V0, A0``
-    float32 [N]; ``c, m`` float32 [n]; ``out`` float32 [n + 3] receives every query's score.
+    ``q, v, a, mu, s`` float64 [n], [n], [n], [3n], [3n]; ``x, xd, rdd, kp, kd`` float64 [2n],
+    [2n], [n], [n], [n]; ``ZT`` float32 [3n, N]; ``V0, A0`` float32 [N]; ``c, m`` float32 [n];
+    ``out`` float32 [n + 3] receives every query's score; ``res`` float64 [2].
     """
-    return _module(n).scores
+    module = _module(n)
+    return module.scores, module.monitor
 
 
 compiled_scores.cache_clear = _module.cache_clear  # forgets the loaded modules (a later call loads them again)
@@ -150,5 +175,7 @@ compiled_scores.cache_clear = _module.cache_clear  # forgets the loaded modules 
 def _warm_up(module, n: int, N: int = 4) -> None:
     """Call the pass once with the argument types the scorer uses (loads or compiles it)."""
     f32 = np.float32
-    module.scores(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(3 * n), np.ones(3 * n), np.zeros((3 * n, N), f32),
-                  np.zeros(N, f32), np.zeros(N, f32), np.zeros(n, f32), np.zeros(n, f32), np.empty(n + 3, f32))
+    constants = (np.zeros(3 * n), np.ones(3 * n), np.zeros((3 * n, N), f32), np.zeros(N, f32), np.zeros(N, f32),
+                 np.zeros(n, f32), np.zeros(n, f32), np.empty(n + 3, f32))
+    module.scores(np.zeros(n), np.zeros(n), np.zeros(n), *constants)
+    module.monitor(np.zeros(2 * n), np.zeros(2 * n), np.zeros(n), np.ones(n), np.ones(n), *constants, np.empty(2))
