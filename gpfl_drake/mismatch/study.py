@@ -159,10 +159,11 @@ def _say(progress):
 def collect(config: MismatchConfig, robot: TrueRobot | None = None, progress=None):
     """The training and test sets, both from the true robot (``robot``, default ``config.robot``)."""
     robot = config.robot if robot is None else robot
+    types = list(joint_types(nominal_model(config.plant).plant))
     sets = {}
     for which, seed, duration in (("train", config.train_seed, config.train_duration), ("test", config.test_seed, config.test_duration)):
         data = collect_dataset(config.collection(seed, duration), progress=progress, robot=robot)
-        data.meta["joint_types"] = list(joint_types(nominal_model(config.plant).plant))
+        data.meta["joint_types"] = types
         sets[which] = data
     return sets["train"], sets["test"]
 
@@ -195,9 +196,9 @@ def accuracy(models: dict, nominal, oracle, test) -> dict:
 
 
 def controllers(models: dict, nominal, oracle, true_fingerprint: str, config: TrackingConfig) -> list:
-    """``[(label, law-free factory)]`` of the study's ω-dependent controllers, each checked against
-    the robot its model claims to describe: the nominal model against the URDF's plant, every other
-    model against the true robot's fingerprint."""
+    """``[(label, factory)]`` of the study's ω-dependent controllers (each factory makes a fresh
+    system), each checked against the robot its model claims to describe: the nominal model against
+    the URDF's plant, every other model against the true robot's fingerprint."""
     kp, kd = config.gains()
     names = nominal.joint_names
 
