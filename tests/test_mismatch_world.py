@@ -141,3 +141,19 @@ def test_a_model_of_the_true_robot_is_refused_by_another_robot_and_the_nominal_m
         ModelBasedController(nominal, "fl", joint_names=names, plant_fingerprint=oracle.fingerprint)
     with pytest.raises(IncompatibleModelError):  # another modelling option is another nominal robot
         ModelBasedController(nominal_model(PlantOptions(joint_damping=0.1)), "fl", plant_fingerprint=nominal.fingerprint)
+
+
+def test_a_gp_trained_on_the_true_robot_carries_its_fingerprint_and_is_refused_elsewhere(single_thread_math):
+    from gpfl_drake.collection import CollectionConfig, collect_dataset
+    from helpers import train_tiny_model
+
+    robot = default_robot()
+    data = collect_dataset(CollectionConfig(duration=0.5, seed=1), progress=False, robot=robot)
+    model = train_tiny_model(data)
+    oracle, nominal = oracle_model(robot), nominal_model()
+    assert model.fingerprint == data.meta["plant_fingerprint"] == oracle.fingerprint
+    assert data.meta["nominal_fingerprint"] == nominal.fingerprint
+    ModelBasedController(model, "fl_dce", joint_names=nominal.joint_names, plant_fingerprint=oracle.fingerprint)
+    for other in (nominal.fingerprint, oracle_model(dataclasses.replace(robot, friction=FRICTION)).fingerprint):
+        with pytest.raises(IncompatibleModelError, match="another robot or plant configuration"):
+            ModelBasedController(model, "fl_dce", joint_names=nominal.joint_names, plant_fingerprint=other)
