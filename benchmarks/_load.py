@@ -24,6 +24,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 #: The busy process: spins until its deadline; on Linux, dies with its parent.
 _BUSY = r"""
@@ -105,3 +106,42 @@ class BusyLoad:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def _busy_seconds() -> float | None:
+    """CPU seconds all processes have spent busy since boot (``/proc/stat``; None where there is none)."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+    except (OSError, IndexError):
+        return None
+    user, nice, system, idle, iowait, irq, softirq, steal = (int(x) for x in fields[1:9])
+    return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK")
+
+
+class OtherCpu:
+    """How many cores *other* processes kept busy while the ``with`` block ran.
+
+    ``(Δ busy CPU time of the machine − Δ this process − Δ its reaped children) / Δ wall time``, from
+    ``/proc/stat`` and ``getrusage`` (the busy processes of a :class:`BusyLoad` count as this
+    benchmark's once stopped inside the block). ``cores`` is None without ``/proc/stat``; the
+    kernel's tick accounting makes it good to a few hundredths of a core over seconds.
+    """
+
+    def __enter__(self) -> "OtherCpu":
+        self._start = (time.monotonic(), _busy_seconds(), _own_seconds())
+        self.cores = None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        t0, busy0, own0 = self._start
+        busy1 = _busy_seconds()
+        if busy0 is not None and busy1 is not None:
+            self.cores = round(max(0.0, (busy1 - busy0) - (_own_seconds() - own0)) / (time.monotonic() - t0), 3)
+
+
+def _own_seconds() -> float:
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime

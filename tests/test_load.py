@@ -101,3 +101,16 @@ def test_processes_compete_on_every_cpu_even_when_the_benchmark_is_pinned():
             assert os.sched_getscheduler(pid) == os.SCHED_OTHER
     finally:
         os.sched_setaffinity(0, previous)
+
+
+@pytest.mark.skipif(not Path("/proc/stat").exists(), reason="needs /proc/stat")
+def test_other_cpu_counts_the_busy_processes_as_the_benchmarks_own():
+    """A busy process stopped inside the block is the benchmark's: its CPU time is subtracted."""
+    from _load import OtherCpu, _own_seconds
+
+    own0 = _own_seconds()
+    with OtherCpu() as others:
+        with BusyLoad(1):
+            time.sleep(0.8)
+    assert _own_seconds() - own0 >= 0.4  # the reaped busy process's CPU time is ours
+    assert others.cores is not None and 0.0 <= others.cores <= os.cpu_count()
