@@ -171,6 +171,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="5 s runs per controller and condition (steps pooled; RTF median)")
     parser.add_argument("--threads", type=int, nargs="+", default=[1], choices=[1, 2],
                         help="evaluator threads of the GP controllers (gpfl_drake.fastpath.threads); several: each in turn")
+    parser.add_argument("--numba-threads", type=int, default=None, help="numba.set_num_threads (default: numba's, the core count; "
+                        "what --threads 2 runs on)")
     parser.add_argument("--load", type=int, default=0, metavar="K",
                         help="also run every controller while K busy processes compete for the cores (benchmarks/_load.py)")
     parser.add_argument("--pin", type=int, nargs="+", default=None, metavar="CPU", help="pin this (the control) thread to these CPUs")
@@ -187,6 +189,8 @@ def main(argv=None) -> int:
     train = load_or_collect(learning, "train", args.cache)
     import numba
 
+    if args.numba_threads is not None:
+        numba.set_num_threads(args.numba_threads)
     scheduling = configure_control_thread(args.pin, args.fifo) if (args.pin or args.fifo) else None
     conditions = [0] + ([args.load] if args.load else [])
     limit_s = 60.0 + 30.0 * args.repeats * args.duration  # the busy processes' own deadline: far beyond a loaded phase
