@@ -283,6 +283,12 @@ class ModeSwitch(LeafSystem):
         """:func:`decide` with this switch's configuration."""
         return decide(mode, calm, t, scores, self._watch, self._thresholds, self._dwell)
 
+    def record(self, t: float, source: int, target: int, scores) -> Switch:
+        """The :class:`Switch` record of a switch at ``t``: with the watched score of the mode left
+        (escalating) or of the mode returned to (returning)."""
+        channel = self._watch[source] if target > source else self._watch[target]
+        return Switch(float(t), source, target, float(scores[channel]))
+
     def _state(self, context):
         s = context.get_discrete_state(self._xd_index).get_value()
         return int(s[0]), s[1:]
@@ -306,9 +312,7 @@ class ModeSwitch(LeafSystem):
         new = int(decision[0])
         state.get_mutable_discrete_state(self._xd_index).SetFromVector(decision)
         if new != old:
-            scores = self._novelty.Eval(context)
-            channel = self._watch[old] if new > old else self._watch[new]
-            record = Switch(float(context.get_time()), old, new, float(scores[channel]))
+            record = self.record(context.get_time(), old, new, self._novelty.Eval(context))
             log = context.get_abstract_state(self._log_index).get_value()
             state.get_mutable_abstract_state(self._log_index).set_value(SwitchLog((*log, record)))
 
@@ -427,8 +431,7 @@ class Supervisor(Diagram):
         for k, tk in enumerate(t):
             new, calm = self._switch.decide(mode, calm, float(tk), scores[k])
             if new != mode:
-                channel = self._switch._watch[mode] if new > mode else self._switch._watch[new]
-                log.append(Switch(float(tk), mode, new, float(scores[k, channel])))
+                log.append(self._switch.record(tk, mode, new, scores[k]))
                 mode = new
             modes[k] = mode
         return Replay(t, modes, scores, tuple(log))

@@ -16,6 +16,7 @@ from gpfl_drake.experiments import TrackingConfig, TrackingResult, exact_model_c
 from gpfl_drake.laws import FeedbackLinearizationDCE
 from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
 from gpfl_drake.progress import bar
+from gpfl_drake.supervisor import Supervisor, training_pd_floor
 from gpfl_drake.systems import ModelBasedController
 
 #: Controllers of the study: name → control law (:mod:`gpfl_drake.laws`).
@@ -35,7 +36,7 @@ EXACT = "exact FL"
 
 
 def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfig(), joint_names=None,
-                  plant_fingerprint=None) -> ModelBasedController:
+                  plant_fingerprint=None) -> "ModelBasedController | Supervisor":
     """A GP controller by name (``"GP-FL"``, ``"GP-FL-DCE"``, ``"FF-PD"`` or one of
     :data:`OPT_IN_CONTROLLERS`) with ``config``'s gains.
 
@@ -53,13 +54,9 @@ def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfi
         joint_names = exact.joint_names if joint_names is None else joint_names
         plant_fingerprint = exact.fingerprint if plant_fingerprint is None else plant_fingerprint
     if controller == SUPERVISED:
-        from gpfl_drake.supervisor import Supervisor
-
         return Supervisor(model, kp=kp, kd=kd, period=config.plant.time_step, joint_names=joint_names,
                           plant_fingerprint=plant_fingerprint, name=f"{controller} ({kernel})")
     if controller == PD_DCE:
-        from gpfl_drake.supervisor import training_pd_floor
-
         law = FeedbackLinearizationDCE(pd_floor=training_pd_floor(model))
     return ModelBasedController(model, law, kp, kd, joint_names=joint_names, plant_fingerprint=plant_fingerprint,
                                 name=f"{controller} ({kernel})")
