@@ -2,19 +2,17 @@
 
 import pytest
 
-from gpfl_drake.experiments import TrackingConfig
-from gpfl_drake.sweep.scenarios import MISMATCH_SCENARIOS, simulated_world
+from gpfl_drake.sweep.scenarios import MISMATCH_SCENARIOS, true_robot
 from gpfl_drake.sweep.spec import AXES
 
 
-def test_no_mismatch_simulates_the_nominal_world():
-    nominal = TrackingConfig(duration=0.5, seed=3)
-    assert simulated_world("none", nominal) is nominal
+def test_no_mismatch_simulates_the_nominal_robot():
+    assert true_robot("none") is None  # run_tracking's default: the nominal iiwa
 
 
 def test_an_unknown_scenario_is_refused_by_name():
     with pytest.raises(ValueError, match="unknown mismatch scenario 'payload'"):
-        simulated_world("payload", TrackingConfig())
+        true_robot("payload")
 
 
 def test_the_spec_accepts_exactly_the_listed_scenarios():

@@ -1,24 +1,23 @@
-"""Model-mismatch scenarios: the world a sweep's runs simulate, against the model the controller has.
+"""Model-mismatch scenarios: the robot a sweep's runs simulate, against the model the controller has.
 
-Only ``"none"`` exists for now: the simulated plant is the one the training data came from. This
-module is the seam for the model-mismatch world: a scenario is a name in
-:data:`MISMATCH_SCENARIOS` and a branch of :func:`simulated_world`, which turns the nominal
-tracking configuration into the one that is simulated; the controller keeps the model (and the
-plant fingerprint) of the nominal plant. Nothing else in :mod:`gpfl_drake.sweep` needs to change:
-the spec accepts every name listed here, and the scenario's name is part of each task's
-configuration, hence of its id.
+Only ``"none"`` exists for now: the simulated robot is the nominal one the training data came
+from. This module is the seam for the model-mismatch world (:mod:`gpfl_drake.mismatch`): a
+scenario is a name in :data:`MISMATCH_SCENARIOS` and a branch of :func:`true_robot`, which returns
+the :class:`~gpfl_drake.mismatch.TrueRobot` that :func:`~gpfl_drake.experiments.run_tracking`
+simulates (its ``robot=``); the controller keeps the model and the plant fingerprint of the
+nominal plant. Nothing else in :mod:`gpfl_drake.sweep` needs to change: the spec accepts every
+name listed here, and the scenario's name is part of each task's configuration, hence of its id
+and of the summaries' settings.
 """
 
 from __future__ import annotations
-
-from gpfl_drake.experiments import TrackingConfig
 
 #: Scenario names a spec may use.
 MISMATCH_SCENARIOS = ("none",)
 
 
-def simulated_world(scenario: str, nominal: TrackingConfig) -> TrackingConfig:
-    """The configuration of the world that is simulated under ``scenario`` (``"none"``: ``nominal``)."""
+def true_robot(scenario: str):
+    """The robot simulated under ``scenario``: a ``TrueRobot``, or None for the nominal iiwa (``"none"``)."""
     if scenario == "none":
-        return nominal
+        return None
     raise ValueError(f"unknown mismatch scenario {scenario!r}; choose from {list(MISMATCH_SCENARIOS)}")

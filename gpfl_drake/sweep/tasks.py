@@ -33,7 +33,7 @@ from gpfl_drake.paper.learning import LearningConfig
 from gpfl_drake.paper.study import EXACT, EXPERIMENTS, GP_CONTROLLERS, gp_controller
 from gpfl_drake.plant import ExactInverseDynamics, PlantOptions, make_controller_plant
 from gpfl_drake.sweep.models import kernel_compilations, load_model
-from gpfl_drake.sweep.scenarios import simulated_world
+from gpfl_drake.sweep.scenarios import true_robot
 from gpfl_drake.sweep.spec import SweepSpec
 
 DEG = 180.0 / np.pi
@@ -75,7 +75,7 @@ class Task:
         return f"{self.controller} ({self.kernel.upper()})" if self.kernel else self.controller
 
     def tracking_config(self) -> TrackingConfig:
-        """The nominal tracking configuration (before the mismatch scenario)."""
+        """The tracking configuration of the run (the robot it simulates: :func:`~gpfl_drake.sweep.scenarios.true_robot`)."""
         gains = {k: v for k, v in (("omega", self.omega), ("zeta", self.zeta)) if v is not None}
         return TrackingConfig(duration=self.duration, initial_error=EXPERIMENTS[self.experiment], seed=self.reference_seed,
                               plant=self.plant, **gains)
@@ -169,14 +169,14 @@ def run_task(task: Task, model_path: str | None, threads: int | None = None) -> 
         exact = _exact(task.plant)
         row["plant_fingerprint"] = exact.fingerprint
         nominal = task.tracking_config()
-        world = simulated_world(task.mismatch, nominal)
+        robot = true_robot(task.mismatch)
         if task.controller == EXACT:
             controller = exact_model_controller(nominal, model=exact)
         else:
             row["model_key"] = task.learning.model_key(task.kernel, exact.fingerprint)
             model = load_model(model_path, exact.fingerprint)
             controller = gp_controller(model, task.controller, nominal, exact.joint_names, exact.fingerprint)
-        result = run_tracking(controller, world, label=task.controller, kernel=task.kernel)
+        result = run_tracking(controller, nominal, label=task.controller, kernel=task.kernel, robot=robot)
         row["metrics"] = row_metrics(result, task.transient)
         run.update(simulation_seconds=result.wall_time, realtime_factor=result.realtime_factor)
     except Exception as exc:  # recorded in the row; the sweep goes on
