@@ -51,15 +51,28 @@ from _machine import machine_record  # benchmarks/_machine.py
 
 
 class TimedController(ModelBasedController):
-    """ModelBasedController that records the wall time of every output evaluation."""
+    """ModelBasedController that records the wall time of every output evaluation.
+
+    ``rest``: ``(busy_s, sleep_s)``: sleep 1 s before the first step, then ``sleep_s`` after each
+    ``busy_s`` of wall time (outside the timed part of a step). Under SCHED_FIFO this keeps the
+    simulation, which otherwise runs flat out, below Linux's real-time throttle (95 % of each
+    second by default, then the thread is stopped for the rest of the second), as a 1 kHz loop that
+    waits for its next period would be.
+    """
+
+    rest = None
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.samples = []  # the controller's own computation
         self.samples_with_inputs = []  # plus the upstream systems' computation of its inputs
         self.states = []
+        self._since_rest = time.perf_counter()
 
     def _CalcTorque(self, context, output):
+        if self.rest is not None and not self.samples:
+            time.sleep(1.0)  # idle across a throttling period, whatever the set-up before this run took of it
+            self._since_rest = time.perf_counter()
         start = time.perf_counter()
         self._x.Eval(context), self._xd.Eval(context), self._ad.Eval(context)  # upstream systems compute (and cache) the inputs
         own = time.perf_counter()
@@ -69,6 +82,9 @@ class TimedController(ModelBasedController):
         self.samples_with_inputs.append(end - start)
         if len(self.states) < 400 and len(self.samples) % 12 == 0:
             self.states.append((self._x.Eval(context).copy(), self._xd.Eval(context).copy(), self._ad.Eval(context).copy()))
+        if self.rest is not None and end - self._since_rest > self.rest[0]:
+            time.sleep(self.rest[1])
+            self._since_rest = time.perf_counter()
 
 
 def timed(system_factory, config, repeats: int = 1):
@@ -85,6 +101,9 @@ def timed(system_factory, config, repeats: int = 1):
 
 #: A step longer than this misses a 1 kHz period outright.
 DEADLINE_MS = 1.0
+
+#: Under --fifo: sleep 5 ms after each 40 ms of wall time (11 % idle; TimedController.rest).
+REST = (0.040, 0.005)
 
 
 def stats(samples) -> dict:
@@ -176,7 +195,8 @@ def main(argv=None) -> int:
     parser.add_argument("--load", type=int, default=0, metavar="K",
                         help="also run every controller while K busy processes compete for the cores (benchmarks/_load.py)")
     parser.add_argument("--pin", type=int, nargs="+", default=None, metavar="CPU", help="pin this (the control) thread to these CPUs")
-    parser.add_argument("--fifo", type=int, default=None, metavar="PRIORITY", help="run this thread under SCHED_FIFO (where the OS allows it)")
+    parser.add_argument("--fifo", type=int, default=None, metavar="PRIORITY",
+                        help="run this thread under SCHED_FIFO (where the OS allows it; the simulation then rests 11 %% of the time, REST)")
     parser.add_argument("--baseline-calls", type=int, default=100, help="states at which the baselines are timed (3 passes each)")
     parser.add_argument("--json", type=Path, default=Path("benchmarks/results/control.json"))
     args = parser.parse_args(argv)
@@ -192,11 +212,14 @@ def main(argv=None) -> int:
     if args.numba_threads is not None:
         numba.set_num_threads(args.numba_threads)
     scheduling = configure_control_thread(args.pin, args.fifo) if (args.pin or args.fifo) else None
+    if scheduling and scheduling["policy"] in ("SCHED_FIFO", "SCHED_RR"):
+        TimedController.rest = REST
     conditions = [0] + ([args.load] if args.load else [])
     limit_s = 60.0 + 30.0 * args.repeats * args.duration  # the busy processes' own deadline: far beyond a loaded phase
     report = {"command": " ".join(["python"] + sys.argv), "machine_before": machine_record(), "torch_threads": torch.get_num_threads(),
               "numba_threads": numba.get_num_threads(), "N": len(train), "repeats": args.repeats, "duration_s": args.duration,
-              "busy_processes": args.load, "deadline_ms": DEADLINE_MS, "control_thread": scheduling, "runs": []}
+              "busy_processes": args.load, "deadline_ms": DEADLINE_MS, "control_thread": scheduling,
+              "rest_under_fifo_s": TimedController.rest, "runs": []}
     if scheduling and scheduling["refused"]:
         print(f"scheduling refused: {scheduling['refused']}", file=sys.stderr)
 
