@@ -50,4 +50,5 @@ def test_the_se_passes_are_a_cached_module(tmp_path, monkeypatch):
     assert se_file.read_text() == _sekernel.module_source(1)
     # it computes: one training point at the query, unit weights -> exp(0) * 1
     U = np.zeros((3, 1))
-    assert fl(np.zeros((1, 3)), np.zeros(1), U, np.zeros((1, 1)), np.ones((1, 1)), np.empty((2, 1)))[0] == 1.0
+    zero = np.zeros(1)
+    assert fl(zero, zero, zero, np.zeros(3), np.ones((1, 3)), U, np.zeros((1, 1)), np.ones((1, 1)), np.empty((2, 1)))[0] == 1.0
