@@ -10,6 +10,9 @@ timed inside the simulation, two ways:
 - ``step_with_inputs``: the same, plus that upstream computation (the reference trajectory
   evaluated in Python, ~20 µs).
 
+Each GP controller's step median is also given over the exact-FL step median of one exact-FL run
+made just before it in the same condition.
+
 Per controller: median, 99th and 99.9th percentile, maximum and the number of steps over 1 ms,
 over all steps of all repeats, the real-time factor of each 5 s run, and how many cores other
 processes of the machine kept busy meanwhile (``_load.OtherCpu``). With ``--load K`` each
@@ -223,10 +226,20 @@ def main(argv=None) -> int:
     if scheduling and scheduling["refused"]:
         print(f"scheduling refused: {scheduling['refused']}", file=sys.stderr)
 
-    def run_entry(kernel, controller, threads, factory):
+    exact_factory = lambda: exact_model_controller(config)  # noqa: E731
+
+    def run_entry(kernel, controller, threads, factory, adjacent_exact=False):
+        """Every condition in turn; ``adjacent_exact``: each preceded by one exact-FL run in the same
+        condition, the reference of the step ratio (so that a machine whose speed drifts during the
+        benchmark compares like with like)."""
         entry, system = {"kernel": kernel, "controller": controller, "threads": threads}, None
         for load in conditions:
+            if adjacent_exact:
+                reference, _ = phase(exact_factory, config, 1, load, limit_s)
             record, system = phase(factory, config, args.repeats, load, limit_s)
+            if adjacent_exact:
+                record["exact_fl_step_median_ms"] = reference["step"]["median_ms"]
+                record["step_median_over_exact_fl"] = record["step"]["median_ms"] / reference["step"]["median_ms"]
             entry["loaded" if load else "quiet"] = record
             st = record["step"]
             print(f"{kernel} {controller} threads={threads} {'loaded' if load else 'quiet'}: step median {st['median_ms']:.3f} ms, "
@@ -234,9 +247,8 @@ def main(argv=None) -> int:
                   f"RTF {record['realtime_factor']:.2f}; other processes kept {record['other_processes_cores']} cores busy", file=sys.stderr)
         return entry, system
 
-    entry, _ = run_entry("exact", "exact FL", None, lambda: exact_model_controller(config))
+    entry, _ = run_entry("exact", "exact FL", None, exact_factory)
     report["runs"].append(entry)
-    exact = entry
     for kernel in args.kernels:
         model = load_or_train(learning, kernel, train, args.cache)
         model.evaluator()  # built (and its passes compiled) before timing
@@ -244,10 +256,7 @@ def main(argv=None) -> int:
         for controller in ("GP-FL", "GP-FL-DCE"):
             for i, threads in enumerate(args.threads):
                 view = with_threads(model, threads)
-                entry, system = run_entry(kernel, controller, threads, lambda: gp_controller(view, controller, config))
-                for condition in conditions:
-                    name = "loaded" if condition else "quiet"
-                    entry[name]["step_median_over_exact_fl"] = entry[name]["step"]["median_ms"] / exact[name]["step"]["median_ms"]
+                entry, system = run_entry(kernel, controller, threads, lambda: gp_controller(view, controller, config), adjacent_exact=True)
                 if i == 0:
                     entry.update(baselines(model, view.evaluator(), controller, system, gpyt, args.baseline_calls))
                 report["runs"].append(entry)
