@@ -108,14 +108,16 @@ class BusyLoad:
         self.stop()
 
 
-def _busy_seconds() -> float | None:
-    """CPU seconds all processes have spent busy since boot (``/proc/stat``; None where there is none)."""
+def _cpu_seconds() -> tuple[float, float] | None:
+    """``(busy, steal)``: CPU seconds all processes have spent busy since boot, and those a
+    hypervisor took from this machine's CPUs (``/proc/stat``; None where there is none)."""
     try:
         fields = Path("/proc/stat").read_text().splitlines()[0].split()
     except (OSError, IndexError):
         return None
     user, nice, system, idle, iowait, irq, softirq, steal = (int(x) for x in fields[1:9])
-    return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK")
+    tick = os.sysconf("SC_CLK_TCK")
+    return (user + nice + system + irq + softirq) / tick, steal / tick
 
 
 class OtherCpu:
@@ -125,18 +127,21 @@ class OtherCpu:
     ``/proc/stat`` and ``getrusage`` (the busy processes of a :class:`BusyLoad` count as this
     benchmark's once stopped inside the block). ``cores`` is None without ``/proc/stat``; the
     kernel's tick accounting makes it good to a few hundredths of a core over seconds.
+    ``steal_ms_per_s``: the CPU time a hypervisor took from this (virtual) machine, per second of
+    wall time, summed over its CPUs — time in which no process of the machine ran at all.
     """
 
     def __enter__(self) -> "OtherCpu":
-        self._start = (time.monotonic(), _busy_seconds(), _own_seconds())
-        self.cores = None
+        self._start = (time.monotonic(), _cpu_seconds(), _own_seconds())
+        self.cores = self.steal_ms_per_s = None
         return self
 
     def __exit__(self, *exc) -> None:
-        t0, busy0, own0 = self._start
-        busy1 = _busy_seconds()
-        if busy0 is not None and busy1 is not None:
-            self.cores = round(max(0.0, (busy1 - busy0) - (_own_seconds() - own0)) / (time.monotonic() - t0), 3)
+        t0, cpu0, own0 = self._start
+        cpu1, wall = _cpu_seconds(), time.monotonic() - t0
+        if cpu0 is not None and cpu1 is not None:
+            self.cores = round(max(0.0, (cpu1[0] - cpu0[0]) - (_own_seconds() - own0)) / wall, 3)
+            self.steal_ms_per_s = round(1e3 * (cpu1[1] - cpu0[1]) / wall, 2)
 
 
 def _own_seconds() -> float:

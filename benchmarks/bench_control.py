@@ -15,7 +15,8 @@ made just before it in the same condition.
 
 Per controller: median, 99th and 99.9th percentile, maximum and the number of steps over 1 ms,
 over all steps of all repeats, the real-time factor of each 5 s run, and how many cores other
-processes of the machine kept busy meanwhile (``_load.OtherCpu``). With ``--load K`` each
+processes of the machine kept busy meanwhile and how much CPU time the hypervisor took
+(``_load.OtherCpu``). With ``--load K`` each
 controller is run twice in a row: quiet, then while K busy processes (``benchmarks/_load.py``,
 each keeping one core busy) compete for the cores; the benchmark starts them before and stops them
 after the loaded runs, also when it fails or is interrupted.
@@ -126,7 +127,7 @@ def phase(factory, config, repeats: int, load: int, limit_s: float) -> tuple[dic
     if still != load:
         raise RuntimeError(f"{load - still} of the {load} busy processes ended before the timed runs did (raise their limit_s)")
     rtf = [r.realtime_factor for r in results]
-    return {"busy_processes": load, "other_processes_cores": others.cores, "load_average_before": before,
+    return {"busy_processes": load, "other_processes_cores": others.cores, "steal_ms_per_s": others.steal_ms_per_s, "load_average_before": before,
             "load_average_after": machine_load(), "step": stats(own),
             "step_with_inputs": stats(with_inputs), "realtime_factor": float(np.median(rtf)), "realtime_factors": rtf}, system
 
@@ -244,7 +245,8 @@ def main(argv=None) -> int:
             st = record["step"]
             print(f"{kernel} {controller} threads={threads} {'loaded' if load else 'quiet'}: step median {st['median_ms']:.3f} ms, "
                   f"p99 {st['p99_ms']:.3f}, p99.9 {st['p999_ms']:.3f}, max {st['max_ms']:.2f} ms, {st['over_1ms']} over 1 ms, "
-                  f"RTF {record['realtime_factor']:.2f}; other processes kept {record['other_processes_cores']} cores busy", file=sys.stderr)
+                  f"RTF {record['realtime_factor']:.2f}; other processes kept {record['other_processes_cores']} cores busy, "
+                  f"steal {record['steal_ms_per_s']} ms/s", file=sys.stderr)
         return entry, system
 
     entry, _ = run_entry("exact", "exact FL", None, exact_factory)
@@ -306,8 +308,8 @@ def print_tables(report, conditions) -> None:
     """The step table (each condition) and the baselines table, markdown."""
     rows = report["runs"]
     print("| kernel | controller | threads | condition | step median [ms] | p99 [ms] | p99.9 [ms] | max [ms] | steps > 1 ms | "
-          "median / exact FL | real-time factor | other processes [cores] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "median / exact FL | real-time factor | other processes [cores] | steal [ms/s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for e in rows:
         for condition in conditions:
             name = "loaded" if condition else "quiet"
@@ -316,7 +318,7 @@ def print_tables(report, conditions) -> None:
             label = f"{condition} busy" if condition else "quiet"
             print(f"| {e['kernel'].upper() if e['kernel'] != 'exact' else 'exact'} | {e['controller']} | {e['threads'] or '–'} | {label} | "
                   f"{st['median_ms']:.3f} | {st['p99_ms']:.3f} | {st['p999_ms']:.3f} | {st['max_ms']:.2f} | {st['over_1ms']} of {st['count']} | "
-                  f"{r.get('step_median_over_exact_fl', 1.0):.1f}× | {r['realtime_factor']:.2f} | {r['other_processes_cores']} |")
+                  f"{r.get('step_median_over_exact_fl', 1.0):.1f}× | {r['realtime_factor']:.2f} | {r['other_processes_cores']} | {r['steal_ms_per_s']} |")
     print("\n| kernel | controller | fast call median [ms] | plain batched [ms] | speed-up vs plain | GPyTorch [ms] | speed-up vs GPyTorch | "
           "max |Δτ| fast vs plain [N·m] |")
     print("|---|---|---|---|---|---|---|---|")
