@@ -134,6 +134,17 @@ def test_a_controller_over_with_threads_uses_its_own_evaluator(model):
     assert same_bits(taus[0], taus[1])
 
 
+def test_the_view_copies_and_delegates_only_what_it_does_not_have():
+    import copy
+
+    model = MODELS["se-1"]()
+    view = with_threads(model, 2)
+    twin = copy.copy(view)
+    assert twin.evaluator() is view.evaluator() and twin.num_joints == model.num_joints
+    with pytest.raises(AttributeError):
+        view.no_such_attribute
+
+
 @pytest.mark.parametrize("bad, error", [(0, ValueError), (3, ValueError), (True, TypeError), (1.0, TypeError), ("2", TypeError)])
 def test_bad_thread_counts_are_refused(bad, error):
     model = MODELS["se-1"]()

@@ -51,7 +51,9 @@ class ThreadedModel:
         """The model's step evaluator on :attr:`threads` threads (built once, here)."""
         return self._evaluator
 
-    def __getattr__(self, name):
+    def __getattr__(self, name):  # only for names not found on the view itself
+        if name.startswith("__") or name in ("_model", "_evaluator"):  # a half-built copy or unpickled view
+            raise AttributeError(name)
         return getattr(self._model, name)
 
     def __repr__(self) -> str:
