@@ -42,8 +42,12 @@ class CollectionConfig:
     center : ndarray [n]
         Centre of the random reference [rad].
     amplitude : float
-        Largest excursion of the reference from ``center`` [rad], reduced per joint where the joint
-        limits minus ``limit_margin`` are closer.
+        Size of the reference's excursion from ``center`` [rad]: its largest excursion
+        (``amplitude_measure="peak"``) or its standard deviation (``"std"``). A joint whose
+        reference would come closer than ``limit_margin`` to a joint limit is scaled down so that
+        its peak stays exactly ``limit_margin`` inside (its std is then below ``amplitude``).
+    amplitude_measure : {"peak", "std"}
+        What ``amplitude`` measures (the paper does not say).
     limit_margin : float
         Distance kept from the joint limits [rad]: the discrete plant's limit constraints would
         otherwise add forces that the logged torques do not contain.
@@ -62,6 +66,7 @@ class CollectionConfig:
     seed: int = 0
     center: np.ndarray = field(default_factory=lambda: NOMINAL_Q0.copy())
     amplitude: float = 0.3
+    amplitude_measure: str = "peak"
     limit_margin: float = 0.2
     cutoff_hz: float = 1.0
     kp: float = 1500.0
@@ -82,6 +87,8 @@ class CollectionConfig:
             put(name, real(getattr(self, name), f"CollectionConfig.{name}", positive=True))
         for name in ("limit_margin", "torque_noise_std"):
             put(name, real(getattr(self, name), f"CollectionConfig.{name}", nonnegative=True))
+        if self.amplitude_measure not in ("peak", "std"):
+            raise ValueError(f"CollectionConfig.amplitude_measure must be 'peak' or 'std', got {self.amplitude_measure!r}")
         put("downsample", integer(self.downsample, "CollectionConfig.downsample", minimum=1))
         if not isinstance(self.plant, PlantOptions):
             raise TypeError(f"CollectionConfig.plant must be a PlantOptions, got {self.plant!r}")
@@ -131,8 +138,8 @@ def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: boo
     room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
     if np.any(room <= 0):
         raise ValueError(f"center {config.center} is within limit_margin of a joint limit")
-    amplitude = np.minimum(config.amplitude, room)
-    ref = filtered_noise_reference(config.center, amplitude, config.duration, dt, config.seed, config.cutoff_hz)
+    ref = filtered_noise_reference(config.center, config.amplitude, config.duration, dt, config.seed, config.cutoff_hz,
+                                   measure=config.amplitude_measure, room=room)
     t_grid = np.arange(ref.r.shape[0]) * dt
     traj = PiecewisePolynomial.FirstOrderHold(t_grid, np.vstack([ref.r.T, ref.rd.T]))
     source = builder.AddSystem(TrajectorySource(traj))

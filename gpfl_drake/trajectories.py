@@ -147,23 +147,39 @@ def filtered_noise_reference(
     dt: float,
     seed: int,
     cutoff_hz: float = 1.0,
+    measure: str = "peak",
+    room=None,
 ) -> SampledTrajectory:
     """Random excitation of Section V-A: Gaussian noise through a 2nd-order low-pass filter.
 
     Per joint, white noise is filtered by a 2nd-order Butterworth filter with cut-off
     ``cutoff_hz``, applied forward and backward (zero phase, so the filter adds no lag; the
-    magnitude response is squared, −6 dB at the cut-off), then centred and scaled so that its largest excursion from
-    ``center`` is exactly ``amplitude``. Derivatives by central differences of the smooth signal.
+    magnitude response is squared, −6 dB at the cut-off), then centred and scaled so that
+    ``amplitude`` is its largest excursion from ``center`` (``measure="peak"``) or its standard
+    deviation (``measure="std"``). Derivatives by central differences of the smooth signal.
 
     Parameters
     ----------
     center, amplitude : array_like [n]
-        The reference stays in ``[center − amplitude, center + amplitude]``.
+        Centre [rad] and amplitude per joint (peak or standard deviation, see ``measure``).
+    measure : {"peak", "std"}
+        What ``amplitude`` is. The paper does not say; "peak" bounds the excursion exactly, "std"
+        fixes the signal's spread (its peak over 50 s at 1 Hz is typically 2.5-3.5 standard deviations).
+    room : array_like [n], optional
+        Largest excursion allowed per joint [rad]: a joint whose scaled signal would go farther is
+        shrunk (its whole signal scaled down, not clipped) so that its peak excursion is exactly
+        ``room``. The reference then stays in ``[center − room, center + room]``.
     """
     center = real_vector(center, "center")
     amplitude = np.broadcast_to(np.asarray(amplitude, dtype=float), center.shape)
     if np.any(amplitude <= 0) or not np.all(np.isfinite(amplitude)):
         raise ValueError(f"amplitude must be positive and finite, got {amplitude}")
+    if measure not in ("peak", "std"):
+        raise ValueError(f"measure must be 'peak' or 'std', got {measure!r}")
+    if room is not None:
+        room = np.broadcast_to(np.asarray(room, dtype=float), center.shape)
+        if np.any(~(room > 0)) or not np.all(np.isfinite(room)):
+            raise ValueError(f"room must be positive and finite, got {room}")
     duration, dt = real(duration, "duration", positive=True), real(dt, "dt", positive=True)
     cutoff_hz = real(cutoff_hz, "cutoff_hz", positive=True)
     if seed is not None:  # None: numpy's fresh entropy (not reproducible; the library always passes one)
@@ -179,8 +195,9 @@ def filtered_noise_reference(
     b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt)
     x = signal.filtfilt(b, a, noise, axis=0)[pad : pad + steps + 1]
     x = x - x.mean(axis=0)
-    x = x / np.max(np.abs(x), axis=0)
-    r = center + amplitude * x
+    x = x / (np.max(np.abs(x), axis=0) if measure == "peak" else x.std(axis=0))
+    scale = amplitude if room is None else np.minimum(amplitude, room / np.max(np.abs(x), axis=0))
+    r = center + scale * x
     rd = np.gradient(r, dt, axis=0)
     rdd = np.gradient(rd, dt, axis=0)
     return SampledTrajectory(dt=dt, r=r, rd=rd, rdd=rdd)

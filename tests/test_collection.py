@@ -69,6 +69,24 @@ def test_collect_dataset_tracks_a_reference_inside_the_limits(collected, control
     assert np.all(np.ptp(ds.q, axis=0) > 0.2)  # every joint is excited
 
 
+def test_collect_dataset_std_amplitude_stays_inside_the_margin(controller_plant):
+    """``amplitude_measure="std"``: joints with room keep the requested spread; the reference of
+    every joint peaks at most ``limit_margin`` inside the limits (the issue's wide protocol: std
+    0.3 rad, 0.25 rad from the limits)."""
+    config = CollectionConfig(duration=4.0, seed=2, amplitude=0.3, amplitude_measure="std", limit_margin=0.25)
+    ds = collect_dataset(config, progress=False)
+    lower, upper = joint_limits(controller_plant)
+    room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
+    ref = filtered_noise_reference(config.center, 0.3, config.duration, RAW_DT, config.seed, config.cutoff_hz, measure="std", room=room)
+    raw_index = 1 + config.downsample * np.arange(len(ds))
+    pd = config.kp * (ref.r[raw_index] - ds.q) + config.kd * (ref.rd[raw_index] - ds.v)
+    np.testing.assert_allclose(ds.tau, pd, rtol=0, atol=1e-9 * np.abs(ds.tau).max())
+    assert np.all(ref.r >= lower + config.limit_margin - 1e-12) and np.all(ref.r <= upper - config.limit_margin + 1e-12)
+    assert ds.meta["config"]["amplitude_measure"] == "std"
+    with pytest.raises(ValueError, match="amplitude_measure"):
+        CollectionConfig(amplitude_measure="max")
+
+
 def test_collect_dataset_consistent_with_drake_dynamics(collected, exact_model):
     """tau_k vs. Drake's exact inverse dynamics at (q_k, v_k, central-difference vdot_k).
 

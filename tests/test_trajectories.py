@@ -97,6 +97,33 @@ def test_filtered_noise_reference_amplitude_is_exact():
     np.testing.assert_allclose(ref.rd[1:-1], (ref.r[2:] - ref.r[:-2]) / 2e-3, rtol=1e-12, atol=1e-12)
 
 
+def test_filtered_noise_reference_std_measure_and_room():
+    """``measure="std"``: the signal's standard deviation is the amplitude; a joint whose peak would
+    pass ``room`` is scaled down (not clipped) to peak exactly at ``room``; the peak measure with a
+    room equals the peak measure at min(amplitude, room)."""
+    amp = np.array([0.3, 0.3, 0.3])
+    room = np.array([2.0, 0.5, 0.1])
+    free = filtered_noise_reference(np.zeros(3), amp, duration=20.0, dt=1e-3, seed=4, measure="std")
+    np.testing.assert_allclose(free.r.std(axis=0), amp, rtol=1e-12)
+    peak_in_std = np.max(np.abs(free.r), axis=0) / amp
+    assert np.all(peak_in_std > 1.5) and np.all(peak_in_std < 5.0), peak_in_std  # a Gaussian-like signal
+    ref = filtered_noise_reference(np.zeros(3), amp, duration=20.0, dt=1e-3, seed=4, measure="std", room=room)
+    peak = np.max(np.abs(ref.r), axis=0)
+    shrunk = peak_in_std * amp > room
+    assert shrunk.tolist() == [False, True, True]
+    np.testing.assert_allclose(peak[shrunk], room[shrunk], rtol=1e-14)
+    np.testing.assert_array_equal(ref.r[:, ~shrunk], free.r[:, ~shrunk])
+    # scaled, not clipped: the shape of a shrunk joint is the free one's
+    np.testing.assert_allclose(ref.r[:, 1] / peak[1], free.r[:, 1] / np.max(np.abs(free.r[:, 1])), rtol=1e-13, atol=1e-15)
+    a = filtered_noise_reference(np.zeros(3), amp, 4.0, 1e-3, seed=1, room=room)
+    b = filtered_noise_reference(np.zeros(3), np.minimum(amp, room), 4.0, 1e-3, seed=1)
+    np.testing.assert_allclose(a.r, b.r, rtol=1e-15, atol=1e-17)
+    with pytest.raises(ValueError, match="measure"):
+        filtered_noise_reference(np.zeros(3), amp, 4.0, 1e-3, seed=1, measure="rms")
+    with pytest.raises(ValueError, match="room"):
+        filtered_noise_reference(np.zeros(3), amp, 4.0, 1e-3, seed=1, room=[0.1, 0.0, 0.1])
+
+
 def test_filtered_noise_reference_is_seeded():
     a = filtered_noise_reference(np.zeros(2), 0.3, 3.0, 1e-3, seed=7)
     b = filtered_noise_reference(np.zeros(2), 0.3, 3.0, 1e-3, seed=7)

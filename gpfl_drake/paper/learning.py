@@ -34,7 +34,13 @@ class LearningConfig:
     torque_noise_std : float
         Torque measurement noise [N·m] added to both sets.
     amplitude : float
-        Largest excursion of the random reference from the nominal configuration [rad].
+        Size of the random reference's excursion from the nominal configuration [rad]: see
+        ``amplitude_measure``.
+    amplitude_measure : {"peak", "std"}
+        ``amplitude`` is the largest excursion or the standard deviation
+        (:class:`~gpfl_drake.collection.CollectionConfig`).
+    limit_margin : float
+        Distance the reference keeps from the joint limits [rad].
     subset_size : int
         Points for the marginal-likelihood search (the posterior uses all of them).
     max_iterations : int
@@ -49,6 +55,8 @@ class LearningConfig:
     duration: float = 50.0
     torque_noise_std: float = 0.0
     amplitude: float = 0.3
+    amplitude_measure: str = "peak"
+    limit_margin: float = 0.2
     subset_size: int = 500
     max_iterations: int = 200
     friction: bool = True
@@ -67,7 +75,9 @@ class LearningConfig:
         return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed)
 
     def collection(self, seed: int) -> CollectionConfig:
-        return CollectionConfig(duration=self.duration, seed=seed, amplitude=self.amplitude, torque_noise_std=self.torque_noise_std, plant=self.plant)
+        return CollectionConfig(duration=self.duration, seed=seed, amplitude=self.amplitude,
+                                amplitude_measure=self.amplitude_measure, limit_margin=self.limit_margin,
+                                torque_noise_std=self.torque_noise_std, plant=self.plant)
 
     def data_key(self, which: str) -> str:
         """Cache key of a data set: only what changes the collected samples."""

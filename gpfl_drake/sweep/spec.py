@@ -98,7 +98,8 @@ AXES = {
 #: torque_noise_std) and TrackingConfig fields (seed, omega) are axes, not fixed settings.
 FIXED = {
     "learning": {"duration": _positive, "subset_size": lambda v, n: integer(v, n, minimum=1),
-                 "max_iterations": lambda v, n: integer(v, n, minimum=1), "test_seed": _integer, "friction": boolean},
+                 "max_iterations": lambda v, n: integer(v, n, minimum=1), "test_seed": _integer, "friction": boolean,
+                 "amplitude_measure": _names(("peak", "std")), "limit_margin": _real},
     "tracking": {"duration": _positive, "zeta": _positive, "transient": _real},
 }
 _TOP = {"name", "description", "grid", "plant", *FIXED}
