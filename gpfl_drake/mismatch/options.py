@@ -18,7 +18,7 @@ is the study's scenario, each value with its source (docs/mismatch.md).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -304,3 +304,23 @@ def default_robot(payload_mass: float = 5.0, friction_scale: float = 1.0) -> Tru
         link_mass_scale={f"iiwa_link_{i}": (0.85 if i % 2 else 1.15) for i in range(1, 8)},
         noise=SensorNoise(torque_std=0.2, position_std=1e-5, velocity_std=1e-4, seed=0),
     )
+
+
+def held_out_robot() -> TrueRobot:
+    """The second scenario of issue #16, fixed before any run of it and never used for a choice.
+
+    Everything :func:`default_robot` has, changed: an 8 kg payload (instead of 5 kg), a uniform
+    cylinder of radius 0.06 m and length 0.2 m whose centre sits 0.2 m along z of ``iiwa_link_7``
+    and 0.04 m off the flange axis (along x: an off-centre tool); the identified friction doubled;
+    the link-mass errors with the opposite signs (links 1, 3, 5, 7 × 1.15; 2, 4, 6 × 0.85); the
+    same sensor noise drawn with another seed (1).
+    """
+    robot = default_robot(payload_mass=8.0, friction_scale=2.0)
+    return replace(robot,
+                   payload=Payload.solid_cylinder(8.0, 0.06, 0.2, com=(0.04, 0.0, 0.2)),
+                   link_mass_scale={f"iiwa_link_{i}": (1.15 if i % 2 else 0.85) for i in range(1, 8)},
+                   noise=replace(robot.noise, seed=1))
+
+
+#: The study's scenarios by name: the default one (every choice of issue #16 made on it) and the held-out one.
+SCENARIOS = {"default": default_robot, "held_out": held_out_robot}
