@@ -8,6 +8,7 @@ writes mismatch.json and steady_state_vs_omega.png to --out.
 
     python examples/mismatch.py
     python examples/mismatch.py --payload-sweep     # also: against payload mass, 0 to 14 kg (longer)
+    python examples/mismatch.py --ablation --targets  # issue #16: the levers one at a time; the chosen model on both scenarios
 """
 
 import argparse
@@ -16,8 +17,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from gpfl_drake.mismatch.ablation import run_ablation, run_targets
 from gpfl_drake.mismatch.options import default_robot
-from gpfl_drake.mismatch.report import write_payload_report, write_study_report
+from gpfl_drake.mismatch.report import write_ablation_report, write_payload_report, write_study_report, write_target_report
 from gpfl_drake.mismatch.study import MismatchConfig, payload_sweep, run_mismatch_study
 from gpfl_drake.validation import writable_folder
 
@@ -36,6 +38,9 @@ def main(argv=None) -> int:
     p.add_argument("--horizon", type=float, default=5.0, help="tracking horizon [s]")
     p.add_argument("--payload-sweep", action="store_true", help="also sweep the payload mass (0, 3.5, 7, 10.5, 14 kg)")
     p.add_argument("--masses", type=float, nargs="+", default=[0.0, 3.5, 7.0, 10.5, 14.0])
+    p.add_argument("--ablation", action="store_true", help="only the ablation of issue #16 (ablation.json, mismatch_ablation.png)")
+    p.add_argument("--targets", action="store_true", help="only the chosen model against nominal FL on both scenarios (targets.json)")
+    p.add_argument("--cache", type=Path, default=Path("cache/mismatch"), help="data sets and models of --ablation/--targets")
     p.add_argument("--out", type=Path, default=Path("out/mismatch"))
     p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
     args = p.parse_args(argv)
@@ -49,6 +54,12 @@ def main(argv=None) -> int:
         writable_folder(args.out, "--out")
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
+    if args.ablation or args.targets:  # issue #16's runs, resumed from --out and --cache
+        if args.ablation:
+            print(write_ablation_report(run_ablation(args.out, args.cache, progress=progress), args.out))
+        if args.targets:
+            print(write_target_report(run_targets(args.out, args.cache, progress=progress), args.out))
+        return 0
     print(write_study_report(run_mismatch_study(config, progress), args.out))
     if args.payload_sweep:
         sweep_config = replace(config, omegas=tuple(sorted({args.low_omega, 100.0})))

@@ -148,3 +148,108 @@ def write_payload_report(sweep: dict, out) -> str:
         cells = [_cell(_at(sweep["steady_state"][str(m)][label], w)) for w in omegas for m in masses]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+# ---- issue #16: the ablation and the target table (gpfl_drake.mismatch.ablation) ----
+
+def _fmt(x: float) -> str:
+    return "stopped" if not np.isfinite(x) else f"{x:.3g}"
+
+
+def _worst(runs: dict) -> dict:
+    return {e: {w: max(s["error_deg"] for s in by_seed.values()) for w, by_seed in by_omega.items()} for e, by_omega in runs.items()}
+
+
+def ablation_table(record: dict) -> str:
+    """One row per variant: worst max |e| over the seeds at each ω and its ratio to nominal FL's."""
+    omegas = [str(float(w)) for w in record["settings"]["omegas"]]
+    base = {k: _worst(v)["no_error"] for k, v in record["baselines"].items()}
+    nominal = base["nominal FL"]
+    head = " | ".join(f"ω = {float(w):g}: worst [deg] (÷ nominal)" for w in omegas)
+    lines = [f"| variant | lever | controller | samples | {head} | learning [s] |", "|---" * (5 + len(omegas)) + "|"]
+    for name, values in base.items():
+        lines.append(f"| {name} | baseline | – | – | " + " | ".join(f"{_fmt(values[w])} ({values[w] / nominal[w]:.2f})" for w in omegas) + " | – |")
+    for name, row in record["rows"].items():
+        values = _worst(row["runs"])["no_error"]
+        cells = " | ".join(f"{_fmt(values[w])} ({values[w] / nominal[w]:.2f})" for w in omegas)
+        lines.append(f"| {name} | {row['variant']['lever']} | {row['label']} | {row['num_train']} | {cells} | {row['learning_seconds']:.0f} |")
+    return "\n".join(lines)
+
+
+def target_table(record: dict) -> str:
+    """Per scenario, experiment and ω: nominal FL's and the learned controller's worst max |e| over
+    the seeds, their ratio, and whether it is at most 1/2 (the issue's target); the oracle's beside."""
+    label = next(k for k in next(iter(record["rows"].values())) if k not in ("nominal FL", "oracle FL"))
+    lines = [f"| scenario | experiment | ω | nominal FL [deg] | {label} [deg] | ratio | ≤ 1/2 | oracle FL [deg] |", "|---" * 8 + "|"]
+    for scenario, entry in record["rows"].items():
+        worst = {k: _worst(v) for k, v in entry.items()}
+        for experiment in worst["nominal FL"]:
+            for w in worst["nominal FL"][experiment]:
+                n, g, o = (worst[k][experiment][w] for k in ("nominal FL", label, "oracle FL"))
+                ok = "**yes**" if g <= 0.5 * n else "no"
+                lines.append(f"| {scenario} | {experiment.replace('_', ' ')} | {float(w):g} | {_fmt(n)} | {_fmt(g)} | {g / n:.2f} | {ok} | {_fmt(o)} |")
+    return "\n".join(lines)
+
+
+def ablation_figure(record: dict, path) -> Path:
+    """The ratio to nominal FL (worst over seeds) of every variant at each ω, horizontal bars; the target 1/2 dashed."""
+    omegas = [str(float(w)) for w in record["settings"]["omegas"]]
+    nominal = _worst(record["baselines"]["nominal FL"])["no_error"]
+    names = ["oracle FL", *record["rows"]]
+    fig, ax = plt.subplots(figsize=(8.5, 0.42 * len(names) + 1.5))
+    y = np.arange(len(names))
+    for i, w in enumerate(omegas):
+        runs = [record["baselines"]["oracle FL"]] + [row["runs"] for row in record["rows"].values()]
+        ratios = [min(_worst(r)["no_error"][w] / nominal[w], 5.0) for r in runs]
+        ax.barh(y + (i - 0.5) * 0.38, ratios, height=0.38, label=f"ω = {float(w):g}")
+    ax.axvline(0.5, color="k", ls="--", lw=1, label="target: 1/2")
+    ax.axvline(1.0, color="0.5", ls=":", lw=1)
+    ax.set_yticks(y, names, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel("worst max |e| (t > 1 s, seeds 0-3) ÷ nominal FL's  (clipped at 5)")
+    ax.set_title("Ablation, default scenario, experiment 1")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="x")
+    return _save(fig, path)
+
+
+def target_figure(record: dict, path) -> Path:
+    """Per-seed max |e| of nominal FL, the learned controller and the oracle: one panel per scenario × experiment."""
+    rows = record["rows"]
+    label = next(k for k in next(iter(rows.values())) if k not in ("nominal FL", "oracle FL"))
+    experiments = list(next(iter(rows.values()))["nominal FL"])
+    fig, axes = plt.subplots(len(rows), len(experiments), figsize=(6 * len(experiments), 3.6 * len(rows)), squeeze=False)
+    for r, (scenario, entry) in enumerate(rows.items()):
+        for c, experiment in enumerate(experiments):
+            ax = axes[r, c]
+            for k, (name, style) in enumerate((("nominal FL", "k"), (label, "tab:red"), ("oracle FL", "0.6"))):
+                by_omega = entry[name][experiment]
+                xs, ys = [], []
+                for i, (w, by_seed) in enumerate(by_omega.items()):
+                    for j, s in enumerate(by_seed.values()):
+                        xs.append(i * 5 + j + 0.25 * (k - 1))
+                        ys.append(s["error_deg"])
+                ax.scatter(xs, ys, color=style, s=22, label=name)
+            ticks = [(i * 5 + j, f"ω={float(w):g}\ns{seed}") for i, (w, by_seed) in enumerate(entry["nominal FL"][experiment].items())
+                     for j, seed in enumerate(by_seed)]
+            ax.set_xticks([t for t, _ in ticks], [s for _, s in ticks], fontsize=7)
+            ax.set_yscale("log")
+            ax.set_ylabel("max |e|, t > 1 s [deg]")
+            ax.set_title(f"{scenario}: {TITLES.get(experiment, experiment)}", fontsize=9)
+            ax.grid(alpha=0.3, which="both")
+    axes[0, 0].legend(fontsize=7)
+    return _save(fig, path)
+
+
+def write_ablation_report(record: dict, out) -> str:
+    out = Path(out)
+    ablation_figure(record, out / "mismatch_ablation.png")
+    return "Ablation (default scenario, experiment 1, worst over seeds " + ", ".join(map(str, record["settings"]["seeds"])) + \
+        "): max |e| for t > 1 s, worst joint [deg]\n" + ablation_table(record)
+
+
+def write_target_report(record: dict, out) -> str:
+    out = Path(out)
+    target_figure(record, out / "mismatch_targets.png")
+    return "Targets (worst over seeds " + ", ".join(map(str, record["settings"]["seeds"])) + "): max |e| for t > 1 s [deg]\n" + \
+        target_table(record)

@@ -1,0 +1,92 @@
+"""Control budget of issue #16's chosen controller: its step time against exact FL and the paper's GP controllers, in one run.
+
+The chosen controller (:data:`gpfl_drake.mismatch.ablation.CHOSEN`: URDF + GP residual, trained on
+the default mismatch scenario, from ``--mismatch-cache`` or trained there) is timed inside the
+running 5 s simulation exactly as ``bench_control.py`` times the paper's controllers (its
+``TimedController``, ``phase`` and statistics, imported): median, p99, p99.9, maximum and the steps
+over 1 ms, each GP controller preceded by one exact-FL run whose median is its ratio's reference
+(the machine's speed drifts within a benchmark). The paper's GP-FL-DCE (SE, GIP) come from the
+paper's learning cache (``--cache``), as in ``bench_control.py``. The runs simulate the nominal iiwa
+(a controller's step costs the same whichever plant it drives).
+
+    python benchmarks/bench_mismatch.py                      # writes benchmarks/results/mismatch_control.json
+    python benchmarks/bench_mismatch.py --repeats 1 --json /tmp/mismatch_control.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numba
+import torch
+
+from gpfl_drake.experiments import TrackingConfig, exact_model_controller
+from gpfl_drake.mismatch.ablation import CHOSEN, Cache
+from gpfl_drake.mismatch.options import default_robot
+from gpfl_drake.mismatch.study import one_thread
+from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
+from gpfl_drake.paper.study import gp_controller
+from gpfl_drake.systems import ModelBasedController
+
+from _machine import machine_record  # benchmarks/_machine.py (this directory is on sys.path)
+from bench_control import DEADLINE_MS, phase  # benchmarks/bench_control.py: the same timing
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--cache", type=Path, default=Path("cache"), help="the paper's learning cache (bench_control.py's)")
+    parser.add_argument("--mismatch-cache", type=Path, default=Path("cache/mismatch"), help="examples/mismatch.py --ablation's cache")
+    parser.add_argument("--repeats", type=int, default=3, help="5 s runs per controller (steps pooled)")
+    parser.add_argument("--json", type=Path, default=Path("benchmarks/results/mismatch_control.json"))
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+    config = TrackingConfig(duration=5.0)
+    with one_thread():  # training, if a model is missing, on one thread (as the study)
+        chosen, _ = Cache(args.mismatch_cache).model(CHOSEN, default_robot())
+        learning = LearningConfig()
+        train = load_or_collect(learning, "train", args.cache)
+        paper = {kernel: load_or_train(learning, kernel, train, args.cache) for kernel in ("se", "gip")}
+    kp, kd = config.gains()
+    factories = {f"{CHOSEN.label}, chosen (N = {len(chosen.residual.posterior.X)})":
+                 lambda: ModelBasedController(chosen, CHOSEN.law, kp, kd, name="chosen")}
+    for kernel, model in paper.items():
+        factories[f"paper GP-FL-DCE ({kernel.upper()}, N = {len(train)})"] = lambda m=model: gp_controller(m, "GP-FL-DCE", config)
+    for factory in factories.values():
+        factory().model.evaluator()  # compiled before timing
+    exact = lambda: exact_model_controller(config)  # noqa: E731
+    report = {"command": " ".join(["python"] + sys.argv), "machine_before": machine_record(), "torch_threads": torch.get_num_threads(),
+              "numba_threads": numba.get_num_threads(), "repeats": args.repeats, "deadline_ms": DEADLINE_MS,
+              "chosen": {"variant": CHOSEN.name, "label": CHOSEN.label}, "runs": []}
+    limit_s = 60.0 + 30.0 * args.repeats * 5.0
+    record, _ = phase(exact, config, args.repeats, 0, limit_s)
+    report["runs"].append({"controller": "exact FL", **record})
+    for name, factory in factories.items():
+        reference, _ = phase(exact, config, 1, 0, limit_s)
+        record, _ = phase(factory, config, args.repeats, 0, limit_s)
+        record["exact_fl_step_median_ms"] = reference["step"]["median_ms"]
+        record["step_median_over_exact_fl"] = record["step"]["median_ms"] / reference["step"]["median_ms"]
+        report["runs"].append({"controller": name, **record})
+        st = record["step"]
+        print(f"{name}: median {st['median_ms']:.3f} ms, p99 {st['p99_ms']:.3f}, {st['over_1ms']} over 1 ms", file=sys.stderr)
+    report["machine_after"] = machine_record()
+    print("| controller | step median [ms] | p99 [ms] | p99.9 [ms] | max [ms] | steps > 1 ms | median / exact FL (same run) |")
+    print("|---|---|---|---|---|---|---|")
+    for run in report["runs"]:
+        st = run["step"]
+        print(f"| {run['controller']} | {st['median_ms']:.3f} | {st['p99_ms']:.3f} | {st['p999_ms']:.3f} | {st['max_ms']:.2f} | "
+              f"{st['over_1ms']} of {st['count']} | {run.get('step_median_over_exact_fl', 1.0):.1f}× |")
+    m0, m1 = report["machine_before"], report["machine_after"]
+    print(f"\nmachine: {m0['cpu']}, load average {m0['load_average'][0]:.2f} before, {m1['load_average'][0]:.2f} after; "
+          f"speed probe {m0['speed_probe_ms']:.3f} / {m1['speed_probe_ms']:.3f} ms")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(report, indent=2))
+    print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

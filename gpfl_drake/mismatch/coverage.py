@@ -1,0 +1,136 @@
+"""Training data that cover the task's states: the reference-like excitation of issue #16.
+
+The paper's protocol (PD on 1 Hz filtered noise, ±0.3 rad) stays within 3-5 rad/s, while the
+paper's reference ``r_j = q0_j + A t sin(2π F_j t)`` (``F_j ~ N(0.5, 1)``, ``A = 0.165 rad/s``)
+reaches about 0.8 rad and 9 rad/s by 5 s: a model learned on the former extrapolates where the
+task goes. The principle here: **collect on the task's own family of motions, with the controller
+the user already has**. The data come from the true robot tracking references of the paper's
+family drawn with seeds the evaluation never uses (:data:`EXCITATION_SEEDS`), under the nominal
+URDF's FL at the paper's gains (at ω = 100 it tracks like the oracle, docs/mismatch.md), so the
+samples lie on the states the task visits, at the speeds and accelerations it reaches.
+
+Each sample is what a robot logs: the state as the sensors report it (the run's noise table,
+:meth:`~gpfl_drake.mismatch.options.SensorNoise.state_noise`, the same one the controller saw),
+the commanded torque plus the torque-sensor noise, accelerations by central differences of the
+measured velocities, down-sampled by ``downsample`` (as :func:`gpfl_drake.collection.collect_dataset`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpfl_drake.data import InverseDynamicsDataset, central_difference
+from gpfl_drake.experiments import TrackingConfig, run_tracking
+from gpfl_drake.mismatch.options import TrueRobot
+from gpfl_drake.mismatch.world import make_true_controller_plant, nominal_model, true_fingerprint
+from gpfl_drake.plant import PlantOptions, joint_limits, joint_types
+from gpfl_drake.progress import bar
+from gpfl_drake.systems import ModelBasedController
+from gpfl_drake.validation import integer, real
+
+#: Reference seeds of the excitation: the paper's family, far from the evaluation's seeds 0-3 (and 0-19 of the sweeps).
+EXCITATION_SEEDS = tuple(range(1000, 1100))
+
+
+@dataclass(frozen=True)
+class ReferenceExcitation:
+    """Settings of the reference-like excitation.
+
+    Attributes
+    ----------
+    num_references : int
+        How many references of the paper's family (the first of :data:`EXCITATION_SEEDS` that stay
+        inside the joint limits over ``duration``); each gives ``duration / (dt · downsample)`` samples.
+    duration : float
+        Seconds per reference (the task's horizon, 5 s, covers its whole range).
+    omega, zeta : float
+        Gains of the collecting nominal FL (``Kp = ω² I``, ``Kd = 2ζω I``).
+    downsample : int
+        Keep every ``downsample``-th sample of the 1 kHz log.
+    first : int
+        Index into :data:`EXCITATION_SEEDS` of the first reference (another set: another ``first``).
+    """
+
+    num_references: int = 10
+    duration: float = 5.0
+    omega: float = 100.0
+    zeta: float = 2.0
+    downsample: int = 10
+    first: int = 0
+
+    def __post_init__(self):
+        put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        put("num_references", integer(self.num_references, "ReferenceExcitation.num_references", minimum=1))
+        put("duration", real(self.duration, "ReferenceExcitation.duration", positive=True))
+        put("omega", real(self.omega, "ReferenceExcitation.omega", positive=True))
+        put("zeta", real(self.zeta, "ReferenceExcitation.zeta", positive=True))
+        put("downsample", integer(self.downsample, "ReferenceExcitation.downsample", minimum=1))
+        put("first", integer(self.first, "ReferenceExcitation.first", minimum=0))
+        if self.first + self.num_references > len(EXCITATION_SEEDS):
+            raise ValueError(f"ReferenceExcitation asks for references {self.first}..{self.first + self.num_references - 1}; "
+                             f"there are {len(EXCITATION_SEEDS)} excitation seeds")
+
+    def to_meta(self) -> dict:
+        return {k: getattr(self, k) for k in ("num_references", "duration", "omega", "zeta", "downsample", "first")}
+
+
+def excitation_seeds(excitation: ReferenceExcitation, plant: PlantOptions = PlantOptions()) -> list[int]:
+    """The reference seeds the excitation tracks: the first ``num_references`` of
+    :data:`EXCITATION_SEEDS` from ``first`` on whose reference stays inside the joint limits."""
+    nominal = nominal_model(plant)
+    lower, upper = joint_limits(nominal.plant)
+    seeds = []
+    for seed in EXCITATION_SEEDS[excitation.first:]:
+        try:
+            TrackingConfig(duration=excitation.duration, seed=seed, plant=plant).reference().check_limits(lower, upper, excitation.duration)
+        except ValueError:
+            continue
+        seeds.append(seed)
+        if len(seeds) == excitation.num_references:
+            return seeds
+    raise ValueError(f"only {len(seeds)} of the excitation seeds from index {excitation.first} keep inside the joint limits; "
+                     f"{excitation.num_references} asked for")
+
+
+def logged_samples(result, robot: TrueRobot, run_seed: int, dt: float, downsample: int):
+    """``(q, v, vdot, tau)`` as the robot's sensors log one tracking run ``result``: its true state
+    plus the run's state noise, accelerations by central differences, torques plus the torque noise."""
+    x = np.hstack([result.q, result.v])
+    n = result.q.shape[1]
+    if robot.noise.on_state:
+        x = x + robot.noise.state_noise(run_seed, int(np.ceil(result.t[-1] / dt)) + 2, n)[np.rint(result.t / dt).astype(int)]
+    q, v, tau = x[1:-1, :n], x[1:-1, n:], result.tau[1:-1]
+    vdot = central_difference(x[:, n:], dt)
+    keep = slice(0, None, downsample)
+    q, v, vdot, tau = q[keep], v[keep], vdot[keep], tau[keep]
+    if robot.noise.torque_std > 0:
+        tau = tau + robot.noise.torque_noise(run_seed, tau.shape)
+    return q, v, vdot, tau
+
+
+def collect_on_references(robot: TrueRobot, excitation: ReferenceExcitation = ReferenceExcitation(),
+                          plant: PlantOptions = PlantOptions(), progress=None) -> InverseDynamicsDataset:
+    """The reference-like data set of ``robot`` (see the module docstring); metadata as
+    :func:`~gpfl_drake.collection.collect_dataset` with ``robot=`` (``plant_fingerprint`` the true robot's)."""
+    if not isinstance(robot, TrueRobot):
+        raise TypeError(f"robot must be a gpfl_drake.mismatch.TrueRobot, got {robot!r}")
+    nominal = nominal_model(plant)
+    seeds = excitation_seeds(excitation, plant)
+    parts = []
+    with bar(len(seeds), "reference-like excitation", progress, unit="ref") as shown:
+        for seed in seeds:
+            config = TrackingConfig(duration=excitation.duration, seed=seed, omega=excitation.omega, zeta=excitation.zeta, plant=plant)
+            controller = ModelBasedController(nominal, "fl", *config.gains(), joint_names=nominal.joint_names,
+                                              plant_fingerprint=nominal.fingerprint, name="nominal FL (excitation)")
+            result = run_tracking(controller, config, robot=robot)
+            parts.append(logged_samples(result, robot, seed, plant.time_step, excitation.downsample))
+            shown.update(1)
+    q, v, vdot, tau = (np.concatenate(arrays) for arrays in zip(*parts))
+    meta = {"source": "gpfl_drake.mismatch.coverage.collect_on_references", "excitation": excitation.to_meta(),
+            "reference_seeds": seeds, "acceleration": "central difference of logged velocities", "raw_dt": plant.time_step,
+            "plant_fingerprint": true_fingerprint(robot, make_true_controller_plant(robot, plant)),
+            "nominal_fingerprint": nominal.fingerprint, "robot": robot.to_dict(),
+            "joint_types": list(joint_types(nominal.plant))}
+    return InverseDynamicsDataset(q, v, vdot, tau, plant.time_step * excitation.downsample, nominal.joint_names, meta)
