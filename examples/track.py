@@ -8,6 +8,7 @@ r_j(t) = q0_j + 0.165 t sin(2π F_j t) for 5 s at 1 kHz, (1) with zero initial e
     python examples/track.py
     python examples/track.py --kernels gip --controllers GP-FL --experiments initial_error
     python examples/track.py --exact-only          # only the true-model baseline, no training
+    python examples/track.py --train-amplitude 0.3 --limit-margin 0.2   # the narrow data (±0.3 rad peak)
 """
 
 import argparse
@@ -18,9 +19,9 @@ from pathlib import Path
 from pydrake.geometry import StartMeshcat
 
 from gpfl_drake.experiments import TrackingConfig, check_fits_in_memory
-from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
+from gpfl_drake.paper.learning import add_learning_arguments, learning_from_args, load_or_collect, load_or_train
 from gpfl_drake.paper.report import write_tracking_report
-from gpfl_drake.paper.study import EXPERIMENTS, GP_CONTROLLERS, OPT_IN_CONTROLLERS, run_study
+from gpfl_drake.paper.study import EXPERIMENTS, GP_CONTROLLERS, OPT_IN_CONTROLLERS, data_coverage, run_study
 from gpfl_drake.validation import writable_folder
 from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
 
@@ -35,12 +36,7 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=5.0, help="horizon [s]")
     p.add_argument("--omega", type=float, default=100.0, help="Kp = ω² I, Kd = 2 ζ ω I")
     p.add_argument("--zeta", type=float, default=2.0)
-    p.add_argument("--train-seed", type=int, default=1)
-    p.add_argument("--test-seed", type=int, default=2)
-    p.add_argument("--train-amplitude", type=float, default=0.3, help="largest excursion of the training reference from q0 [rad]")
-    p.add_argument("--data-duration", type=float, default=50.0, help="seconds of data per set (50 → 5,000 samples)")
-    p.add_argument("--subset", type=int, default=500, help="points for the hyperparameter search")
-    p.add_argument("--iterations", type=int, default=200, help="L-BFGS iterations")
+    add_learning_arguments(p)
     p.add_argument("--cache", type=Path, default=Path("cache"), help="folder for data sets and model files")
     p.add_argument("--no-cache", action="store_true", help="collect and train anew, write nothing to the cache")
     p.add_argument("--out", type=Path, default=Path("out/track"))
@@ -54,24 +50,25 @@ def main(argv=None) -> int:
         plant = make_controller_plant(base.plant)
         check_fits_in_memory(base, plant.num_positions())
         base.reference().check_limits(*joint_limits(plant), base.duration)
-        learning = LearningConfig(train_seed=args.train_seed, test_seed=args.test_seed, amplitude=args.train_amplitude,
-                                  duration=args.data_duration, subset_size=args.subset, max_iterations=args.iterations)
+        learning = learning_from_args(args)
+        data_coverage(learning, (args.seed,), base)  # the excitation fits inside the joint limits
         writable_folder(args.out, "--out")
         if not (args.no_cache or args.exact_only):
             writable_folder(args.cache, "--cache")
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
-    models = {}
+    models, covered = {}, None
     if not args.exact_only:
         cache = None if args.no_cache else args.cache
         train = load_or_collect(learning, "train", cache, progress)
+        covered = data_coverage(learning, (args.seed,), base, data=train)
         models = {kernel: load_or_train(learning, kernel, train, cache, progress) for kernel in args.kernels}
     meshcat = StartMeshcat() if args.meshcat else None
     results = run_study(models, args.controllers, args.experiments, base, progress=progress, meshcat=meshcat,
                         recordings=args.out if args.meshcat else None)
     true_model = ExactInverseDynamics(make_controller_plant(base.plant))
-    print(write_tracking_report(results, models, true_model, base, args.out,
-                                {"train_amplitude": args.train_amplitude, "seconds": time.perf_counter() - start}))
+    print(write_tracking_report(results, models, true_model, base, args.out, {"seconds": time.perf_counter() - start},
+                                learning=learning if models else None, coverage=covered))
     print(f"\nwrote figures and {args.out / 'metrics.json'} in {time.perf_counter() - start:.1f} s")
     return 0
 

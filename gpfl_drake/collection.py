@@ -25,7 +25,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from gpfl_drake.data import InverseDynamicsDataset, central_difference
 from gpfl_drake.progress import advance
 from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, add_iiwa, joint_limits, joint_names, make_controller_plant, plant_fingerprint
-from gpfl_drake.trajectories import filtered_noise_reference
+from gpfl_drake.trajectories import SampledTrajectory, filtered_noise_reference
 from gpfl_drake.validation import integer, real, real_vector
 
 
@@ -93,6 +93,19 @@ class CollectionConfig:
         if not isinstance(self.plant, PlantOptions):
             raise TypeError(f"CollectionConfig.plant must be a PlantOptions, got {self.plant!r}")
 
+    def excitation(self, lower, upper, dt: float | None = None) -> SampledTrajectory:
+        """The reference the PD controller tracks, for a plant with joint limits ``lower, upper`` [n]
+        (no simulation): :func:`~gpfl_drake.trajectories.filtered_noise_reference` with the room of
+        each joint below and above ``center``, ``limit_margin`` inside its limits. ``dt``: the
+        plant's time step (default ``plant.time_step``)."""
+        dt = self.plant.time_step if dt is None else dt
+        below, above = self.center - np.asarray(lower, dtype=float), np.asarray(upper, dtype=float) - self.center
+        room = np.vstack([below, above]) - self.limit_margin
+        if np.any(room <= 0):
+            raise ValueError(f"CollectionConfig.center {self.center} is within limit_margin {self.limit_margin} of a joint limit")
+        return filtered_noise_reference(self.center, self.amplitude, self.duration, dt, self.seed, self.cutoff_hz,
+                                        measure=self.amplitude_measure, room=room)
+
     def to_meta(self) -> dict:
         d = asdict(self)
         d["center"] = [float(x) for x in self.center]
@@ -134,12 +147,7 @@ def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: boo
     if config.duration < 3 * config.downsample * dt:
         raise ValueError(f"CollectionConfig.duration {config.duration} s is too short for one sample "
                          f"(downsample {config.downsample} × time step {dt} s, and central differences)")
-    lower, upper = joint_limits(plant)
-    room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
-    if np.any(room <= 0):
-        raise ValueError(f"center {config.center} is within limit_margin of a joint limit")
-    ref = filtered_noise_reference(config.center, config.amplitude, config.duration, dt, config.seed, config.cutoff_hz,
-                                   measure=config.amplitude_measure, room=room)
+    ref = config.excitation(*joint_limits(plant), dt)
     t_grid = np.arange(ref.r.shape[0]) * dt
     traj = PiecewisePolynomial.FirstOrderHold(t_grid, np.vstack([ref.r.T, ref.rd.T]))
     source = builder.AddSystem(TrajectorySource(traj))

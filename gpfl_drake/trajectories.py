@@ -165,10 +165,11 @@ def filtered_noise_reference(
     measure : {"peak", "std"}
         What ``amplitude`` is. The paper does not say; "peak" bounds the excursion exactly, "std"
         fixes the signal's spread (its peak over 50 s at 1 Hz is typically 2.5-3.5 standard deviations).
-    room : array_like [n], optional
-        Largest excursion allowed per joint [rad]: a joint whose scaled signal would go farther is
-        shrunk (its whole signal scaled down, not clipped) so that its peak excursion is exactly
-        ``room``. The reference then stays in ``[center − room, center + room]``.
+    room : array_like [n] or [2, n], optional
+        Largest excursion allowed per joint [rad], the same on both sides ([n]) or below and above
+        ``center`` (rows of [2, n]): a joint whose scaled signal would go farther on a side is shrunk
+        (its whole signal scaled down, not clipped) so that its excursion on that side is exactly
+        that side's room. The reference then stays in ``[center − below, center + above]``.
     """
     center = real_vector(center, "center")
     amplitude = np.broadcast_to(np.asarray(amplitude, dtype=float), center.shape)
@@ -177,7 +178,10 @@ def filtered_noise_reference(
     if measure not in ("peak", "std"):
         raise ValueError(f"measure must be 'peak' or 'std', got {measure!r}")
     if room is not None:
-        room = np.broadcast_to(np.asarray(room, dtype=float), center.shape)
+        room = np.asarray(room, dtype=float)
+        if room.shape not in ((), center.shape, (2, *center.shape)):
+            raise ValueError(f"room must be a number, [{center.shape[0]}] or [2, {center.shape[0]}] (below, above), got shape {room.shape}")
+        room = np.broadcast_to(room, (2, *center.shape))
         if np.any(~(room > 0)) or not np.all(np.isfinite(room)):
             raise ValueError(f"room must be positive and finite, got {room}")
     duration, dt = real(duration, "duration", positive=True), real(dt, "dt", positive=True)
@@ -196,7 +200,7 @@ def filtered_noise_reference(
     x = signal.filtfilt(b, a, noise, axis=0)[pad : pad + steps + 1]
     x = x - x.mean(axis=0)
     x = x / (np.max(np.abs(x), axis=0) if measure == "peak" else x.std(axis=0))
-    scale = amplitude if room is None else np.minimum(amplitude, room / np.max(np.abs(x), axis=0))
+    scale = amplitude if room is None else np.minimum(amplitude, np.minimum(room[0] / -x.min(axis=0), room[1] / x.max(axis=0)))
     r = center + scale * x
     rd = np.gradient(r, dt, axis=0)
     rdd = np.gradient(rd, dt, axis=0)

@@ -71,13 +71,17 @@ def test_collect_dataset_tracks_a_reference_inside_the_limits(collected, control
 
 def test_collect_dataset_std_amplitude_stays_inside_the_margin(controller_plant):
     """``amplitude_measure="std"``: joints with room keep the requested spread; the reference of
-    every joint peaks at most ``limit_margin`` inside the limits (the issue's wide protocol: std
-    0.3 rad, 0.25 rad from the limits)."""
+    every joint comes at most ``limit_margin`` close to each limit, the room measured on each side
+    of the centre (the issue's wide protocol: std 0.3 rad, 0.25 rad from the limits). Joint 4
+    (centre −1.2, limits ±2.094) has 0.644 rad below and 3.04 rad above: its excursion above
+    passes 0.644 rad unshrunk."""
     config = CollectionConfig(duration=4.0, seed=2, amplitude=0.3, amplitude_measure="std", limit_margin=0.25)
     ds = collect_dataset(config, progress=False)
     lower, upper = joint_limits(controller_plant)
-    room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
+    room = np.vstack([config.center - lower, upper - config.center]) - config.limit_margin
     ref = filtered_noise_reference(config.center, 0.3, config.duration, RAW_DT, config.seed, config.cutoff_hz, measure="std", room=room)
+    assert ref.r[:, 3].max() - config.center[3] > 0.644 and ref.r[:, 3].std() == pytest.approx(0.3, rel=1e-12)
+    np.testing.assert_array_equal(config.excitation(lower, upper).r, ref.r)
     raw_index = 1 + config.downsample * np.arange(len(ds))
     pd = config.kp * (ref.r[raw_index] - ds.q) + config.kd * (ref.rd[raw_index] - ds.v)
     np.testing.assert_allclose(ds.tau, pd, rtol=0, atol=1e-9 * np.abs(ds.tau).max())

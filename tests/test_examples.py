@@ -55,6 +55,10 @@ def test_learn_scores_both_kernels_and_writes_its_outputs(tmp_path, capsys):
     ("track", ["--duration", "nan"], "duration must be finite"),
     ("learn", ["--subset", "-5"], "subset_size must be >= 2"),
     ("learn", ["--noise", "-1"], "torque_noise_std must be >= 0"),
+    ("track", ["--amplitude-measure", "rms"], "--amplitude-measure: invalid choice: 'rms'"),
+    ("track", ["--limit-margin", "-0.1"], "--limit-margin -0.1: "),
+    ("track", ["--limit-margin", "1.0"], "within limit_margin 1.0 of a joint limit"),
+    ("learn", ["--train-amplitude", "0"], "--train-amplitude 0.0: "),
 ])
 def test_bad_options_are_usage_errors_before_any_work(script, argv, message, capsys):
     with pytest.raises(SystemExit) as exit_:
@@ -98,3 +102,36 @@ def test_quiet_prints_no_progress_even_on_a_terminal(script, argv, tmp_path, cap
     assert quiet.out  # the tables are still printed
     assert load(script).main([*argv, "--out", str(tmp_path / "loud")]) == 0
     assert capsys.readouterr().err
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize("script, work", [("track", "load_or_collect"), ("learn", "run_learning")])
+def test_learning_defaults_come_from_learning_config(script, work, tmp_path, monkeypatch):
+    """The scripts hold no defaults of their own for the data and training settings: with other
+    LearningConfig defaults, the configuration that reaches the work is LearningConfig()'s."""
+    from dataclasses import dataclass
+
+    from gpfl_drake.paper import learning
+
+    @dataclass(frozen=True)
+    class Other(learning.LearningConfig):
+        amplitude: float = 0.45
+        amplitude_measure: str = "std"
+        limit_margin: float = 0.15
+        subset_size: int = 33
+
+    monkeypatch.setattr(learning, "LearningConfig", Other)
+    module = load(script)
+    seen = []
+
+    def stop(config, *args, **kwargs):
+        seen.append(config)
+        raise _Stop
+
+    monkeypatch.setattr(module, work, stop)
+    with pytest.raises(_Stop):
+        module.main(["--out", str(tmp_path / "out"), "--no-cache", "--quiet"])
+    assert seen == [Other()]

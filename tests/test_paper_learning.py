@@ -103,3 +103,23 @@ def test_evaluate_model_scores_the_test_set(tmp_path):
     prediction = model.predict(test.q, test.v, test.vdot)
     expected = 100 * np.mean((prediction - test.tau) ** 2, axis=0) / np.var(test.tau, axis=0)
     np.testing.assert_allclose(scores["nmse"], expected, rtol=1e-12)
+
+
+def test_command_line_defaults_are_learning_config_defaults_and_bad_values_name_their_flag():
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    learning.add_learning_arguments(parser)
+    assert learning.learning_from_args(parser.parse_args([])) == LearningConfig()
+    given = parser.parse_args(["--train-amplitude", "0.3", "--amplitude-measure", "std", "--limit-margin", "0.2", "--no-friction"])
+    assert learning.learning_from_args(given) == LearningConfig(amplitude=0.3, amplitude_measure="std", limit_margin=0.2, friction=False)
+    for argv, flag in ((["--limit-margin", "-0.1"], "--limit-margin"), (["--train-amplitude", "0"], "--train-amplitude"),
+                       (["--subset", "1"], "--subset")):
+        with pytest.raises(ValueError, match=f"^{flag} "):
+            learning.learning_from_args(parser.parse_args(argv))
+
+
+def test_keys_follow_the_excitation_revision(monkeypatch):
+    before = (SMALL.data_key("train"), SMALL.model_key("gip", "fp"))
+    monkeypatch.setattr(learning, "EXCITATION", learning.EXCITATION + 1)
+    assert SMALL.data_key("train") != before[0] and SMALL.model_key("gip", "fp") != before[1]

@@ -86,6 +86,22 @@ def test_tracking_report_writes_metrics_json_and_figures(tmp_path):
         assert (out / f"{name}.png").stat().st_size > 10_000, name
 
 
+def test_tracking_report_states_the_data_protocol_and_its_coverage(tmp_path):
+    from gpfl_drake.coverage import coverage
+    from gpfl_drake.paper.learning import LearningConfig
+
+    results = {"initial_error": made_up_study()["initial_error"]}
+    base = TrackingConfig(duration=1.5)
+    r, rd, _ = base.reference().evaluate(np.linspace(0, 1.5, 50))
+    cov = coverage(r, rd, r[:25], rd[:25], np.full(N, -3.0), np.full(N, 3.0))
+    learning = LearningConfig(amplitude=0.4, amplitude_measure="std")
+    printed = write_tracking_report(results, {}, None, base, tmp_path, learning=learning, coverage=cov)
+    assert "amplitude 0.4 rad (std)" in printed and "Training data against this reference" in printed
+    report = json.loads((tmp_path / "metrics.json").read_text())
+    assert report["learning"]["amplitude"] == 0.4 and report["learning"]["amplitude_measure"] == "std"
+    assert report["coverage"] == json.loads(json.dumps(cov.to_dict()))
+
+
 def test_learning_report_writes_nmse_json_and_the_boxplot(tmp_path):
     nmse = np.arange(1, N + 1) / 10
     evaluations = {"gip": {"nmse": nmse, "abs_error": np.abs(np.random.default_rng(0).normal(size=(50, N)))}}

@@ -89,3 +89,43 @@ def test_supervised_study_entry_switches_before_the_unsupervised_failure_and_rep
     assert record["switches"][0]["time"] < record["unsupervised_failure_time"] and record["first_switch_before_unsupervised_failure"]
     assert record["num_switches"] == len(record["switches"]) and record["failure_time"] is None
     assert "GP-FL (supervised) (SE)" in supervision_table({"initial_error": {"GP-FL (supervised) (SE)": record}})
+
+
+def test_default_training_data_cover_the_positions_of_the_study_references():
+    """The data protocol's rule (LearningConfig): the default excitation spans, on every joint, the
+    positions the paper's reference visits on reference seeds 0-3 over 5 s; its amplitude is the
+    smallest multiple of 0.05 rad that does; the old ±0.3 rad data cover no joint."""
+    from dataclasses import replace
+
+    from gpfl_drake.paper.learning import LearningConfig
+    from gpfl_drake.paper.study import REFERENCE_SEEDS, covering_amplitude, data_coverage, reference_states
+    from gpfl_drake.plant import NOMINAL_Q0
+
+    default = LearningConfig()
+    assert REFERENCE_SEEDS == (0, 1, 2, 3)
+    q, v = reference_states()
+    # closed form: |r − q0| = A t |sin(2πFt)| ≤ A · 5 s, and every joint swings most of that way on some seed
+    reach = np.abs(q - NOMINAL_Q0).max(axis=0)
+    assert np.all(reach <= 0.165 * 5.0) and np.all(reach > 0.75), reach
+    cov = data_coverage(default)
+    assert cov.positions_covered, cov.table(NOMINAL_Q0)
+    assert covering_amplitude(default) == default.amplitude
+    assert not data_coverage(replace(default, amplitude=default.amplitude - 0.05)).positions_covered
+    assert not np.any(data_coverage(replace(default, amplitude=0.3, limit_margin=0.2)).covered)
+    with pytest.raises(ValueError, match="none of the candidates"):
+        covering_amplitude(default, largest=0.5)
+
+
+def test_collected_default_training_set_covers_the_reference_positions_clear_of_the_limits(controller_plant):
+    """The arm, which lags the excitation (PD without a model), still spans the reference's
+    positions on seeds 0-3 and stays clear of the joint limits (no limit forces in the torques)."""
+    from gpfl_drake.collection import collect_dataset
+    from gpfl_drake.paper.learning import LearningConfig
+    from gpfl_drake.paper.study import data_coverage
+    from gpfl_drake.plant import joint_limits
+
+    default = LearningConfig()
+    data = collect_dataset(default.collection(default.train_seed), progress=False)
+    assert data_coverage(default, data=data).positions_covered
+    lower, upper = joint_limits(controller_plant)
+    assert np.all(data.q - lower > 0.05) and np.all(upper - data.q > 0.05), (np.min(data.q - lower), np.min(upper - data.q))

@@ -118,6 +118,15 @@ def test_filtered_noise_reference_std_measure_and_room():
     a = filtered_noise_reference(np.zeros(3), amp, 4.0, 1e-3, seed=1, room=room)
     b = filtered_noise_reference(np.zeros(3), np.minimum(amp, room), 4.0, 1e-3, seed=1)
     np.testing.assert_allclose(a.r, b.r, rtol=1e-15, atol=1e-17)
+    # a room per side: each joint is shrunk by its tighter side, which it then reaches exactly
+    below, above = np.array([2.0, 0.5, 0.2]), np.array([0.1, 2.0, 0.2])
+    sided = filtered_noise_reference(np.zeros(3), amp, duration=20.0, dt=1e-3, seed=4, measure="std", room=[below, above])
+    scale = np.minimum(amp, np.minimum(below / -free.r.min(axis=0), above / free.r.max(axis=0)) * amp)
+    np.testing.assert_allclose(sided.r, free.r / amp * scale, rtol=1e-13, atol=1e-16)
+    assert np.all(sided.r.min(axis=0) >= -below - 1e-15) and np.all(sided.r.max(axis=0) <= above + 1e-15)
+    assert sided.r[:, 0].max() == pytest.approx(0.1, rel=1e-13)  # joint 1: 0.1 above binds, 2.0 below does not
+    with pytest.raises(ValueError, match="room must be"):
+        filtered_noise_reference(np.zeros(3), amp, 4.0, 1e-3, seed=1, room=np.ones((3, 3)))
     with pytest.raises(ValueError, match="measure"):
         filtered_noise_reference(np.zeros(3), amp, 4.0, 1e-3, seed=1, measure="rms")
     with pytest.raises(ValueError, match="room"):

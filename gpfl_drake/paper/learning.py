@@ -21,9 +21,25 @@ from gpfl_drake.metrics import nmse_percent
 from gpfl_drake.plant import PlantOptions, joint_names, joint_types, make_controller_plant, plant_fingerprint
 
 
+#: Revision of the excitation's construction in the cache keys (2: each joint's room measured below
+#: and above the centre, not the nearer side's room on both).
+EXCITATION = 2
+
+
 @dataclass(frozen=True)
 class LearningConfig:
     """Settings of the learning experiment.
+
+    The data protocol is the paper's (PD 1500/80 on 1 Hz low-pass noise around q0, 50 s at 1 kHz,
+    every 10th sample) with the excitation's size chosen by a rule, as the paper does not state it:
+    **the training positions cover, on every joint, the range of positions that the study's
+    references visit** (``q0 + 0.165 t sin(2π F_j t)`` over 5 s, reference seeds 0-3), except
+    within ``limit_margin`` of a joint limit; the amplitude is the smallest multiple of 0.05 rad
+    that does so (:func:`gpfl_drake.paper.study.covering_amplitude`, :mod:`gpfl_drake.coverage`):
+    1.1 rad peak for the training seeds 1 and 2, 1.05 for 3. The references reach 0.79-0.82 rad
+    from q0 on every joint; the 1 Hz excitation's speeds (3-6 rad/s) stay below the references'
+    (up to 13 rad/s): positions are the rule, speeds are reported (docs/results.md). The old
+    narrow protocol, ±0.3 rad peak 0.2 rad from the limits, is ``amplitude=0.3, limit_margin=0.2``.
 
     Attributes
     ----------
@@ -35,12 +51,15 @@ class LearningConfig:
         Torque measurement noise [N·m] added to both sets.
     amplitude : float
         Size of the random reference's excursion from the nominal configuration [rad]: see
-        ``amplitude_measure``.
+        ``amplitude_measure``. Default 1.1 rad peak, chosen by the data protocol's rule (above).
     amplitude_measure : {"peak", "std"}
         ``amplitude`` is the largest excursion or the standard deviation
-        (:class:`~gpfl_drake.collection.CollectionConfig`).
+        (:class:`~gpfl_drake.collection.CollectionConfig`). Default ``"peak"``.
     limit_margin : float
-        Distance the reference keeps from the joint limits [rad].
+        Distance the reference keeps from the joint limits [rad]. Default 0.1 rad: the paper's
+        reference comes within 0.108 rad of joint 4's lower limit (reference seed 2), so a wider
+        margin would leave positions it visits out of the data; the arm itself, which lags the
+        excitation by up to 0.17 rad, stays 0.07 rad clear of every limit in the default data.
     subset_size : int
         Points for the marginal-likelihood search (the posterior uses all of them).
     max_iterations : int
@@ -54,9 +73,9 @@ class LearningConfig:
     test_seed: int = 2
     duration: float = 50.0
     torque_noise_std: float = 0.0
-    amplitude: float = 0.3
+    amplitude: float = 1.1
     amplitude_measure: str = "peak"
-    limit_margin: float = 0.2
+    limit_margin: float = 0.1
     subset_size: int = 500
     max_iterations: int = 200
     friction: bool = True
@@ -82,11 +101,50 @@ class LearningConfig:
     def data_key(self, which: str) -> str:
         """Cache key of a data set: only what changes the collected samples."""
         seed = {"train": self.train_seed, "test": self.test_seed}[which]
-        return _digest({"collection": asdict(self.collection(seed)), "which": which, "version": __version__})
+        return _digest({"collection": asdict(self.collection(seed)), "which": which, "version": __version__, "excitation": EXCITATION})
 
     def model_key(self, kernel: str, fingerprint: str) -> str:
         """Cache key of a fitted model: the whole configuration, the robot and the library version."""
-        return _digest({"config": asdict(self), "kernel": kernel, "fingerprint": fingerprint, "version": __version__})
+        return _digest({"config": asdict(self), "kernel": kernel, "fingerprint": fingerprint, "version": __version__,
+                        "excitation": EXCITATION})
+
+
+#: The learning settings on the command line (``examples/track.py``, ``examples/learn.py``): flag →
+#: (LearningConfig field, type, help). Every default is ``LearningConfig()``'s.
+OPTIONS = {
+    "--train-seed": ("train_seed", int, "seed of the training reference"),
+    "--test-seed": ("test_seed", int, "seed of the test reference"),
+    "--data-duration": ("duration", float, "seconds of data per set (50 → 5,000 samples)"),
+    "--train-amplitude": ("amplitude", float, "size of the excitation around q0 [rad], see --amplitude-measure"),
+    "--amplitude-measure": ("amplitude_measure", str, "the amplitude is the excitation's peak excursion or its standard deviation"),
+    "--limit-margin": ("limit_margin", float, "distance the excitation keeps from the joint limits [rad]"),
+    "--noise": ("torque_noise_std", float, "torque measurement noise std [N·m]"),
+    "--subset": ("subset_size", int, "points for the hyperparameter search"),
+    "--iterations": ("max_iterations", int, "iterations of the hyperparameter search"),
+}
+
+
+def add_learning_arguments(parser) -> None:
+    """Add :data:`OPTIONS` and ``--no-friction`` to an ``argparse`` parser, defaults from ``LearningConfig()``."""
+    defaults = LearningConfig()
+    group = parser.add_argument_group("training data and models (defaults: gpfl_drake.paper.learning.LearningConfig)")
+    for flag, (field, kind, text) in OPTIONS.items():
+        group.add_argument(flag, dest=f"learning_{field}", type=kind, default=getattr(defaults, field), help=f"{text} (default %(default)s)",
+                           choices=("peak", "std") if field == "amplitude_measure" else None)
+    group.add_argument("--no-friction", dest="learning_friction", action="store_false", default=defaults.friction,
+                       help="GIP without the viscous-friction term")
+
+
+def learning_from_args(args) -> LearningConfig:
+    """The :class:`LearningConfig` of options parsed with :func:`add_learning_arguments`; a bad value
+    raises ValueError naming its flag."""
+    given = {field: getattr(args, f"learning_{field}") for field in [f for f, _, _ in OPTIONS.values()] + ["friction"]}
+    for flag, (field, _, _) in OPTIONS.items():
+        try:
+            LearningConfig(**{field: given[field]})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{flag} {given[field]!r}: {exc}") from None
+    return LearningConfig(**given)
 
 
 def _digest(obj) -> str:

@@ -7,7 +7,7 @@ Used by ``examples/track.py`` and ``examples/learn.py``; everything here works o
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -139,8 +139,14 @@ def tracking_figures(results: dict, out: Path) -> list[Path]:
     return paths
 
 
-def write_tracking_report(results: dict, models: dict, true_model, base, out: Path, extra: dict | None = None) -> str:
-    """Metrics, diagnostics, figures and ``metrics.json`` of a study in ``out``; returns the printed report."""
+def write_tracking_report(results: dict, models: dict, true_model, base, out: Path, extra: dict | None = None,
+                          learning=None, coverage=None) -> str:
+    """Metrics, diagnostics, figures and ``metrics.json`` of a study in ``out``; returns the printed report.
+
+    ``learning``: the :class:`~gpfl_drake.paper.learning.LearningConfig` the models were trained
+    with (its data protocol goes into the report); ``coverage``: the training data against this
+    run's reference (:func:`~gpfl_drake.paper.study.data_coverage`).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metrics = study_metrics(results)
@@ -148,6 +154,11 @@ def write_tracking_report(results: dict, models: dict, true_model, base, out: Pa
     tracking_figures(results, out)
     frequencies = ", ".join(f"{f:.2f}" for f in base.reference().frequencies)
     parts = [f"reference seed {base.seed}: F_j = {frequencies} Hz"]
+    if learning is not None:
+        parts.append(f"training data: seed {learning.train_seed}, {learning.duration:g} s, amplitude {learning.amplitude:g} rad "
+                     f"({learning.amplitude_measure}), {learning.limit_margin:g} rad from the joint limits")
+    if coverage is not None:
+        parts += ["\nTraining data against this reference (positions to cover: the reference's, limit margin in)", coverage.table(base.q0)]
     parts += [per_joint_table(f"exact-model FL, {e} (e0 = {EXPERIMENTS[e]} rad)", metrics[e][EXACT]) for e in results if EXACT in metrics[e]]
     parts += ["\nResults (failure: |e| > 0.25 rad on any joint; real-time factor: simulated s per wall s)", summary_table(results, metrics)]
     if diagnostics:
@@ -160,10 +171,17 @@ def write_tracking_report(results: dict, models: dict, true_model, base, out: Pa
     report = {"config": {"seed": base.seed, "duration": base.duration, "omega": base.omega, "zeta": base.zeta,
                          "frequencies": base.reference().frequencies.tolist()},
               **(extra or {}), "metrics": metrics, "diagnostics": diagnostics,
+              **({"learning": _learning_record(learning)} if learning is not None else {}),
+              **({"coverage": coverage.to_dict()} if coverage is not None else {}),
               "realtime_factor": {e: {label: r.realtime_factor for label, r in runs.items()} for e, runs in results.items()},
               **({"supervision": supervision} if supervision else {})}
     (out / "metrics.json").write_text(json.dumps(report, indent=2))
     return "\n".join(parts)
+
+
+def _learning_record(learning) -> dict:
+    """The data protocol and training settings of a LearningConfig, JSON-able."""
+    return {k: v for k, v in asdict(learning).items() if k != "plant"}
 
 
 def nmse_table(evaluations: dict, num_joints: int) -> str:

@@ -12,12 +12,18 @@ import re
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
+from gpfl_drake.coverage import Coverage, coverage, smallest_covering
+from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.experiments import TrackingConfig, TrackingResult, exact_model_controller, run_tracking
 from gpfl_drake.laws import FeedbackLinearizationDCE
+from gpfl_drake.paper.learning import LearningConfig
 from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
 from gpfl_drake.progress import bar
 from gpfl_drake.supervisor import Supervisor, training_pd_floor
 from gpfl_drake.systems import ModelBasedController
+from gpfl_drake.validation import real
 
 #: Controllers of the study: name → control law (:mod:`gpfl_drake.laws`).
 GP_CONTROLLERS = {"GP-FL": "fl", "GP-FL-DCE": "fl_dce", "FF-PD": "ff_pd"}
@@ -33,6 +39,57 @@ FF_PD_GAINS = (1500.0, 80.0)
 EXPERIMENTS = {"no_error": 0.0, "initial_error": 0.1}
 #: The true-model baseline's name in the study's results.
 EXACT = "exact FL"
+#: Reference seeds of the study's per-seed table (docs/results.md): the ones the default training
+#: data must cover (:func:`covering_amplitude`).
+REFERENCE_SEEDS = (0, 1, 2, 3)
+
+
+def reference_states(seeds=REFERENCE_SEEDS, base: TrackingConfig = TrackingConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and velocities ``[len(seeds) · T, n]`` each of the study's references (``base``
+    with each reference seed) over the horizon, at the plant's time step."""
+    dt = base.plant.time_step
+    t = np.arange(int(round(base.duration / dt)) + 1) * dt
+    states = [replace(base, seed=s).reference().evaluate(t)[:2] for s in seeds]
+    return np.vstack([q for q, _ in states]), np.vstack([v for _, v in states])
+
+
+def data_coverage(learning: LearningConfig, seeds=REFERENCE_SEEDS, base: TrackingConfig = TrackingConfig(),
+                  data: InverseDynamicsDataset | None = None) -> Coverage:
+    """How well training data cover the positions and speeds of the study's references
+    (:func:`~gpfl_drake.coverage.coverage`, the joint limits brought ``learning.limit_margin`` in).
+
+    ``data``: a collected training set; None: the reference its PD controller tracks
+    (:meth:`~gpfl_drake.collection.CollectionConfig.excitation`, no simulation), a few tens of ms.
+    """
+    return _coverer(learning, seeds, base)(learning, data)
+
+
+def _coverer(learning: LearningConfig, seeds, base: TrackingConfig):
+    """``(learning, data) → Coverage`` with the joint limits and reference states computed once."""
+    lower, upper = joint_limits(make_controller_plant(learning.plant))
+    rq, rv = reference_states(seeds, base)
+
+    def measure(learning, data=None):
+        if data is None:
+            excitation = learning.collection(learning.train_seed).excitation(lower, upper)
+            dq, dv = excitation.r, excitation.rd
+        else:
+            dq, dv = data.q, data.v
+        return coverage(rq, rv, dq, dv, lower, upper, learning.limit_margin)
+
+    return measure
+
+
+def covering_amplitude(learning: LearningConfig = LearningConfig(), seeds=REFERENCE_SEEDS, base: TrackingConfig = TrackingConfig(),
+                       step: float = 0.05, largest: float = 3.0) -> float:
+    """The data protocol's rule: the smallest excitation amplitude, a multiple of ``step`` [rad]
+    (in ``learning.amplitude_measure``), whose training excitation covers the positions that the
+    study's references visit on every joint (:func:`data_coverage`). ValueError if none up to
+    ``largest`` does."""
+    step, largest = real(step, "step", positive=True), real(largest, "largest", positive=True)
+    candidates = [round(step * k, 12) for k in range(1, int(np.floor(largest / step + 1e-9)) + 1)]
+    measure = _coverer(learning, seeds, base)
+    return smallest_covering(candidates, lambda a: measure(replace(learning, amplitude=a)))
 
 
 def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfig(), joint_names=None,
