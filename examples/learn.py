@@ -3,6 +3,7 @@ and GIP GP models by marginal likelihood, and print the nMSE table next to the p
 
     python examples/learn.py                 # uses/creates the cache in ./cache
     python examples/learn.py --no-cache --out out/learn
+    python examples/learn.py --coverage      # the data protocol's rule: coverage of the study's references
 """
 
 import argparse
@@ -12,6 +13,7 @@ from pathlib import Path
 
 from gpfl_drake.paper.learning import add_learning_arguments, learning_from_args, run_learning
 from gpfl_drake.paper.report import nmse_table, write_learning_report
+from gpfl_drake.paper.study import coverage_report
 from gpfl_drake.validation import writable_folder
 
 
@@ -23,12 +25,16 @@ def main(argv=None) -> int:
     p.add_argument("--no-cache", action="store_true")
     p.add_argument("--out", type=Path, default=Path("out/learn"))
     p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
+    p.add_argument("--coverage", action="store_true", help="print how the training data cover the study's references, and stop")
     args = p.parse_args(argv)
     try:  # every setting checked before any work: a bad value is a usage error, named
         config = learning_from_args(args)
         writable_folder(args.out, "--out")
         if not args.no_cache:
             writable_folder(args.cache, "--cache")
+        if args.coverage:
+            print(coverage_report(config))
+            return 0
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
     start = time.perf_counter()

@@ -135,3 +135,18 @@ def test_learning_defaults_come_from_learning_config(script, work, tmp_path, mon
     with pytest.raises(_Stop):
         module.main(["--out", str(tmp_path / "out"), "--no-cache", "--quiet"])
     assert seen == [Other()]
+
+
+def test_learn_coverage_prints_the_data_protocol_rule_without_training(capsys, monkeypatch):
+    from gpfl_drake.paper.learning import LearningConfig
+
+    module = load("learn")
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("--coverage collected or trained")
+
+    monkeypatch.setattr(module, "run_learning", no_work)
+    assert module.main(["--coverage", "--no-cache"]) == 0
+    printed = capsys.readouterr().out
+    assert "reference seeds 0, 1, 2, 3" in printed and "**no**" not in printed  # the default covers every joint
+    assert f"| 1 | {LearningConfig().amplitude:g} |" in printed  # the rule's answer for the default training seed is the default

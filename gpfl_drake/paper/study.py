@@ -127,6 +127,22 @@ def supervised_replay(result: TrackingResult, model, config: TrackingConfig = Tr
     return supervisor.replay(result.t, result.q, result.v, result.r, result.rd, result.rdd)
 
 
+def coverage_report(learning: LearningConfig = LearningConfig(), seeds=REFERENCE_SEEDS, base: TrackingConfig = TrackingConfig(),
+                    train_seeds=(1, 2, 3)) -> str:
+    """The data protocol's rule as markdown: how ``learning``'s training excitation covers the
+    study's references per joint (:func:`data_coverage`), and the amplitude the rule gives for each
+    of ``train_seeds`` with either measure (:func:`covering_amplitude`)."""
+    lines = [f"Training excitation (seed {learning.train_seed}, amplitude {learning.amplitude:g} rad {learning.amplitude_measure}, "
+             f"{learning.limit_margin:g} rad from the limits) against reference seeds {', '.join(map(str, seeds))} over {base.duration:g} s:",
+             "", data_coverage(learning, seeds, base).table(base.q0), "",
+             f"The rule's amplitude (smallest multiple of 0.05 rad that covers every joint, {learning.limit_margin:g} rad from the limits):", "",
+             "| training seed | peak [rad] | std [rad] |", "|---|---|---|"]
+    for seed in train_seeds:
+        amplitudes = [covering_amplitude(replace(learning, train_seed=seed, amplitude_measure=m), seeds, base) for m in ("peak", "std")]
+        lines.append(f"| {seed} | {amplitudes[0]:g} | {amplitudes[1]:g} |")
+    return "\n".join(lines)
+
+
 def _names(what: str, names, known) -> tuple[str, ...]:
     if isinstance(names, str) or not all(isinstance(x, str) for x in names):
         raise TypeError(f"{what} must be a sequence of names (e.g. {tuple(known)}), got {names!r}")
