@@ -11,6 +11,11 @@ paper's learning cache (``--cache``), as in ``bench_control.py``. The runs simul
 
     python benchmarks/bench_mismatch.py                      # writes benchmarks/results/mismatch_control.json
     python benchmarks/bench_mismatch.py --repeats 1 --json /tmp/mismatch_control.json
+    python benchmarks/bench_mismatch.py --paper-search 250 20   # paper models with a shorter search, where none is cached
+
+A paper model's step time depends on its kernel and its N, not on its hyperparameters' values:
+``--paper-search SUBSET ITERATIONS`` trains (and caches) the paper's kernels on the paper's
+training set with a shorter hyperparameter search (recorded in the JSON).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numba
@@ -39,6 +45,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cache", type=Path, default=Path("cache"), help="the paper's learning cache (bench_control.py's)")
     parser.add_argument("--mismatch-cache", type=Path, default=Path("cache/mismatch"), help="examples/mismatch.py --ablation's cache")
+    parser.add_argument("--paper-search", type=int, nargs=2, default=None, metavar=("SUBSET", "ITERATIONS"),
+                        help="hyperparameter search of the paper's models (default: LearningConfig's)")
     parser.add_argument("--repeats", type=int, default=3, help="5 s runs per controller (steps pooled)")
     parser.add_argument("--json", type=Path, default=Path("benchmarks/results/mismatch_control.json"))
     args = parser.parse_args(argv)
@@ -48,6 +56,8 @@ def main(argv=None) -> int:
     with one_thread():  # training, if a model is missing, on one thread (as the study)
         chosen, _ = Cache(args.mismatch_cache).model(CHOSEN, default_robot())
         learning = LearningConfig()
+        if args.paper_search:
+            learning = replace(learning, subset_size=args.paper_search[0], max_iterations=args.paper_search[1])
         train = load_or_collect(learning, "train", args.cache)
         paper = {kernel: load_or_train(learning, kernel, train, args.cache) for kernel in ("se", "gip")}
     kp, kd = config.gains()
@@ -60,7 +70,8 @@ def main(argv=None) -> int:
     exact = lambda: exact_model_controller(config)  # noqa: E731
     report = {"command": " ".join(["python"] + sys.argv), "machine_before": machine_record(), "torch_threads": torch.get_num_threads(),
               "numba_threads": numba.get_num_threads(), "repeats": args.repeats, "deadline_ms": DEADLINE_MS,
-              "chosen": {"variant": CHOSEN.name, "label": CHOSEN.label}, "runs": []}
+              "chosen": {"variant": CHOSEN.name, "label": CHOSEN.label},
+              "paper_search": {"subset_size": learning.subset_size, "max_iterations": learning.max_iterations}, "runs": []}
     limit_s = 60.0 + 30.0 * args.repeats * 5.0
     record, _ = phase(exact, config, args.repeats, 0, limit_s)
     report["runs"].append({"controller": "exact FL", **record})

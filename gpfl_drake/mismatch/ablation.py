@@ -130,8 +130,7 @@ ABLATION = (
     Variant("reference-like, SE residual", "kernel", protocol="reference", samples=5000, kernel="se"),
     Variant("reference-like, SE black-box", "residual form", protocol="reference", samples=5000, kernel="se", residual=False),
     Variant("reference-like, GIP black-box", "residual form", protocol="reference", samples=5000, residual=False),
-    Variant("reference-like, GIP residual, 1000 pts × 200 it.", "hyperparameters", protocol="reference", samples=5000,
-            subset=1000, iterations=200),
+    Variant("reference-like, GIP residual, 200 iterations", "hyperparameters", protocol="reference", samples=5000, iterations=200),
 )
 
 #: The variant :func:`run_targets` runs (chosen on the default scenario's ablation, docs/mismatch.md).

@@ -176,18 +176,30 @@ def ablation_table(record: dict) -> str:
     return "\n".join(lines)
 
 
+def _learned_label(record: dict) -> str:
+    labels = [k for k in next(iter(record["rows"].values())) if k not in ("nominal FL", "oracle FL")]
+    if len(labels) != 1:
+        raise ValueError(f"a target record holds one learned controller beside nominal and oracle FL, this one {labels}")
+    return labels[0]
+
+
 def target_table(record: dict) -> str:
     """Per scenario, experiment and ω: nominal FL's and the learned controller's worst max |e| over
     the seeds, their ratio, and whether it is at most 1/2 (the issue's target); the oracle's beside."""
-    label = next(k for k in next(iter(record["rows"].values())) if k not in ("nominal FL", "oracle FL"))
-    lines = [f"| scenario | experiment | ω | nominal FL [deg] | {label} [deg] | ratio | ≤ 1/2 | oracle FL [deg] |", "|---" * 8 + "|"]
+    label = _learned_label(record)
+    lines = [f"| scenario | experiment | ω | nominal FL [deg] | {label} [deg] | ratio | ≤ 1/2 | largest per-seed ratio | "
+             "runs failed (nominal / learned) | oracle FL [deg] |", "|---" * 10 + "|"]
     for scenario, entry in record["rows"].items():
         worst = {k: _worst(v) for k, v in entry.items()}
         for experiment in worst["nominal FL"]:
             for w in worst["nominal FL"][experiment]:
                 n, g, o = (worst[k][experiment][w] for k in ("nominal FL", label, "oracle FL"))
                 ok = "**yes**" if g <= 0.5 * n else "no"
-                lines.append(f"| {scenario} | {experiment.replace('_', ' ')} | {float(w):g} | {_fmt(n)} | {_fmt(g)} | {g / n:.2f} | {ok} | {_fmt(o)} |")
+                seeds = {k: entry[k][experiment][w] for k in ("nominal FL", label)}
+                per_seed = max(seeds[label][s]["error_deg"] / seeds["nominal FL"][s]["error_deg"] for s in seeds[label])
+                failed = " / ".join(str(sum(r["failed"] for r in seeds[k].values())) for k in ("nominal FL", label))
+                lines.append(f"| {scenario} | {experiment.replace('_', ' ')} | {float(w):g} | {_fmt(n)} | {_fmt(g)} | {g / n:.2f} | {ok} | "
+                             f"{per_seed:.2f} | {failed} | {_fmt(o)} |")
     return "\n".join(lines)
 
 
@@ -216,7 +228,7 @@ def ablation_figure(record: dict, path) -> Path:
 def target_figure(record: dict, path) -> Path:
     """Per-seed max |e| of nominal FL, the learned controller and the oracle: one panel per scenario × experiment."""
     rows = record["rows"]
-    label = next(k for k in next(iter(rows.values())) if k not in ("nominal FL", "oracle FL"))
+    label = _learned_label(record)
     experiments = list(next(iter(rows.values()))["nominal FL"])
     fig, axes = plt.subplots(len(rows), len(experiments), figsize=(6 * len(experiments), 3.6 * len(rows)), squeeze=False)
     for r, (scenario, entry) in enumerate(rows.items()):
