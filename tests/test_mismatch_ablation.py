@@ -77,6 +77,7 @@ def test_ablation_resumes_from_its_output_and_reports(tmp_path, monkeypatch):
     assert again == json.loads((tmp_path / "ablation.json").read_text()) == first
     nominal = worst(first["baselines"]["nominal FL"])["no_error"]["10.0"]
     table = ablation_table(first)
-    assert "| tiny | test | GP-FL-DCE (SE residual) | 200 |" in table and f"| nominal FL | baseline | – | – | {nominal:.3g} (1.00)" in table
-    write_ablation_report(first, tmp_path)
+    assert "| tiny | test | GP-FL-DCE (SE residual) | 200 |" in table and f"| nominal FL | baseline | – | – | {nominal:.3g} (1.00; 1.00)" in table
+    assert set(first["coverage"]) == {"paper, 200"} and first["coverage"]["paper, 200"]["0"]["median"] > 0
+    assert "| paper, 200 |" in write_ablation_report(first, tmp_path)
     assert (tmp_path / "mismatch_ablation.png").stat().st_size > 10_000

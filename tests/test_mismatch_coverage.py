@@ -78,3 +78,19 @@ def test_bad_settings_are_refused_by_name(kwargs, message):
 def test_only_a_true_robot_is_collected_on():
     with pytest.raises(TypeError, match="TrueRobot"):
         collect_on_references(default_robot().payload, SHORT, progress=False)
+
+
+def test_distance_to_task_is_the_nearest_neighbour_in_task_std_units(rng):
+    from scipy.spatial import cKDTree
+
+    from gpfl_drake.data import InverseDynamicsDataset
+    from gpfl_drake.mismatch.coverage import distance_to_task, task_states
+
+    states = task_states(seeds=(0, 3), horizon=1.5, step=0.05)
+    assert states[0].shape == (10, 21)  # 1 < t ≤ 1.5 every 0.05 s; (r, ṙ, r̈)
+    X = np.vstack(list(states.values())) + rng.normal(0.0, 0.1, (20, 21))
+    data = InverseDynamicsDataset(X[:, :7], X[:, 7:14], X[:, 14:], rng.normal(size=(20, 7)), 0.01, tuple(f"j{i}" for i in range(7)))
+    std = np.vstack(list(states.values())).std(axis=0)
+    for seed, got in distance_to_task(data, states).items():
+        d, _ = cKDTree(X / std).query(states[int(seed)] / std)
+        assert got["median"] == pytest.approx(np.median(d), rel=1e-12) and got["max"] == pytest.approx(d.max(), rel=1e-12)

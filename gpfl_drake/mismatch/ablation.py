@@ -28,7 +28,7 @@ from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.experiments import TrackingConfig, run_tracking
 from gpfl_drake.gp import TrainingOptions
 from gpfl_drake.gp_model import GPInverseDynamics, train_inverse_dynamics
-from gpfl_drake.mismatch.coverage import EXCITATION_SEEDS, ReferenceExcitation, collect_on_references
+from gpfl_drake.mismatch.coverage import EXCITATION_SEEDS, ReferenceExcitation, collect_on_references, distance_to_task, task_states
 from gpfl_drake.mismatch.options import SCENARIOS, TrueRobot
 from gpfl_drake.mismatch.study import NOMINAL, ORACLE, one_thread, steady_state
 from gpfl_drake.mismatch.world import nominal_model, oracle_model
@@ -262,6 +262,12 @@ def run_ablation(out, cache_folder, variants=ABLATION, seeds=SEEDS, horizon: flo
             record["rows"][variant.name] = {"variant": asdict(variant), "label": variant.label, "runs": runs,
                                             "learning_seconds": learned, "num_train": variant.samples}
             _save(path, record)
+    states = task_states(seeds, horizon, plant=cache.plant)
+    for variant in variants:  # how far the task's states are from each data set (cached: seconds)
+        key = f"{variant.protocol}, {variant.samples}"
+        if key not in record.setdefault("coverage", {}):
+            record["coverage"][key] = distance_to_task(cache.data(variant, robot), states)
+    _save(path, record)
     return record
 
 

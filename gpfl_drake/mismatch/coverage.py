@@ -134,3 +134,26 @@ def collect_on_references(robot: TrueRobot, excitation: ReferenceExcitation = Re
             "nominal_fingerprint": nominal.fingerprint, "robot": robot.to_dict(),
             "joint_types": list(joint_types(nominal.plant))}
     return InverseDynamicsDataset(q, v, vdot, tau, plant.time_step * excitation.downsample, nominal.joint_names, meta)
+
+
+def task_states(seeds=(0, 1, 2, 3), horizon: float = 5.0, after: float = 1.0, step: float = 0.01,
+                plant: PlantOptions = PlantOptions()) -> dict:
+    """``{seed: [M, 3n]}``: the paper's reference ``(r, ṙ, r̈)`` of each seed every ``step`` seconds
+    over ``after < t ≤ horizon`` (the steady-state window): the states the task asks a model about."""
+    t = np.arange(after + step, horizon + step / 2, step)
+    return {seed: np.hstack(TrackingConfig(duration=horizon, seed=seed, plant=plant).reference().evaluate(t)) for seed in seeds}
+
+
+def distance_to_task(data: InverseDynamicsDataset, states: dict) -> dict:
+    """How far the task's states are from ``data``: per seed, the median, 95th percentile and maximum
+    of the distance to the nearest training input, each input scaled by the task's own standard
+    deviation (all seeds together), so 1 is one task-std along one input
+    (:func:`gpfl_drake.novelty.nearest_squared_distance`)."""
+    from gpfl_drake.novelty import data_weights, nearest_squared_distance
+
+    weights = data_weights(np.vstack(list(states.values())))
+    out = {}
+    for seed, X in states.items():
+        d = np.sqrt(nearest_squared_distance(X, data.X, weights))
+        out[str(seed)] = {"median": float(np.median(d)), "p95": float(np.percentile(d, 95)), "max": float(d.max())}
+    return out

@@ -160,19 +160,28 @@ def _worst(runs: dict) -> dict:
     return {e: {w: max(s["error_deg"] for s in by_seed.values()) for w, by_seed in by_omega.items()} for e, by_omega in runs.items()}
 
 
+def _per_seed_ratio(runs: dict, nominal: dict, w: str) -> float:
+    return max(s["error_deg"] / nominal["no_error"][w][seed]["error_deg"] for seed, s in runs["no_error"][w].items())
+
+
 def ablation_table(record: dict) -> str:
-    """One row per variant: worst max |e| over the seeds at each ω and its ratio to nominal FL's."""
+    """One row per variant: at each ω, the worst max |e| over the seeds, its ratio to nominal FL's
+    worst, and the largest ratio seed by seed."""
     omegas = [str(float(w)) for w in record["settings"]["omegas"]]
-    base = {k: _worst(v)["no_error"] for k, v in record["baselines"].items()}
-    nominal = base["nominal FL"]
-    head = " | ".join(f"ω = {float(w):g}: worst [deg] (÷ nominal)" for w in omegas)
+    nominal_runs = record["baselines"]["nominal FL"]
+    nominal = _worst(nominal_runs)["no_error"]
+    head = " | ".join(f"ω = {float(w):g}: worst [deg] (÷ nominal; largest per seed)" for w in omegas)
     lines = [f"| variant | lever | controller | samples | {head} | learning [s] |", "|---" * (5 + len(omegas)) + "|"]
-    for name, values in base.items():
-        lines.append(f"| {name} | baseline | – | – | " + " | ".join(f"{_fmt(values[w])} ({values[w] / nominal[w]:.2f})" for w in omegas) + " | – |")
+
+    def cells(runs):
+        values = _worst(runs)["no_error"]
+        return " | ".join(f"{_fmt(values[w])} ({values[w] / nominal[w]:.2f}; {_per_seed_ratio(runs, nominal_runs, w):.2f})" for w in omegas)
+
+    for name, runs in record["baselines"].items():
+        lines.append(f"| {name} | baseline | – | – | {cells(runs)} | – |")
     for name, row in record["rows"].items():
-        values = _worst(row["runs"])["no_error"]
-        cells = " | ".join(f"{_fmt(values[w])} ({values[w] / nominal[w]:.2f})" for w in omegas)
-        lines.append(f"| {name} | {row['variant']['lever']} | {row['label']} | {row['num_train']} | {cells} | {row['learning_seconds']:.0f} |")
+        lines.append(f"| {name} | {row['variant']['lever']} | {row['label']} | {row['num_train']} | {cells(row['runs'])} | "
+                     f"{row['learning_seconds']:.0f} |")
     return "\n".join(lines)
 
 
@@ -253,11 +262,22 @@ def target_figure(record: dict, path) -> Path:
     return _save(fig, path)
 
 
+def coverage_table(record: dict) -> str:
+    """Per data set: the distance from each seed's task states to the nearest training sample, median (95th percentile)."""
+    seeds = [str(s) for s in record["settings"]["seeds"]]
+    lines = ["| data, samples | " + " | ".join(f"seed {s}" for s in seeds) + " |", "|---" * (1 + len(seeds)) + "|"]
+    for key, by_seed in record.get("coverage", {}).items():
+        lines.append(f"| {key} | " + " | ".join(f"{by_seed[s]['median']:.2f} ({by_seed[s]['p95']:.2f})" for s in seeds) + " |")
+    return "\n".join(lines)
+
+
 def write_ablation_report(record: dict, out) -> str:
     out = Path(out)
     ablation_figure(record, out / "mismatch_ablation.png")
     return "Ablation (default scenario, experiment 1, worst over seeds " + ", ".join(map(str, record["settings"]["seeds"])) + \
-        "): max |e| for t > 1 s, worst joint [deg]\n" + ablation_table(record)
+        "): max |e| for t > 1 s, worst joint [deg]\n" + ablation_table(record) + \
+        "\n\nDistance from the task's states (t > 1 s) to the nearest training sample, in task standard deviations: median (95 %)\n" + \
+        coverage_table(record)
 
 
 def write_target_report(record: dict, out) -> str:
