@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from scipy import optimize
 
-from gpfl_drake.kernels import DTYPE, Kernel
+from gpfl_drake.kernels import DTYPE, Kernel, kernel_from_spec
 from gpfl_drake.progress import bar
 from gpfl_drake.validation import boolean, integer, real
 
@@ -126,6 +126,7 @@ class TrainingOptions:
     seed: int = 0
     noise_floor: float = 1e-8
     verbose: bool = True
+    per_output: bool = False
 
     def __post_init__(self):
         if self.subset_size is not None:
@@ -134,6 +135,7 @@ class TrainingOptions:
         integer(self.seed, "TrainingOptions.seed", minimum=0)
         real(self.noise_floor, "TrainingOptions.noise_floor", nonnegative=True)
         boolean(self.verbose, "TrainingOptions.verbose")
+        boolean(self.per_output, "TrainingOptions.per_output")
 
 
 class _Objective:
@@ -176,6 +178,36 @@ class _Objective:
         return loss.item(), g
 
 
+def _output_copy(kernel: Kernel, j: int) -> Kernel:
+    """A one-output copy of ``kernel`` holding output ``j``'s hyperparameters (every one has a leading axis J)."""
+    single = kernel_from_spec(kernel.spec(), 1)
+    single.load_parameters({name: t.detach()[j : j + 1] for name, t in kernel.named_parameters().items()})
+    return single
+
+
+def _lbfgs(objective: "_Objective", max_iterations: int, shown, say, label: str, start: float):
+    """L-BFGS-B from ``objective.x0``; returns scipy's result (``objective.last``: its values there)."""
+    iteration = [0]
+
+    def callback(xk):
+        iteration[0] += 1
+        shown.update(1)
+        if iteration[0] % 10 == 0 or iteration[0] == 1:
+            nll = objective.last
+            shown.set_postfix_str(f"{label}mean -log p(y)/N {float(np.mean(nll)):.3f}")
+            say(f"  {label}iter {iteration[0]:4d}  -log p(y)/N: {np.array2string(nll, precision=3)}  ({time.perf_counter() - start:.1f} s)")
+
+    value0, _ = objective(objective.x0)
+    if value0 >= 1e10:
+        raise NotPositiveDefiniteError("the initial hyperparameters give a covariance that is not positive definite; "
+                                       "check the data for non-finite or duplicated inputs, or raise the initial noise")
+    result = optimize.minimize(objective, objective.x0, jac=True, method="L-BFGS-B", callback=callback,
+                               options={"maxiter": max_iterations})
+    shown.update(max_iterations - iteration[0])  # a search that converged early
+    objective(result.x)  # sets objective.last to the values at the optimum
+    return result
+
+
 def fit_hyperparameters(
     kernel: Kernel,
     X,
@@ -186,8 +218,14 @@ def fit_hyperparameters(
 ) -> tuple[Kernel, np.ndarray, dict]:
     """Maximize the log marginal likelihood over ``kernel``'s hyperparameters and the noise.
 
+    With ``options.per_output`` (default) each output's GP has its own L-BFGS search (the outputs
+    are independent: a joint search over all of them shares one line search and one curvature
+    memory between unrelated problems, and stops when the slowest has used the iterations);
+    otherwise one search over the sum of their −log-likelihoods.
+
     Returns ``(kernel, noise_var [J], info)``; the kernel is updated in place (detached).
-    ``info`` holds the iterations, evaluations, final −log-likelihood per point per output and time.
+    ``info`` holds the iterations (the most of any search, and per search), evaluations, final
+    −log-likelihood per point per output and time.
     """
     X = torch.as_tensor(np.asarray(X), dtype=DTYPE)
     Y = torch.as_tensor(np.asarray(Y), dtype=DTYPE)
@@ -199,44 +237,43 @@ def fit_hyperparameters(
     floor = options.noise_floor * (Y * Y).mean(-1)
     init = torch.as_tensor(np.asarray(noise_var_init, dtype=float)) - floor
     raw_noise = torch.log(init.clamp_min(1e-300))
-    objective = _Objective(kernel, Xs, Ys, raw_noise, floor)
     say = progress or (lambda msg: None)
     start = time.perf_counter()
-    iteration = [0]
-    shown = bar(options.max_iterations, "marginal-likelihood search", None if options.verbose else False, unit="iter")
-
-    def callback(xk):
-        iteration[0] += 1
-        shown.update(1)
-        if iteration[0] % 10 == 0 or iteration[0] == 1:
-            nll = objective.last
-            shown.set_postfix_str(f"mean -log p(y)/N {float(np.mean(nll)):.3f}")
-            say(f"  iter {iteration[0]:4d}  -log p(y)/N per joint: {np.array2string(nll, precision=3)}  ({time.perf_counter() - start:.1f} s)")
-
-    say(f"  marginal-likelihood search on {len(idx)} of {N} points, {len(objective.x0)} hyperparameters")
-    value0, _ = objective(objective.x0)
-    if value0 >= 1e10:
-        raise NotPositiveDefiniteError("the initial hyperparameters give a covariance that is not positive definite; "
-                                       "check the data for non-finite or duplicated inputs, or raise the initial noise")
+    J = Y.shape[0]
+    groups = [[j] for j in range(J)] if options.per_output and J > 1 else [list(range(J))]
+    shown = bar(options.max_iterations * len(groups), "marginal-likelihood search", None if options.verbose else False, unit="iter")
+    say(f"  marginal-likelihood search on {len(idx)} of {N} points, {sum(t.numel() for t in kernel.named_parameters().values()) + J} "
+        f"hyperparameters, {'one search per output' if len(groups) > 1 else 'one search'}")
+    raw = {name: t.detach().clone() for name, t in kernel.named_parameters().items()}
+    raw_noise_out, nll, results, evaluations = raw_noise.clone(), np.zeros(J), [], 0
     with shown:
-        result = optimize.minimize(objective, objective.x0, jac=True, method="L-BFGS-B", callback=callback,
-                                   options={"maxiter": options.max_iterations})
-    final_value, _ = objective(result.x)  # also sets objective.last to the values at the optimum
-    tensors = objective.unpack(result.x)
-    kernel.load_parameters(dict(zip(objective.names, tensors[:-1])))
+        for group in groups:
+            part = _output_copy(kernel, group[0]) if len(groups) > 1 else kernel
+            sl = slice(group[0], group[-1] + 1)
+            objective = _Objective(part, Xs, Ys[sl], raw_noise[sl], floor[sl])
+            result = _lbfgs(objective, options.max_iterations, shown, say, f"output {group[0] + 1}: " if len(groups) > 1 else "", start)
+            for name, t in zip(objective.names, objective.unpack(result.x)[:-1]):
+                raw[name][sl] = t.detach()
+            raw_noise_out[sl] = objective.unpack(result.x)[-1].detach()
+            nll[sl] = objective.last
+            results.append(result)
+            evaluations += objective.evaluations
+    kernel.load_parameters(raw)
     kernel.detach_()
-    noise_var = (torch.exp(tensors[-1].detach()) + floor).numpy()
+    noise_var = (torch.exp(raw_noise_out) + floor).numpy()
+    iterations = [int(r.nit) for r in results]
     info = {
-        "iterations": int(result.nit),
-        "evaluations": int(objective.evaluations),
+        "iterations": max(iterations),
+        "iterations_per_search": iterations,
+        "evaluations": int(evaluations),
         "subset_size": int(len(idx)),
-        "nll_per_point": [float(v) for v in objective.last],
-        "message": str(result.message),
-        "converged": bool(result.success),
-        "final_objective": float(final_value),
+        "nll_per_point": [float(v) for v in nll],
+        "message": "; ".join(sorted({str(r.message) for r in results})),
+        "converged": all(bool(r.success) for r in results),
+        "final_objective": float(nll.sum()),
         "seconds": time.perf_counter() - start,
     }
-    say(f"  done: {result.nit} iterations, {objective.evaluations} evaluations, {info['seconds']:.1f} s ({result.message})")
+    say(f"  done: {iterations} iterations, {evaluations} evaluations, {info['seconds']:.1f} s ({info['message']})")
     return kernel, noise_var, info
 
 

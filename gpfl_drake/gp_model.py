@@ -7,6 +7,7 @@ with safe model files (npz, ``allow_pickle=False``: loading never executes code)
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -325,9 +326,11 @@ def train_inverse_dynamics(
     if len(joint_types) != n:
         raise ValueError(f"{len(joint_types)} joint types for {n} joints")
     X, Y = dataset.X, dataset.tau.T
+    wall, cpu = time.perf_counter(), time.process_time()
     k = make_kernel(kernel, joint_types, X, Y, friction=friction)
     noise0 = 1e-3 * np.mean(Y**2, axis=1)
     k, noise_var, info = fit_hyperparameters(k, X, Y, noise0, options, progress=progress)
     posterior = GPPosterior(k, X, Y, noise_var)
-    info.update({"num_points": int(X.shape[0]), "options": {k_: v for k_, v in vars(options).items()}, "dataset_meta": dataset.meta})
+    info.update({"num_points": int(X.shape[0]), "options": {k_: v for k_, v in vars(options).items()}, "dataset_meta": dataset.meta,
+                 "train_wall_seconds": time.perf_counter() - wall, "train_cpu_seconds": time.process_time() - cpu})
     return GPInverseDynamics(posterior, kernel, dataset.joint_names, joint_types, dataset.meta.get("plant_fingerprint", ""), info)

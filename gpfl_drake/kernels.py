@@ -278,6 +278,43 @@ class Quadratic(Kernel):
         return {"type": "Quadratic", "dims": self.dims}
 
 
+class QuadraticProducts(Kernel):
+    """Linear kernel on the pairwise products of the inputs, one weight per product:
+
+    ``k(x, x') = Σ_{d ≤ e} w_de (x_d x_e)(x'_d x'_e)`` — the feature map ``φ(x) = [x_d x_e]_{d ≤ e}``
+    (D(D+1)/2 features). It spans the same quadratic forms as :class:`Quadratic`, with a free
+    prior weight per monomial instead of the rank-two ``w1_d w2_e + w1_e w2_d``.
+    Hyperparameters: ``weights`` [J, D(D+1)/2], in the order of :meth:`pairs`.
+    """
+
+    def __init__(self, dims: Sequence[int], num_outputs: int, weights=1.0):
+        super().__init__()
+        self.dims = [int(d) for d in dims]
+        self.num_outputs = int(num_outputs)
+        self._param("weights", weights, (self.num_outputs, len(self.pairs())))
+
+    def pairs(self) -> list[tuple[int, int]]:
+        """The products ``(d, e)``, ``d ≤ e``, as positions in ``dims``, row by row."""
+        D = len(self.dims)
+        return [(d, e) for d in range(D) for e in range(d, D)]
+
+    def features(self, X: torch.Tensor) -> torch.Tensor:  # [N, D] -> [N, D(D+1)/2]
+        A = X[:, self.dims]
+        d, e = (torch.tensor(ix) for ix in zip(*self.pairs()))
+        return A[:, d] * A[:, e]
+
+    def forward(self, X1, X2):
+        P1, P2 = self.features(X1), self.features(X2)
+        return (P1[None] * self.value("weights")[:, None, :]) @ P2.T
+
+    def diag(self, X):
+        P = self.features(_as_tensor(X))
+        return ((P * P) @ self.value("weights").T).T
+
+    def spec(self):
+        return {"type": "QuadraticProducts", "dims": self.dims}
+
+
 class _FeatureFactor(Kernel):
     """A one-input factor ``k(x, x') = Σ_f w_f φ_f(x) φ_f(x')`` with weights derived from raw ones."""
 
@@ -428,6 +465,8 @@ def kernel_from_spec(spec: dict, num_outputs: int) -> Kernel:
         return Linear(spec["dims"], J, offset=bool(spec["offset"]))
     if kind == "Quadratic":
         return Quadratic(spec["dims"], J)
+    if kind == "QuadraticProducts":
+        return QuadraticProducts(spec["dims"], J)
     if kind == "RevoluteFactor":
         return RevoluteFactor(spec["dim"], J)
     if kind == "PrismaticFactor":

@@ -317,3 +317,29 @@ def test_training_options_refuse_bad_settings(kwargs, error, message):
 
 def test_numpy_numbers_are_accepted():
     assert TrainingOptions(subset_size=np.int64(10), noise_floor=np.float32(1e-6)).subset_size == 10
+
+
+def test_per_output_search_gives_each_output_its_own_optimum():
+    """Two independent outputs with very different scales: one search per output lands each
+    output where a search on that output alone lands (its hyperparameters in its own row), and at
+    a stationary point of that output's likelihood (the gradient is ~0 there)."""
+    rng = np.random.default_rng(14)
+    X = rng.uniform(0.0, 10.0, (150, 1))
+    Y = np.stack([np.sin(3.0 * X[:, 0]), 5.0 * np.cos(0.3 * X[:, 0])]) + 0.05 * rng.normal(size=(2, 150))
+    opts = TrainingOptions(subset_size=None, max_iterations=100, per_output=True, verbose=False)
+    kernel, noise_var, info = fit_hyperparameters(SquaredExponential([0], 2, lengthscale=1.0), X, Y, [0.1, 0.1], opts)
+    assert len(info["iterations_per_search"]) == 2 and info["iterations"] == max(info["iterations_per_search"])
+    for j in range(2):
+        alone, noise_j, _ = fit_hyperparameters(SquaredExponential([0], 1, lengthscale=1.0), X, Y[j : j + 1], [0.1], opts)
+        np.testing.assert_allclose(kernel.raw["lengthscale"][j].numpy(), alone.raw["lengthscale"][0].numpy(), rtol=1e-10)
+        np.testing.assert_allclose(noise_var[j], noise_j[0], rtol=1e-10)
+    ell = kernel.value("lengthscale").numpy()[:, 0]
+    assert ell[0] < 1.0 < 2.0 < ell[1], ell  # the fast output short, the slow one long
+    # stationarity, by the likelihood's own gradient in log-hyperparameters
+    k = SquaredExponential([0], 2)
+    k.load_parameters(kernel.named_parameters())
+    k.requires_grad_(True)
+    raw_noise = torch.log(torch.as_tensor(noise_var) - 1e-8 * torch.as_tensor((Y * Y).mean(1))).requires_grad_(True)
+    nll = negative_log_marginal_likelihood(k, torch.as_tensor(X), torch.as_tensor(Y), torch.exp(raw_noise) + 1e-8 * torch.as_tensor((Y * Y).mean(1)))
+    grads = torch.autograd.grad(nll.sum() / len(X), [k.raw["lengthscale"], k.raw["variance"], raw_noise])
+    assert max(float(g.abs().max()) for g in grads) < 1e-3, grads

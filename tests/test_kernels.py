@@ -15,6 +15,7 @@ from gpfl_drake.kernels import (
     PrismaticFactor,
     Product,
     Quadratic,
+    QuadraticProducts,
     RevoluteFactor,
     SquaredExponential,
     Sum,
@@ -44,6 +45,7 @@ KERNEL_FACTORIES = {
     "linear": lambda: Linear([3, 4, 5], J),
     "linear_offset": lambda: Linear([6, 7, 8], J, offset=True),
     "quadratic": lambda: Quadratic([3, 4, 5], J),
+    "quadratic_products": lambda: QuadraticProducts([3, 4, 5], J),
     "revolute": lambda: RevoluteFactor(0, J),
     "prismatic": lambda: PrismaticFactor(1, J),
     "gip_friction": lambda: GIP(TYPES, J, friction=True),
@@ -114,6 +116,12 @@ def naive_quadratic(k, x, y, j):
     return a * b
 
 
+def naive_quadratic_products(k, x, y, j):
+    w = v(k, "weights")[j]
+    pairs = [(d, e) for i, d in enumerate(k.dims) for e in k.dims[i:]]  # d <= e, row by row
+    return sum(w[m] * x[d] * x[e] * y[d] * y[e] for m, (d, e) in enumerate(pairs))
+
+
 def naive_revolute(k, x, y, j):
     (a_s, a_c, a0), (b_s, b_c), (d_s, d_c) = v(k, "a")[j], v(k, "b")[j], v(k, "d")[j]
     s, c, s2, c2 = math.sin(x[k.dim]), math.cos(x[k.dim]), math.sin(y[k.dim]), math.cos(y[k.dim])
@@ -145,6 +153,7 @@ def naive(k, x, y, j):
         SquaredExponential: naive_se,
         Linear: naive_linear,
         Quadratic: naive_quadratic,
+        QuadraticProducts: naive_quadratic_products,
         RevoluteFactor: naive_revolute,
         PrismaticFactor: naive_prismatic,
         GIP: naive_gip,
