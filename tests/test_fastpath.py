@@ -318,3 +318,12 @@ def test_se_fast_inertia_is_more_accurate_than_the_plain_difference(gp_models, r
     err_plain = np.abs(model.components_plain(q, v).M - M_ref).max()
     # measured on 10 states: fast 3e-11 - 8e-11, plain 1e-7 - 4e-7 (2000-7000× less accurate)
     assert err_fast <= 0.01 * err_plain, (err_fast, err_plain)
+
+
+def test_training_constants_start_on_cache_lines(trained):
+    """The passes' constants start on 64-byte boundaries (a 512-bit load across two cache lines is slower)."""
+    from gpfl_drake.fastpath import ALIGNMENT
+
+    se, gip = trained["se", 1e-8].evaluator(), trained["gip", 1e-8].evaluator()
+    arrays = [se.UT, *se._fl_constants, *se._dce_constants, gip.alpha, gip.AT, gip.VT, gip.S, gip.Cc]
+    assert ALIGNMENT == 64 and all(a.ctypes.data % ALIGNMENT == 0 and a.flags.c_contiguous for a in arrays)

@@ -52,3 +52,48 @@ def test_the_se_passes_are_a_cached_module(tmp_path, monkeypatch):
     U = np.zeros((3, 1))
     zero = np.zeros(1)
     assert fl(zero, zero, zero, np.zeros(3), np.ones((1, 3)), U, np.zeros((1, 1)), np.ones((1, 1)), np.empty((2, 1)))[0] == 1.0
+
+
+def test_folded_passes_exp_has_no_overflow_branch_and_needs_none():
+    """The folded module's exp drops the test for exponents above 709: its exponents cannot pass
+    FOLD_LIMIT. Below 709 it is the checked exp bit for bit; on a folded model, queries far from
+    the data, at a training point whose constant is at the limit, and with extreme velocities
+    give the numpy closed form (no overflow, no NaN)."""
+    import numba
+
+    checked, folded = _sekernel.module_source(1, folded=False), _sekernel.module_source(1, folded=True)
+    assert "math.inf if y >" in checked and "math.inf if y >" not in folded
+    namespace = {}
+    exec(compile(_sekernel._HEADER.replace('globals().get("CACHE", True)', "False") + _sekernel.exp_source(overflow=False), "<exp>", "exec"), namespace)
+    unchecked = namespace["exp"]
+    exp = _sekernel._exp()
+
+    @numba.njit
+    def both(x, a, b):
+        for k in range(x.shape[0]):
+            a[k] = exp(x[k])
+            b[k] = unchecked(x[k])
+
+    rng = np.random.default_rng(12)
+    x = np.concatenate([rng.uniform(-800, 709, 100_000), [np.nan, -np.inf, -1e308, 350.0, 709.0]])
+    a, b = np.empty_like(x), np.empty_like(x)
+    both(x, a, b)
+    assert np.array_equal(a, b, equal_nan=True)
+
+    # One joint, one training point at the origin: C = -½ Σ_d W_d U_d² with U = X - μ = 0, the
+    # query part c + z·U = -½ Σ W u², whatever u: e^{-½ Σ W u²} λα, the SE kernel itself.
+    W = np.array([[4.0, 1e-6, 1.0]])
+    mu, U, la = np.zeros(3), np.zeros((3, 1)), np.array([[2.0]])
+    fl, dce = _sekernel.compiled_passes(1, folded=True)
+    for q, v, a_ in ((0.0, 0.0, 0.0), (1e3, 0.0, 0.0), (0.0, 1e150, 0.0), (0.5, -0.5, 2.0)):
+        x3 = np.array([q, v, a_])
+        want = 2.0 * np.exp(-0.5 * np.sum(W[0] * x3**2))
+        got = fl(np.array([q]), np.array([v]), np.array([a_]), mu, W, U, la, np.empty((2, 1)))[0]
+        assert np.isfinite(got) and abs(got - want) <= 4 * np.spacing(max(want, 1e-300)) + 1e-290
+    # the limit itself: a training point whose constant is -FOLD_LIMIT, queried at that point:
+    # the exponent is +350 before the folded weight λα e^C brings the term back to λα
+    U = np.array([[np.sqrt(2 * _sekernel.FOLD_LIMIT / 4.0)], [0.0], [0.0]])
+    C = -0.5 * 4.0 * U[0, 0] ** 2
+    assert _sekernel.foldable(np.array([[C]])) and not _sekernel.foldable(np.array([[C - 1.0]]))
+    got = fl(U[0], np.zeros(1), np.zeros(1), mu, W, U, la * np.exp(C), np.empty((2, 1)))[0]
+    assert np.isclose(got, 2.0, rtol=1e-12, atol=0)

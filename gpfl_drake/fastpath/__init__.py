@@ -36,6 +36,23 @@ from gpfl_drake.dynamics import DynamicsComponents, estimate_components
 from gpfl_drake.kernels import GIP, SquaredExponential
 
 
+#: Byte alignment of the training constants: a 512-bit vector load that straddles two cache lines
+#: costs more (measured: SE passes ~5 % slower with the constants 8 bytes off a 64-byte boundary).
+ALIGNMENT = 64
+
+
+def _aligned(array) -> np.ndarray:
+    """A C-contiguous float64 copy of ``array`` whose data start on an :data:`ALIGNMENT`-byte boundary
+    (numpy guarantees 16; its rows are aligned too where a row's bytes are a multiple of it)."""
+    array = np.asarray(array, dtype=np.float64)
+    step = ALIGNMENT // 8
+    buffer = np.empty(array.size + step)
+    start = (-(buffer.ctypes.data // 8)) % step
+    out = buffer[start : start + array.size].reshape(array.shape)
+    out[...] = array
+    return out
+
+
 class PlainEvaluator:
     """Fallback for kernels without a structured path: the plain batched evaluation of ``model``."""
 
@@ -106,7 +123,8 @@ class SEEvaluator:
         # Where no exponent can leave a safe range (_sekernel.foldable), e^C rides in the weights:
         # one array read and one addition fewer per output and training point.
         self.folded = foldable(C_fl, C_dce[0], C_dce[0] + C_dce[1])
-        c = np.ascontiguousarray
+        c = _aligned
+        self.UT = c(self.UT)
         if self.folded:
             self._fl_constants = (self.UT, c(lam_alpha * np.exp(C_fl)))
             self._dce_constants = (self.UT, c(H * np.exp(C_dce[0])[:, None, :]), c(Pn * np.exp(C_dce[0] + C_dce[1])))
@@ -155,9 +173,9 @@ class GIPEvaluator:
         J, N = alpha.shape
         self.n, self.J = n, J
         Q, V, A = X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]
-        self.alpha = np.ascontiguousarray(alpha, dtype=np.float64)
-        self.AT = np.ascontiguousarray(A.T)
-        self.VT = np.ascontiguousarray(V.T)
+        self.alpha = _aligned(alpha)
+        self.AT = _aligned(A.T)
+        self.VT = _aligned(V.T)
         self.sigma0 = kernel.acc.value("offset").numpy()  # [J]
         self.wa = kernel.acc.value("weights").numpy()  # [J, n]
         self.w1 = kernel.vel.value("w1").numpy()  # [J, n]
@@ -173,7 +191,7 @@ class GIPEvaluator:
             if revolute:
                 Cc[j] = feats[:, 1]  # cos q
             W[j, :, : feats.shape[1]] = factor.feature_weights().numpy()
-        self.S, self.Cc, self.W = S, Cc, W
+        self.S, self.Cc, self.W = _aligned(S), _aligned(Cc), W
         self.kinds = tuple(kinds)
         if kernel.friction is not None:
             wf = kernel.friction.value("weights").numpy()  # [J, n]

@@ -19,14 +19,17 @@ fewer per output and training point (the *folded* module); otherwise the general
 
 The sums over inputs are written out in generated source, so that LLVM vectorises over training
 points (512-bit vectors where the CPU has them, a per-function attribute,
-:data:`~gpfl_drake.fastpath._codegen.VECTORS_512_SOURCE`), and each loop serves two outputs
-(:data:`GROUP`), so that every training input it loads feeds two exponents. The query's ``z`` and
+:data:`~gpfl_drake.fastpath._codegen.VECTORS_512_SOURCE`); each GP-FL loop serves two outputs
+(:data:`GROUP`), so that every training input it loads feeds two exponents, and each GP-FL-DCE
+loop one, with two vector iterations in flight (:data:`DCE_GROUP`, :data:`DCE_INTERLEAVE`). The query's ``z`` and
 ``c`` are formed in the compiled wrapper too. The exponential is :func:`exp`, written here so that it vectorises (numba's own
 ``math.exp`` is a scalar libm call, 3× slower than the whole rest of the pass): Cody-Waite
 reduction by ln 2, rounded by the ``1.5 · 2^52`` shift whose bits also give ``2^k``, and a
 degree-11 near-minimax polynomial (:data:`EXP_POLYNOMIAL`), within 1 ulp of ``numpy.exp`` over
 ``[−700, 709]`` (tested). Exponents below −700 are raised to −700 (e^−700 ≈ 1e−304 is still a
 normal float; subnormal results would slow every later operation 100×); a NaN is passed through.
+Above 709 it gives +inf; the folded module's ``exp`` leaves that test out (its exponents cannot pass
+:data:`FOLD_LIMIT`), which made its passes 9-16 % faster (benchmarks/README.md).
 
 Each pass splits the training points into ``CHUNKS`` fixed halves, summed in a fixed order, and has
 two wrappers over one noinline span (:mod:`gpfl_drake.fastpath._codegen`): on the calling thread or
@@ -39,6 +42,7 @@ from __future__ import annotations
 
 import math
 import operator
+from contextlib import contextmanager
 from functools import lru_cache
 
 import numpy as np
@@ -72,8 +76,12 @@ EXP_POLYNOMIAL = (2.5110037721946562e-08, 2.7632639789868395e-07, 2.755724091826
                   0.1666666666666668, 0.5000000000000019, 1.0, 1.0)
 
 
-def exp_source() -> str:
-    """Source of the vectorisable ``exp`` (and the float64 ↔ int64 bitcasts it needs)."""
+def exp_source(overflow: bool = True) -> str:
+    """Source of the vectorisable ``exp`` (and the float64 ↔ int64 bitcasts it needs).
+
+    ``overflow=False``: without the test for exponents above 709 (+inf there), for passes whose
+    exponents cannot exceed :data:`FOLD_LIMIT` (the folded ones: see :func:`foldable`), two vector
+    operations fewer per exponential; up to 709 it is the same function, bit for bit."""
     log2e, ln2_hi, ln2_lo = 1.4426950408889634, 6.93147180369123816490e-01, 1.90821492927058770002e-10
     shift = 1.5 * 2.0**52  # t = y log2e + shift rounds y log2e to an integer k, held in t's last bits
     bias = 1023 - int(np.float64(shift).view(np.int64))  # (bits(t) + bias) << 52 = bits of 2^k
@@ -114,7 +122,7 @@ def exp(x):
     p = {EXP_POLYNOMIAL[0]!r}
 {horner}
     scale = as_float((as_int(t) + {bias}) << 52)  # 2^k, k in [-1010, 1023]: a normal float
-    return math.inf if y > {_MAX_EXPONENT!r} else p * scale
+    return {f"math.inf if y > {_MAX_EXPONENT!r} else p * scale" if overflow else "p * scale"}
 """
 
 
@@ -131,18 +139,31 @@ def _sum(terms: list[str]) -> str:
     return " + ".join(terms)
 
 
-#: Outputs per loop over the training points: each training input loaded once serves the
-#: exponents of two outputs (measured on the 2-core CI machine, one thread: GP-FL 22-38 % and
-#: GP-FL-DCE ~20 % faster than one output per loop; three per loop was slower than two).
+#: Outputs per loop over the training points in the GP-FL pass: each training input loaded once
+#: serves the exponents of two outputs (measured on the 2-core CI machine, one thread: GP-FL
+#: 22-38 % faster than one output per loop; three per loop was slower than two).
 GROUP = 2
 
+#: The same for the GP-FL-DCE pass: one output per loop, whose nine running sums and two
+#: exponentials fit the registers, compiled with LLVM's loop interleave fixed at
+#: :data:`DCE_INTERLEAVE` (two vector iterations in flight; LLVM's own choice spills): 11-14 %
+#: faster than two outputs per loop (same-process A/B, benchmarks/README.md).
+DCE_GROUP = 1
 
-def _groups(lines: list[str], emit) -> None:
-    """Outputs ``j0 .. j0 + G − 1`` per loop: pairs, then an odd last output alone."""
+#: LLVM's loop interleave count while the GP-FL-DCE spans compile (:func:`_vector_interleave`).
+DCE_INTERLEAVE = 2
+
+
+def _groups(lines: list[str], emit, group: int = GROUP) -> None:
+    """Outputs ``j0 .. j0 + group − 1`` per loop: groups, then the last ``J mod group`` outputs alone."""
     lines.append("    J = z.shape[0]")
-    lines.append(f"    for j0 in range(0, J - J % {GROUP}, {GROUP}):")
-    emit(GROUP)
-    lines.append(f"    for j0 in range(J - J % {GROUP}, J):")
+    if group == 1:
+        lines.append("    for j0 in range(J):")
+        emit(1)
+        return
+    lines.append(f"    for j0 in range(0, J - J % {group}, {group}):")
+    emit(group)
+    lines.append(f"    for j0 in range(J - J % {group}, J):")
     emit(1)
 
 
@@ -198,7 +219,7 @@ def dce_source(n: int, folded: bool = False) -> str:
         for g in range(G):
             w("        " + "; ".join(f"acc[j0 + {g}, {i}] = t{g}_{i}" for i in range(n + 2)))
 
-    _groups(L, emit)
+    _groups(L, emit, DCE_GROUP)
     return "\n".join(L) + "\n"
 
 
@@ -255,7 +276,7 @@ def module_source(n: int, folded: bool = False) -> str:
     dce_span = dce_source(n, folded).replace("def span(", "def dce_span(", 1)
     kind = ", training constants folded into the weights" if folded else ""
     return (f'"""gpfl_drake SE posterior-mean passes for n = {n} joints{kind} (generated by gpfl_drake.fastpath._sekernel; do not edit)."""\n'
-            + _HEADER + f"CHUNKS = {CHUNKS}\n" + exp_source() + NOINLINE_SOURCE + VECTORS_512_SOURCE + "\n\n"
+            + _HEADER + f"CHUNKS = {CHUNKS}\n" + exp_source(overflow=not folded) + NOINLINE_SOURCE + VECTORS_512_SOURCE + "\n\n"
             + _SPAN + "\n" + fl_span + "\n\n" + _SPAN + "\n" + dce_span + _wrappers(n, folded))
 
 
@@ -296,5 +317,25 @@ def _warm_up(module, n: int, folded: bool, N: int = 4) -> None:
     for threads in THREADS:
         getattr(module, f"fl_{threads}")(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_fl,
                                          np.zeros((J, N)), np.empty((CHUNKS, J)))
-        getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_dce,
-                                          np.zeros((J, n + 1, N)), np.zeros((J, N)), np.empty((CHUNKS, J, n + 2)))
+    with _vector_interleave(DCE_INTERLEAVE):  # the DCE span compiles in its first wrapper's call
+        for threads in THREADS:
+            getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_dce,
+                                              np.zeros((J, n + 1, N)), np.zeros((J, N)), np.empty((CHUNKS, J, n + 2)))
+
+
+@contextmanager
+def _vector_interleave(count: int):
+    """LLVM's loop interleave count fixed at ``count`` (``-force-vector-interleave``) while the block
+    runs, then left to LLVM again (0, its default).
+
+    LLVM's options are process-wide: a numba function that another thread compiles meanwhile gets
+    it too (its speed changes, and the order of sums it vectorises with reassociation, i.e. their
+    round-off; nothing else). Where the machine code comes from numba's cache nothing is compiled.
+    """
+    import llvmlite.binding as llvm
+
+    llvm.set_option("gpfl_drake", f"-force-vector-interleave={int(count)}")
+    try:
+        yield
+    finally:
+        llvm.set_option("gpfl_drake", "-force-vector-interleave=0")
