@@ -34,8 +34,10 @@ Also checks that the fast path reproduces the plain path's torques.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
+import resource
 import signal
 import sys
 import time
@@ -52,6 +54,7 @@ from gpfl_drake.systems import ModelBasedController
 
 from _load import BusyLoad, OtherCpu  # benchmarks/_load.py (this directory is on sys.path)
 from _machine import machine_record  # benchmarks/_machine.py
+from report_control import report_markdown  # benchmarks/report_control.py
 
 
 class TimedController(ModelBasedController):
@@ -68,8 +71,10 @@ class TimedController(ModelBasedController):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        self._evaluator = TimedEvaluator(self._evaluator)  # the model's share of each step
         self.samples = []  # the controller's own computation
         self.samples_with_inputs = []  # plus the upstream systems' computation of its inputs
+        self.long_steps = []  # what happened during each step over DEADLINE_MS (long_step_record)
         self.states = []
         self._since_rest = time.perf_counter()
 
@@ -77,6 +82,7 @@ class TimedController(ModelBasedController):
         if self.rest is not None and not self.samples:
             time.sleep(1.0)  # idle across a throttling period, whatever the set-up before this run took of it
             self._since_rest = time.perf_counter()
+        usage, gc_runs, cpu = resource.getrusage(resource.RUSAGE_THREAD), GC_RUNS[0], time.thread_time()  # outside the timed part
         start = time.perf_counter()
         self._x.Eval(context), self._xd.Eval(context), self._ad.Eval(context)  # upstream systems compute (and cache) the inputs
         own = time.perf_counter()
@@ -84,6 +90,9 @@ class TimedController(ModelBasedController):
         end = time.perf_counter()
         self.samples.append(end - own)
         self.samples_with_inputs.append(end - start)
+        if end - own > DEADLINE_MS * 1e-3:
+            self.long_steps.append(long_step_record(end - own, time.thread_time() - cpu, usage,
+                                                    resource.getrusage(resource.RUSAGE_THREAD), GC_RUNS[0] - gc_runs))
         if len(self.states) < 400 and len(self.samples) % 12 == 0:
             self.states.append((self._x.Eval(context).copy(), self._xd.Eval(context).copy(), self._ad.Eval(context).copy()))
         if self.rest is not None and end - self._since_rest > self.rest[0]:
@@ -91,20 +100,85 @@ class TimedController(ModelBasedController):
             self._since_rest = time.perf_counter()
 
 
+class TimedEvaluator:
+    """A step evaluator that records the wall time of each call (``samples``): the model's share
+    of a controller step, inside the running simulation. Every controller, the exact-FL baseline
+    included, gets one, so that the ~0.3 µs it adds to a step is in every row alike."""
+
+    def __init__(self, evaluator):
+        self.evaluator, self.samples = evaluator, []
+
+    def inverse_dynamics(self, q, v, vdot):
+        start = time.perf_counter()
+        out = self.evaluator.inverse_dynamics(q, v, vdot)
+        self.samples.append(time.perf_counter() - start)
+        return out
+
+    def components(self, q, v):
+        start = time.perf_counter()
+        out = self.evaluator.components(q, v)
+        self.samples.append(time.perf_counter() - start)
+        return out
+
+    def __getattr__(self, name):
+        if name == "evaluator":  # a half-built copy
+            raise AttributeError(name)
+        return getattr(self.evaluator, name)
+
+
 def timed(system_factory, config, repeats: int = 1):
-    """Run the experiment ``repeats`` times; ``(results, own-step samples, with-inputs samples, last system)``."""
-    results, own, with_inputs = [], [], []
+    """Run the experiment ``repeats`` times; ``(results, {"step", "step_with_inputs", "model_in_step": samples}, long-step records, last system)``."""
+    results, own, with_inputs, model, long_steps = [], [], [], [], []
     for _ in range(repeats):
         system = system_factory()
         timed_system = TimedController(system.model, system.law, system._kp, system._kd, name=system.get_name())
         results.append(run_tracking(timed_system, config))
         own += timed_system.samples
         with_inputs += timed_system.samples_with_inputs
-    return results, np.array(own), np.array(with_inputs), timed_system
+        model += timed_system._evaluator.samples
+        long_steps += timed_system.long_steps
+    samples = {"step": np.array(own), "step_with_inputs": np.array(with_inputs), "model_in_step": np.array(model)}
+    return results, samples, long_steps, timed_system
 
 
 #: A step longer than this misses a 1 kHz period outright.
 DEADLINE_MS = 1.0
+
+#: Garbage collections started in this process (counted by a gc callback).
+GC_RUNS = [0]
+gc.callbacks.append(lambda phase, info: GC_RUNS.__setitem__(0, GC_RUNS[0] + (phase == "start")))
+
+
+def long_step_record(wall_s, cpu_s, before, after, gc_runs) -> dict:
+    """What one step over :data:`DEADLINE_MS` was made of: its wall and thread CPU time [ms], the
+    thread's involuntary/voluntary context switches and page faults during it (``getrusage``, the
+    thread alone) and the garbage collections that ran in it, and ``cause``:
+
+    - ``"preempted"``: an involuntary switch, and the thread ran less than half the step (another
+      task of this machine had its core: not ours, short of a reserved core or SCHED_FIFO);
+    - ``"not running"``: no switch, but the thread ran less than half the step (its virtual CPU
+      was not running: the hypervisor's steal, where the guest kernel keeps it out of the thread's
+      time, as KVM's paravirtual steal accounting does);
+    - ``"gc"``, ``"page faults"``: it ran most of the step, and a garbage collection ran or pages
+      were faulted in (ours);
+    - ``"ran"``: it ran most of the step, with neither (ours, or steal that Linux counted as running).
+    """
+    switches = after.ru_nivcsw - before.ru_nivcsw
+    faults = (after.ru_minflt - before.ru_minflt) + (after.ru_majflt - before.ru_majflt)
+    if cpu_s < 0.5 * wall_s:
+        cause = "preempted" if switches else "not running"
+    else:
+        cause = "gc" if gc_runs else "page faults" if faults else "ran"
+    return {"wall_ms": round(wall_s * 1e3, 3), "cpu_ms": round(cpu_s * 1e3, 3), "involuntary_switches": switches,
+            "voluntary_switches": after.ru_nvcsw - before.ru_nvcsw, "page_faults": faults, "gc_runs": gc_runs, "cause": cause}
+
+
+def long_step_causes(records) -> dict:
+    """How many steps over the deadline had each :func:`long_step_record` cause."""
+    causes = {}
+    for r in records:
+        causes[r["cause"]] = causes.get(r["cause"], 0) + 1
+    return causes
 
 #: Under --fifo: sleep 5 ms after each 40 ms of wall time (11 % idle; TimedController.rest).
 REST = (0.040, 0.005)
@@ -122,14 +196,15 @@ def phase(factory, config, repeats: int, load: int, limit_s: float) -> tuple[dic
     with OtherCpu() as others:
         with BusyLoad(load, limit_s=limit_s) as busy:
             before = machine_load()
-            results, own, with_inputs, system = timed(factory, config, repeats)
+            results, samples, long_steps, system = timed(factory, config, repeats)
             still = busy.running()
     if still != load:
         raise RuntimeError(f"{load - still} of the {load} busy processes ended before the timed runs did (raise their limit_s)")
     rtf = [r.realtime_factor for r in results]
     return {"busy_processes": load, "other_processes_cores": others.cores, "steal_ms_per_s": others.steal_ms_per_s, "load_average_before": before,
-            "load_average_after": machine_load(), "step": stats(own),
-            "step_with_inputs": stats(with_inputs), "realtime_factor": float(np.median(rtf)), "realtime_factors": rtf}, system
+            "load_average_after": machine_load(), "step": stats(samples["step"]),
+            "step_with_inputs": stats(samples["step_with_inputs"]), "model_in_step": stats(samples["model_in_step"]),
+            "realtime_factor": float(np.median(rtf)), "realtime_factors": rtf, "long_step_causes": long_step_causes(long_steps), "long_steps": long_steps}, system
 
 
 def machine_load() -> list[float]:
@@ -266,7 +341,7 @@ def main(argv=None) -> int:
                     report["numba_threading_layer"] = numba.threading_layer()
 
     report["machine_after"] = machine_record()
-    print_tables(report, conditions)
+    print_tables(report)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2))
     print(f"\nwrote {args.json}")
@@ -304,35 +379,9 @@ def baselines(model, evaluator, controller, system, gpyt, count) -> dict:
     return out
 
 
-def print_tables(report, conditions) -> None:
-    """The step table (each condition) and the baselines table, markdown."""
-    rows = report["runs"]
-    print("| kernel | controller | threads | condition | step median [ms] | p99 [ms] | p99.9 [ms] | max [ms] | steps > 1 ms | "
-          "median / exact FL | real-time factor | other processes [cores] | steal [ms/s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for e in rows:
-        for condition in conditions:
-            name = "loaded" if condition else "quiet"
-            r = e[name]
-            st = r["step"]
-            label = f"{condition} busy" if condition else "quiet"
-            print(f"| {e['kernel'].upper() if e['kernel'] != 'exact' else 'exact'} | {e['controller']} | {e['threads'] or '–'} | {label} | "
-                  f"{st['median_ms']:.3f} | {st['p99_ms']:.3f} | {st['p999_ms']:.3f} | {st['max_ms']:.2f} | {st['over_1ms']} of {st['count']} | "
-                  f"{r.get('step_median_over_exact_fl', 1.0):.1f}× | {r['realtime_factor']:.2f} | {r['other_processes_cores']} | {r['steal_ms_per_s']} |")
-    print("\n| kernel | controller | fast call median [ms] | plain batched [ms] | speed-up vs plain | GPyTorch [ms] | speed-up vs GPyTorch | "
-          "max |Δτ| fast vs plain [N·m] |")
-    print("|---|---|---|---|---|---|---|---|")
-    for e in rows:
-        if "fast_call" not in e:
-            continue
-        f, p, g = e["fast_call"]["median_ms"], e["plain_call"]["median_ms"], e.get("gpytorch_call")
-        print(f"| {e['kernel'].upper()} | {e['controller']} | {f:.3f} | {p:.3f} | {p / f:.0f}× | "
-              + (f"{g['median_ms']:.2f} | {g['median_ms'] / f:.0f}× | " if g else "– | – | ")
-              + f"{e['max_abs_torque_difference_fast_vs_plain']:.1e} |")
-    m0, m1 = report["machine_before"], report["machine_after"]
-    print(f"\nmachine: {m0['cpu']}, {m0['cpu_count']} CPUs; load average {m0['load_average'][0]:.2f} before, {m1['load_average'][0]:.2f} after; "
-          f"speed probe {m0['speed_probe_ms']:.3f} ms before, {m1['speed_probe_ms']:.3f} ms after (benchmarks/_machine.py; larger = "
-          f"slower or busier machine)")
+def print_tables(report) -> None:
+    """The step table, the baselines table and the targets of #10 (markdown; benchmarks/report_control.py)."""
+    print(report_markdown(report))
 
 
 if __name__ == "__main__":

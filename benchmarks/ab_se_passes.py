@@ -1,0 +1,119 @@
+"""A/B of the compiled SE passes: a git revision's ``gpfl_drake/fastpath/_sekernel.py`` against the
+working tree's, in one process, calls interleaved (old, new, old, new, ...), on a seeded synthetic
+posterior of the iiwa's size (7 joints, N = 5000, foldable constants).
+
+On a shared machine absolute times drift by tens of percent within minutes; the ratio of
+interleaved medians does not. Each module is built as the evaluator builds it (the revision's own
+warm-up, so its own compile settings), in memory (no kernel cache), and both get the same
+training constants (the working tree's evaluator's). Compiled code also varies from process to
+process by a few percent (code placement), so compare over several processes (``--processes``).
+
+    python benchmarks/ab_se_passes.py                       # HEAD against the working tree, 3 processes
+    python benchmarks/ab_se_passes.py --rev 319ed18 --evict-mb 1
+
+Prints one line per process and round: the medians [µs] and new/old of GP-FL and GP-FL-DCE, one
+thread, with ``--evict-mb`` MB of other memory read between calls (what the simulator's own work
+between control steps does to the caches; 0: warm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def synthetic_evaluator(n: int = 7, N: int = 5000, seed: int = 0):
+    """An SEEvaluator over seeded random data and hyperparameters (lengthscales around e^1.5)."""
+    import torch
+
+    from gpfl_drake.fastpath import SEEvaluator
+    from gpfl_drake.kernels import SquaredExponential
+
+    rng = np.random.default_rng(seed)
+    kernel = SquaredExponential(range(3 * n), n)
+    kernel.load_parameters({k: torch.as_tensor(rng.normal(1.5 if k == "lengthscale" else 0.0, 0.3, tuple(t.shape)))
+                            for k, t in kernel.named_parameters().items()})
+    X = np.hstack([rng.uniform(-1, 1, (N, n)), rng.normal(0, 1, (N, n)), rng.normal(0, 2, (N, n))])
+    return SEEvaluator(kernel, X, rng.normal(0, 1e4, (n, N)), n), X
+
+
+def one_process(rev: str, rounds: int, calls: int, evict_mb: float) -> None:
+    import importlib.util
+
+    from gpfl_drake.fastpath import _kernelcache
+    from gpfl_drake.fastpath import _sekernel as new_kernel
+    from gpfl_drake.fastpath._codegen import CHUNKS
+
+    source = subprocess.run(["git", "show", f"{rev}:gpfl_drake/fastpath/_sekernel.py"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "sekernel_old.py"
+        path.write_text(source)
+        spec = importlib.util.spec_from_file_location("sekernel_old", path)
+        old_kernel = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(old_kernel)
+    ev, X = synthetic_evaluator()
+    n = J = ev.n
+    assert ev.folded
+    modules = []
+    for label, kernel in (("old", old_kernel), ("new", new_kernel)):
+        module = _kernelcache._run(kernel.module_source(n, True), f"ab_{label}", f"<ab {label}>", cache=False)
+        kernel._warm_up(module, n, True)
+        modules.append(module)
+    q, v, a = X[3, :n] + 0.05, X[3, n : 2 * n] + 0.05, X[3, 2 * n :] + 0.3
+    fl_c, dce_c = ev._fl_constants, ev._dce_constants
+    junk = np.ones(max(1, int(evict_mb * 2**20 / 8)))
+    calls_of = {
+        "GP-FL": [lambda m=m: m.fl_1(q, v, a, ev.mu, ev.WT, *fl_c, np.empty((CHUNKS, J))) for m in modules],
+        "GP-FL-DCE": [lambda m=m: m.dce_1(q, v, ev.mu, ev.WT, *dce_c, np.empty((CHUNKS, J, n + 2))) for m in modules],
+    }
+    fl = [m.fl_1(q, v, a, ev.mu, ev.WT, *fl_c, np.empty((CHUNKS, J))) for m in modules]
+    dce = [m.dce_1(q, v, ev.mu, ev.WT, *dce_c, np.empty((CHUNKS, J, n + 2))) for m in modules]
+    print(f"pid {os.getpid()}: max |new − old| / max |old|: GP-FL {np.max(np.abs(fl[1] - fl[0])) / np.abs(fl[0]).max():.1e}, "
+          f"GP-FL-DCE {np.max(np.abs(dce[1] - dce[0])) / np.abs(dce[0]).max():.1e}")
+    for r in range(rounds):
+        parts = []
+        for name, fns in calls_of.items():
+            samples = [[], []]
+            for _ in range(calls):
+                for i, fn in enumerate(fns):
+                    if evict_mb:
+                        junk.sum()
+                    start = time.perf_counter()
+                    fn()
+                    samples[i].append(time.perf_counter() - start)
+            old, new = (float(np.median(s)) * 1e6 for s in samples)
+            parts.append(f"{name} old {old:.1f} µs, new {new:.1f} µs, new/old {new / old:.3f}")
+        print(f"pid {os.getpid()} round {r + 1}: " + "; ".join(parts), flush=True)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rev", default="HEAD", help="the git revision whose _sekernel.py is 'old' (default HEAD)")
+    parser.add_argument("--processes", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--calls", type=int, default=400, help="calls of each module per round")
+    parser.add_argument("--evict-mb", type=float, default=0.0, help="MB of other memory read before each call (0: warm caches)")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if min(args.processes, args.rounds, args.calls) < 1 or args.evict_mb < 0:
+        parser.error("--processes, --rounds and --calls must be >= 1, --evict-mb >= 0")
+    if args.child:
+        one_process(args.rev, args.rounds, args.calls, args.evict_mb)
+        return 0
+    for _ in range(args.processes):
+        subprocess.run([sys.executable, __file__, "--child", "--rev", args.rev, "--rounds", str(args.rounds), "--calls", str(args.calls),
+                        "--evict-mb", str(args.evict_mb)], check=True, env={**os.environ, "GPFL_DRAKE_KERNEL_CACHE": "off"})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""The markdown tables of benchmarks/README.md's control results, from a ``bench_control.py`` JSON,
+with issue #10's targets marked met or missed.
+
+    python benchmarks/report_control.py benchmarks/results/control_load.json
+    python benchmarks/report_control.py benchmarks/results/control_fifo.json > /tmp/fifo.md
+
+Printed (stdout): the step table (every controller, thread count and condition; "model in the
+step" is the median of the model's evaluator call inside the step, the rest is the controller's
+Python and Drake's port machinery), the baselines
+table (the evaluator alone against the plain batched path and GPyTorch), the causes of the steps
+over the deadline, and the targets, each with its rows' numbers:
+
+- under load (one thread): every GP controller's step p99 ≤ :data:`P99_TARGET_MS` and no step
+  over the deadline (1 ms);
+- quiet (one thread): every GP controller's step median ≤ :data:`RATIO_TARGET` × the exact-FL
+  step of the run made just before it, in the same condition.
+
+``bench_control.py`` prints the same tables at the end of a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+#: Issue #10: step p99 under one busy process [ms].
+P99_TARGET_MS = 0.5
+
+#: Issue #10: quiet one-thread step median over the exact-FL step median.
+RATIO_TARGET = 4.0
+
+
+def _conditions(report) -> list[str]:
+    return ["quiet"] + (["loaded"] if report.get("busy_processes") else [])
+
+
+def _causes(record) -> str:
+    causes = record.get("long_step_causes")
+    if causes is None:
+        return "not recorded"
+    return ", ".join(f"{k} {v}" for k, v in sorted(causes.items())) or "–"
+
+
+def step_table(report) -> list[str]:
+    """The step table, one row per controller, thread count and condition."""
+    lines = ["| kernel | controller | threads | condition | step median [ms] | model in the step [ms] | p99 [ms] | p99.9 [ms] | max [ms] | "
+             "steps > 1 ms | their causes | median / exact FL | real-time factor | other processes [cores] | steal [ms/s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for e in report["runs"]:
+        for condition in _conditions(report):
+            r = e[condition]
+            st = r["step"]
+            label = f"{report['busy_processes']} busy" if condition == "loaded" else "quiet"
+            kernel = "exact" if e["kernel"] == "exact" else e["kernel"].upper()
+            model = f"{r['model_in_step']['median_ms']:.3f}" if "model_in_step" in r else "–"
+            lines.append(f"| {kernel} | {e['controller']} | {e['threads'] or '–'} | {label} | {st['median_ms']:.3f} | {model} | {st['p99_ms']:.3f} | "
+                         f"{st['p999_ms']:.3f} | {st['max_ms']:.2f} | {st['over_1ms']} of {st['count']} | {_causes(r)} | "
+                         f"{r.get('step_median_over_exact_fl', 1.0):.1f}× | {r['realtime_factor']:.2f} | {r['other_processes_cores']} | "
+                         f"{r.get('steal_ms_per_s', '–')} |")
+    return lines
+
+
+def baselines_table(report) -> list[str]:
+    """The evaluator alone against the plain batched path and (SE) GPyTorch, at states from the run."""
+    lines = ["| kernel | controller | fast call median [ms] | plain batched [ms] | speed-up vs plain | GPyTorch [ms] | speed-up vs GPyTorch | "
+             "max \\|Δτ\\| fast vs plain [N·m] |", "|---|---|---|---|---|---|---|---|"]
+    for e in report["runs"]:
+        if "fast_call" not in e:
+            continue
+        f, p, g = e["fast_call"]["median_ms"], e["plain_call"]["median_ms"], e.get("gpytorch_call")
+        lines.append(f"| {e['kernel'].upper()} | {e['controller']} | {f:.3f} | {p:.3f} | {p / f:.0f}× | "
+                     + (f"{g['median_ms']:.2f} | {g['median_ms'] / f:.0f}× | " if g else "– | – | ")
+                     + f"{e['max_abs_torque_difference_fast_vs_plain']:.1e} |")
+    return lines
+
+
+def targets(report) -> list[tuple[str, bool, str]]:
+    """``(target, met, the numbers)`` for issue #10's targets, on the one-thread GP rows."""
+    gp = [e for e in report["runs"] if e["kernel"] != "exact" and e["threads"] in (1, None)]
+    name = lambda e: f"{e['kernel'].upper()} {e['controller']}"  # noqa: E731
+    out = []
+    if report.get("busy_processes"):
+        p99 = [(name(e), e["loaded"]["step"]["p99_ms"]) for e in gp]
+        out.append((f"{report['busy_processes']} busy, one thread: every step p99 ≤ {P99_TARGET_MS} ms", all(v <= P99_TARGET_MS for _, v in p99),
+                    ", ".join(f"{k} {v:.3f}" for k, v in p99)))
+        over = [(name(e), e["loaded"]["step"]["over_1ms"], e["loaded"]["step"]["count"], _causes(e["loaded"])) for e in gp]
+        out.append((f"{report['busy_processes']} busy, one thread: no step over {report.get('deadline_ms', 1.0)} ms", all(v == 0 for _, v, _, _ in over),
+                    ", ".join(f"{k} {v} of {c}" + (f" ({why})" if v else "") for k, v, c, why in over)))
+    ratio = [(name(e), e["quiet"].get("step_median_over_exact_fl")) for e in gp]
+    out.append((f"quiet, one thread: step median ≤ {RATIO_TARGET:g}× the exact-FL step", all(v is not None and v <= RATIO_TARGET for _, v in ratio),
+                ", ".join(f"{k} {v:.1f}×" if v is not None else f"{k} (no ratio)" for k, v in ratio)))
+    return out
+
+
+def machine_line(report) -> str:
+    m0, m1 = report["machine_before"], report["machine_after"]
+    return (f"machine: {m0['cpu']}, {m0['cpu_count']} CPUs; load average {m0['load_average'][0]:.2f} before, {m1['load_average'][0]:.2f} after; "
+            f"speed probe {m0['speed_probe_ms']:.3f} ms before, {m1['speed_probe_ms']:.3f} ms after (benchmarks/_machine.py; larger = "
+            f"slower or busier machine)")
+
+
+def report_markdown(report) -> str:
+    """Everything :mod:`report_control` prints, as one markdown text."""
+    lines = [f"`{report['command']}`", ""] + step_table(report) + [""] + baselines_table(report) + [""]
+    lines += [f"- **{'met' if met else 'missed'}**: {target} ({numbers})" for target, met, numbers in targets(report)]
+    return "\n".join(lines + ["", machine_line(report)]) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("json", type=Path, help="a bench_control.py result, e.g. benchmarks/results/control_load.json")
+    args = parser.parse_args(argv)
+    try:
+        report = json.loads(args.json.read_text())
+    except (OSError, ValueError) as exc:
+        parser.error(f"cannot read {args.json}: {exc}")
+    if not isinstance(report, dict) or "runs" not in report:
+        parser.error(f"{args.json} is not a bench_control.py result (no 'runs')")
+    if not all("quiet" in e for e in report["runs"]):
+        parser.error(f"{args.json} was written by bench_control.py before #10 (its runs have no 'quiet'/'loaded' records); "
+                     "this report reads the later files")
+    sys.stdout.write(report_markdown(report))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
