@@ -111,7 +111,7 @@ class TrainingOptions:
         Points drawn at random (without replacement) for the hyperparameter search; None or ≥ N
         uses all. The posterior is always formed on all N points.
     max_iterations : int
-        L-BFGS iterations.
+        L-BFGS iterations (of each search, with ``per_output``).
     seed : int
         Seed of the subset draw.
     noise_floor : float
@@ -119,6 +119,11 @@ class TrainingOptions:
         (σ² = exp(raw) + floor · mean(y²)); keeps noise-free data well conditioned.
     verbose : bool
         Show a progress bar over the iterations while training (on a terminal only; False: never).
+    per_output : bool
+        One L-BFGS search per output (default) instead of one over the sum of their
+        −log-likelihoods. The outputs are independent GPs; a joint search shares one line search
+        and one curvature memory among them and can leave one output far from its optimum (on
+        wide iiwa data: joint 3's test nMSE 0.20 % instead of 0.05 %, docs/fidelity.md).
     """
 
     subset_size: int | None = 1000
@@ -126,7 +131,7 @@ class TrainingOptions:
     seed: int = 0
     noise_floor: float = 1e-8
     verbose: bool = True
-    per_output: bool = False
+    per_output: bool = True
 
     def __post_init__(self):
         if self.subset_size is not None:

@@ -63,7 +63,9 @@ class LearningConfig:
     subset_size : int
         Points for the marginal-likelihood search (the posterior uses all of them).
     max_iterations : int
-        L-BFGS iterations of the search.
+        L-BFGS iterations of the search (of each joint's search, with ``per_output``).
+    per_output : bool
+        One hyperparameter search per joint (:class:`~gpfl_drake.gp.TrainingOptions`).
     friction : bool
         GIP with the linear viscous-friction term.
     plant : PlantOptions
@@ -78,6 +80,7 @@ class LearningConfig:
     limit_margin: float = 0.1
     subset_size: int = 500
     max_iterations: int = 200
+    per_output: bool = True
     friction: bool = True
     plant: PlantOptions = PlantOptions()
 
@@ -91,7 +94,8 @@ class LearningConfig:
             raise TypeError(f"LearningConfig.friction must be True or False, got {self.friction!r}")
 
     def training_options(self) -> TrainingOptions:
-        return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed)
+        return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed,
+                               per_output=self.per_output)
 
     def collection(self, seed: int) -> CollectionConfig:
         return CollectionConfig(duration=self.duration, seed=seed, amplitude=self.amplitude,
