@@ -11,7 +11,9 @@ timed inside the simulation, two ways:
   evaluated in Python, ~20 µs).
 
 Each GP controller's step median is also given over the exact-FL step median of one exact-FL run
-made just before it in the same condition.
+made just before it in the same condition. Inside each step the model's evaluator call is timed
+too (``model_in_step``), and every step over 1 ms is recorded with what it was made of
+(:func:`long_step_record`: preempted, not running, or our own work).
 
 Per controller: median, 99th and 99.9th percentile, maximum and the number of steps over 1 ms,
 over all steps of all repeats, the real-time factor of each 5 s run, and how many cores other
@@ -29,6 +31,7 @@ Also checks that the fast path reproduces the plain path's torques.
     python benchmarks/bench_control.py                           # uses ./cache (trains if missing)
     python benchmarks/bench_control.py --load 1 --threads 1 2    # quiet and under one busy process, 1 and 2 threads
     python benchmarks/bench_control.py --repeats 1 --kernels gip --json /tmp/control.json
+    python benchmarks/report_control.py benchmarks/results/control.json   # the tables again, from the JSON
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ points (512-bit vectors where the CPU has them, a per-function attribute,
 loop one, with two vector iterations in flight (:data:`DCE_GROUP`, :data:`DCE_INTERLEAVE`). The query's ``z`` and
 ``c`` are formed in the compiled wrapper too. The exponential is :func:`exp`, written here so that it vectorises (numba's own
 ``math.exp`` is a scalar libm call, 3× slower than the whole rest of the pass): Cody-Waite
-reduction by ln 2, rounded by the ``1.5 · 2^52`` shift whose bits also give ``2^k``, and a
+reduction by ln 2, rounded by the ``1.5 · 2^52 + 1023`` shift whose last bits, shifted, are ``2^k``, and a
 degree-11 near-minimax polynomial (:data:`EXP_POLYNOMIAL`), within 1 ulp of ``numpy.exp`` over
 ``[−700, 709]`` (tested). Exponents below −700 are raised to −700 (e^−700 ≈ 1e−304 is still a
 normal float; subnormal results would slow every later operation 100×); a NaN is passed through.
@@ -83,8 +83,10 @@ def exp_source(overflow: bool = True) -> str:
     exponents cannot exceed :data:`FOLD_LIMIT` (the folded ones: see :func:`foldable`), two vector
     operations fewer per exponential; up to 709 it is the same function, bit for bit."""
     log2e, ln2_hi, ln2_lo = 1.4426950408889634, 6.93147180369123816490e-01, 1.90821492927058770002e-10
-    shift = 1.5 * 2.0**52  # t = y log2e + shift rounds y log2e to an integer k, held in t's last bits
-    bias = 1023 - int(np.float64(shift).view(np.int64))  # (bits(t) + bias) << 52 = bits of 2^k
+    # t = y log2e + shift rounds y log2e to an integer k and holds k + 1023 in t's last 12 bits
+    # (1.5 · 2^52 has none set), so bits(t) << 52 are the bits of 2^k: no bias to add
+    shift = 1.5 * 2.0**52 + 1023.0
+    assert int(np.float64(1.5 * 2.0**52).view(np.int64)) % 4096 == 0
     horner = "\n".join(f"    p = p * r + {c!r}" for c in EXP_POLYNOMIAL[1:])
     # Only "contract" (FMA): reassociation would undo the two-part reduction by ln 2. The flags are
     # per instruction, so they hold where LLVM inlines this into the passes.
@@ -121,7 +123,7 @@ def exp(x):
     r = (y - kf * {ln2_hi!r}) - kf * {ln2_lo!r}  # |r| <= ln2 / 2 (+ rounding)
     p = {EXP_POLYNOMIAL[0]!r}
 {horner}
-    scale = as_float((as_int(t) + {bias}) << 52)  # 2^k, k in [-1010, 1023]: a normal float
+    scale = as_float(as_int(t) << 52)  # 2^k, k in [-1010, 1023]: a normal float (the shift's own bits leave at the top)
     return {f"math.inf if y > {_MAX_EXPONENT!r} else p * scale" if overflow else "p * scale"}
 """
 
