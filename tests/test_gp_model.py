@@ -385,3 +385,16 @@ def test_a_doctored_model_file_is_refused(model_file, tmp_path, doctor, match):
     with pytest.raises(ModelFileError, match=match):
         GPInverseDynamics.load(bad)
     assert GPInverseDynamics.load(path).num_joints == model.num_joints  # the original still loads
+
+
+def test_default_training_searches_each_joint_on_its_own(acrobot):
+    """``train_inverse_dynamics(data, "gip")`` with no options uses the library's default search:
+    one L-BFGS search per joint (TrainingOptions.per_output, docs/fidelity.md), each run to its
+    own end, and the model it gives still reproduces Drake's dynamics on held-out data."""
+    train, (q, v, a, tau) = acrobot["train"], acrobot["test"]
+    model = train_inverse_dynamics(train, "gip")
+    assert model.info["options"] == {k: v for k, v in vars(TrainingOptions()).items()}
+    assert model.info["options"]["per_output"] is True
+    searches = model.info["iterations_per_search"]
+    assert len(searches) == train.num_joints and all(1 <= it <= TrainingOptions().max_iterations for it in searches)
+    assert np.all(nmse(model.predict(q, v, a), tau) < 1e-6)

@@ -1,0 +1,59 @@
+"""Fidelity on wide-excitation data (issue #12): the nMSE table of SE and GIP trained with the
+library's defaults, beside the paper's numbers and the peers' (the authors' GIP with friction,
+measured on the same data; GPyTorch's SE-ARD, trained here when GPyTorch is installed), and the
+ablation that shows what sets GIP's accuracy.
+
+    python examples/fidelity.py                 # the comparison (cache in ./cache)
+    python examples/fidelity.py --ablation      # and the ablation (several minutes per row)
+    python examples/fidelity.py --ablation-only --out out/fidelity
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from gpfl_drake.paper.fidelity import ABLATION, WideData, ablation_markdown, nmse_markdown, run_ablation, run_fidelity, write_fidelity_report
+from gpfl_drake.validation import writable_folder
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--train-seed", type=int, default=WideData.train_seed)
+    p.add_argument("--test-seed", type=int, default=WideData.test_seed)
+    p.add_argument("--ablation", action="store_true", help="also run the ablation")
+    p.add_argument("--ablation-only", action="store_true", help="run the ablation, not the comparison")
+    p.add_argument("--rows", nargs="+", choices=[v.name for v in ABLATION], metavar="ROW", help="ablation rows to run (default: all)")
+    p.add_argument("--no-gpytorch", action="store_true", help="do not train GPyTorch's SE-ARD")
+    p.add_argument("--cache", type=Path, default=Path("cache"))
+    p.add_argument("--no-cache", action="store_true")
+    p.add_argument("--out", type=Path, default=Path("out/fidelity"))
+    p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
+    args = p.parse_args(argv)
+    try:
+        data = WideData(train_seed=args.train_seed, test_seed=args.test_seed)
+        data.learning_config()  # checks the seeds by name
+        writable_folder(args.out, "--out")
+        if not args.no_cache:
+            writable_folder(args.cache, "--cache")
+    except (TypeError, ValueError) as exc:
+        p.error(str(exc))
+    cache, progress = None if args.no_cache else args.cache, False if args.quiet else None
+    start = time.perf_counter()
+    comparison = ablation = None
+    if not args.ablation_only:
+        comparison = run_fidelity(data, cache, progress, gpytorch=not args.no_gpytorch)
+        print("\nnMSE [%] on the wide test set")
+        print(nmse_markdown(comparison["rows"]))
+    if args.ablation or args.ablation_only or args.rows:
+        rows = [v for v in ABLATION if not args.rows or v.name in args.rows]
+        ablation = run_ablation(data, rows, cache, progress)
+        print("\nAblation: nMSE [%] on the wide test set")
+        print(ablation_markdown(ablation))
+    written = write_fidelity_report(args.out, comparison, ablation)
+    print(f"\nwrote {', '.join(str(w) for w in written)} ({time.perf_counter() - start:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
