@@ -13,6 +13,7 @@ which the exact posterior is formed on all N points.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 from scipy import optimize
 
-from gpfl_drake.kernels import DTYPE, Kernel, kernel_from_spec
+from gpfl_drake.kernels import DTYPE, Kernel
 from gpfl_drake.progress import bar
 from gpfl_drake.validation import boolean, integer, real
 
@@ -185,8 +186,14 @@ class _Objective:
 
 def _output_copy(kernel: Kernel, j: int) -> Kernel:
     """A one-output copy of ``kernel`` holding output ``j``'s hyperparameters (every one has a leading axis J)."""
-    single = kernel_from_spec(kernel.spec(), 1)
-    single.load_parameters({name: t.detach()[j : j + 1] for name, t in kernel.named_parameters().items()})
+    single = copy.deepcopy(kernel.detach_())
+    nodes = [single]
+    while nodes:
+        node = nodes.pop()
+        node.num_outputs = 1
+        nodes.extend(node.children())
+    for name, t in kernel.named_parameters().items():
+        single._set_raw(name, t[j : j + 1])
     return single
 
 

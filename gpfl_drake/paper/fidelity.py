@@ -91,6 +91,8 @@ class Variant:
         GIP's linear viscous-friction term.
     subset_size, max_iterations, seed, per_output, noise_floor
         The search (:class:`~gpfl_drake.gp.TrainingOptions`).
+    without_q1 : bool
+        GIP without joint 1's position factor (the iiwa's first axis is vertical: its dynamics does not depend on q1).
     """
 
     name: str
@@ -103,6 +105,7 @@ class Variant:
     seed: int = 0
     per_output: bool = False
     noise_floor: float = 1e-8
+    without_q1: bool = False
 
     def options(self) -> TrainingOptions:
         return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.seed,
@@ -129,6 +132,8 @@ ABLATION = (
     replace(BASELINE, name="noise floor 1e-5, seed 1", change="noise floor 1e-5, subset seed 1", noise_floor=1e-5, seed=1),
     replace(BASELINE, name="noise floor 1e-5, seed 2", change="noise floor 1e-5, subset seed 2", noise_floor=1e-5, seed=2),
     replace(BASELINE, name="per joint, noise floor 1e-5", change="one search per joint and noise floor 1e-5", per_output=True, noise_floor=1e-5),
+    replace(BASELINE, name="per joint, without q1", change="one search per joint; no position factor for q1 (vertical first axis)", per_output=True, without_q1=True),
+    replace(BASELINE, name="per joint, without q1, seed 11", change="the same, subset seed 11 (the comparison's)", per_output=True, without_q1=True, seed=11),
     Variant("SE", "SE kernel, L-BFGS 200 iterations, 500-point subset, seed 0", kernel="se"),
     Variant("SE, seed 1", "SE kernel, subset seed 1", kernel="se", seed=1),
     Variant("SE, seed 2", "SE kernel, subset seed 2", kernel="se", seed=2),
@@ -148,6 +153,20 @@ class _GIPFreeVelocityWeights(GIP):
         p2 = self.vel.features(torch.as_tensor(X)).square().mean(0).numpy() + 1e-12  # each monomial's share,
         share = np.mean(Y**2, axis=1)[:, None] / 3.0 / (p2.size * p2)  # as make_kernel gives the MPK
         self.vel.load_parameters({"weights": torch.as_tensor(np.log(share))})
+
+    def spec(self):
+        raise NotImplementedError("the ablation's GIP variant is not a library kernel and is not saved")
+
+
+class _GIPWithoutQ1(GIP):
+    """The ablation's GIP whose position product leaves out joint 1 (a constant factor instead);
+    never saved or evaluated by the fast path."""
+
+    def __init__(self, base: GIP):
+        super().__init__(base.joint_types, base.num_outputs, friction=base.friction is not None)
+        self.load_parameters(base.named_parameters())
+        self.acc, self.vel, self.friction = base.acc, base.vel, base.friction
+        self.pos = base.pos[1:]
 
     def spec(self):
         raise NotImplementedError("the ablation's GIP variant is not a library kernel and is not saved")
@@ -184,6 +203,8 @@ def _run_variant(variant: Variant, train: InverseDynamicsDataset, test: InverseD
     kernel = make_kernel(variant.kernel, types, X, Y, friction=variant.friction)
     if variant.velocity == "products":
         kernel = _GIPFreeVelocityWeights(kernel, X, Y)
+    if variant.without_q1:
+        kernel = _GIPWithoutQ1(kernel)
     kernel, noise_var, info = fit_hyperparameters(kernel, X, Y, 1e-3 * np.mean(Y**2, axis=1), variant.options())
     posterior = GPPosterior(kernel, X, Y, noise_var)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
@@ -307,8 +328,15 @@ def run_fidelity(data: WideData = WIDE, cache_dir: Path | None = None, progress:
         rows["authors' GIP with friction (measured, same data)"] = list(AUTHORS_GIP_WIDE["nmse"])
     if gpytorch:
         _, test = wide_data(data, cache_dir, progress)
-        with _one_torch_thread():
-            peer = gpytorch_se_ard(train, test, subset_size=min(config.subset_size, len(train)))
+        settings = {"subset_size": min(config.subset_size, len(train)), "seed": 0}
+        path = Path(cache_dir) / f"gpytorch-se-ard-{_digest({'data': asdict(data), **settings, 'version': __version__})}.json" if cache_dir else None
+        if path is not None and path.is_file():
+            peer = json.loads(path.read_text())
+        else:
+            with _one_torch_thread():
+                peer = gpytorch_se_ard(train, test, **settings)
+            if path is not None and peer is not None:
+                path.write_text(json.dumps(peer, indent=1))
         if peer is not None:
             rows["GPyTorch SE-ARD (trained here)"] = peer["nmse"]
             seconds["GPyTorch SE-ARD (trained here)"] = {"wall_s": peer["wall_s"], "cpu_s": peer["cpu_s"]}
