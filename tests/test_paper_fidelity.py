@@ -48,4 +48,4 @@ def test_comparison_table_and_report(tmp_path):
     record = json.loads(written[0].read_text())
     assert record["comparison"]["rows"]["ours, GIP"] == rows["ours, GIP"]
     text = written[1].read_text()
-    assert f"| ours, GIP | {rows['ours, GIP'][0]:.3f} |" in text and "τ7" in text
+    assert f"| ours, GIP | {rows['ours, GIP'][0]:.4f} |" in text and "τ7" in text

@@ -345,7 +345,7 @@ def run_fidelity(data: WideData = WIDE, cache_dir: Path | None = None, progress:
             "targets": {k: list(v) for k, v in ISSUE_TARGETS.items()}}
 
 
-def nmse_markdown(rows: dict, precision: int = 3) -> str:
+def nmse_markdown(rows: dict, precision: int = 4) -> str:
     """``{label: nMSE per joint}`` as a markdown table."""
     n = len(next(iter(rows.values())))
     lines = ["| model | " + " | ".join(f"τ{j + 1}" for j in range(n)) + " |", "|---|" + "---|" * n]
