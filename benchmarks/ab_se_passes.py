@@ -10,6 +10,7 @@ process by a few percent (code placement), so compare over several processes (``
 
     python benchmarks/ab_se_passes.py                       # HEAD against the working tree, 3 processes
     python benchmarks/ab_se_passes.py --rev 319ed18 --evict-mb 1
+    python benchmarks/ab_se_passes.py --processes 1 --evict-mb 4 --dce-blocks 256 512 1024   # and GP-FL-DCE blocked
 
 Prints one line per process and round: the medians [µs] and new/old of GP-FL and GP-FL-DCE, one
 thread, with ``--evict-mb`` MB of other memory read between calls (what the simulator's own work
@@ -46,26 +47,47 @@ def synthetic_evaluator(n: int = 7, N: int = 5000, seed: int = 0):
     return SEEvaluator(kernel, X, rng.normal(0, 1e4, (n, N)), n), X
 
 
-def one_process(rev: str, rounds: int, calls: int, evict_mb: float) -> None:
+def module_at(rev: str, name: str):
+    """``gpfl_drake/fastpath/<name>.py`` as it is at git revision ``rev``, imported under another name."""
     import importlib.util
 
+    source = subprocess.run(["git", "show", f"{rev}:gpfl_drake/fastpath/{name}.py"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / f"{name.strip('_')}_old.py"
+        path.write_text(source)
+        spec = importlib.util.spec_from_file_location(path.stem, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    return module
+
+
+def interleaved_medians_us(fns, calls: int, junk=None) -> list[float]:
+    """Each of ``fns`` called ``calls`` times, interleaved (one call of each in turn, ``junk.sum()``
+    before each call where given); the median of each [µs]."""
+    samples = [[] for _ in fns]
+    for _ in range(calls):
+        for i, fn in enumerate(fns):
+            if junk is not None:
+                junk.sum()
+            start = time.perf_counter()
+            fn()
+            samples[i].append(time.perf_counter() - start)
+    return [float(np.median(s)) * 1e6 for s in samples]
+
+
+def one_process(rev: str, rounds: int, calls: int, evict_mb: float, dce_blocks=()) -> None:
     from gpfl_drake.fastpath import _kernelcache
     from gpfl_drake.fastpath import _sekernel as new_kernel
     from gpfl_drake.fastpath._codegen import CHUNKS
 
-    source = subprocess.run(["git", "show", f"{rev}:gpfl_drake/fastpath/_sekernel.py"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "sekernel_old.py"
-        path.write_text(source)
-        spec = importlib.util.spec_from_file_location("sekernel_old", path)
-        old_kernel = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(old_kernel)
+    old_kernel = module_at(rev, "_sekernel")
     ev, X = synthetic_evaluator()
     n = J = ev.n
     assert ev.folded
     modules = []
-    for label, kernel in (("old", old_kernel), ("new", new_kernel)):
-        module = _kernelcache._run(kernel.module_source(n, True), f"ab_{label}", f"<ab {label}>", cache=False)
+    for label, kernel, block in (("old", old_kernel, None), ("new", new_kernel, None), *(("dce_block_" + str(b), new_kernel, b) for b in dce_blocks)):
+        source = kernel.module_source(n, True) if block is None else kernel.module_source(n, True, dce_block=block)
+        module = _kernelcache._run(source, f"ab_{label}", f"<ab {label}>", cache=False)
         kernel._warm_up(module, n, True)
         modules.append(module)
     q, v, a = X[3, :n] + 0.05, X[3, n : 2 * n] + 0.05, X[3, 2 * n :] + 0.3
@@ -82,16 +104,9 @@ def one_process(rev: str, rounds: int, calls: int, evict_mb: float) -> None:
     for r in range(rounds):
         parts = []
         for name, fns in calls_of.items():
-            samples = [[], []]
-            for _ in range(calls):
-                for i, fn in enumerate(fns):
-                    if evict_mb:
-                        junk.sum()
-                    start = time.perf_counter()
-                    fn()
-                    samples[i].append(time.perf_counter() - start)
-            old, new = (float(np.median(s)) * 1e6 for s in samples)
-            parts.append(f"{name} old {old:.1f} µs, new {new:.1f} µs, new/old {new / old:.3f}")
+            old, new, *blocked = interleaved_medians_us(fns, calls, junk if evict_mb else None)
+            parts.append(f"{name} old {old:.1f} µs, new {new:.1f} µs, new/old {new / old:.3f}"
+                         + "".join(f", DCE blocks of {b}: {t:.1f} µs ({t / old:.3f})" for b, t in zip(dce_blocks, blocked) if name == "GP-FL-DCE"))
         print(f"pid {os.getpid()} round {r + 1}: " + "; ".join(parts), flush=True)
 
 
@@ -102,16 +117,18 @@ def main(argv=None) -> int:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--calls", type=int, default=400, help="calls of each module per round")
     parser.add_argument("--evict-mb", type=float, default=0.0, help="MB of other memory read before each call (0: warm caches)")
+    parser.add_argument("--dce-blocks", type=int, nargs="*", default=[], metavar="B",
+                        help="also time the working tree's GP-FL-DCE span blocked over B training points (every output per block)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if min(args.processes, args.rounds, args.calls) < 1 or args.evict_mb < 0:
         parser.error("--processes, --rounds and --calls must be >= 1, --evict-mb >= 0")
     if args.child:
-        one_process(args.rev, args.rounds, args.calls, args.evict_mb)
+        one_process(args.rev, args.rounds, args.calls, args.evict_mb, args.dce_blocks)
         return 0
     for _ in range(args.processes):
         subprocess.run([sys.executable, __file__, "--child", "--rev", args.rev, "--rounds", str(args.rounds), "--calls", str(args.calls),
-                        "--evict-mb", str(args.evict_mb)], check=True, env={**os.environ, "GPFL_DRAKE_KERNEL_CACHE": "off"})
+                        "--evict-mb", str(args.evict_mb), "--dce-blocks", *map(str, args.dce_blocks)], check=True, env={**os.environ, "GPFL_DRAKE_KERNEL_CACHE": "off"})
     return 0
 
 

@@ -25,3 +25,26 @@ def test_the_gip_pass_is_a_cached_module(tmp_path, monkeypatch):
     (gip_file,) = tmp_path.glob("gip_p_*.py")
     assert gip_file.read_text() == _gipkernel.module_source(("prismatic",))
     assert callable(run)
+
+
+def test_blocked_gip_pass_equals_the_unblocked_one():
+    """The GIP pass over blocks of training points (every output per block, sums added per block) and
+    with one or two outputs per loop gives the same sums to round-off, for blocks that divide the
+    span, do not, and exceed it, and an odd output count."""
+    import numpy as np
+
+    from gpfl_drake.fastpath._codegen import CHUNKS
+
+    kinds, J, N = ("revolute", "prismatic"), 3, 11
+    n = len(kinds)
+    rng = np.random.default_rng(5)
+    args = (rng.normal(0, 1, n), rng.normal(0, 1, n), rng.normal(0, 1, (n, J, 6)), rng.uniform(-1, 1, (n, N)), rng.uniform(-1, 1, (n, N)),
+            rng.normal(0, 1, (n, N)), rng.normal(0, 1, (n, N)), rng.normal(0, 1, (J, N)), rng.normal(0, 1, (J, n)), rng.normal(0, 1, (J, n)),
+            rng.normal(0, 1, J), rng.normal(0, 1, (J, n)), rng.normal(0, 1, (J, n)))
+    results = {}
+    for group, block in ((2, None), (1, None), (1, 3), (2, 4), (1, 64)):
+        module = _kernelcache._run(_gipkernel.module_source(kinds, group, block), f"test_gip_{group}_{block}", "<test>", cache=False)
+        results[group, block] = module.run_1(*args, np.empty((CHUNKS, J, n + 2)))
+    for key, parts in results.items():
+        for got, want in zip(parts, results[2, None]):
+            np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)

@@ -97,3 +97,18 @@ def test_folded_passes_exp_has_no_overflow_branch_and_needs_none():
     assert _sekernel.foldable(np.array([[C]])) and not _sekernel.foldable(np.array([[C - 1.0]]))
     got = fl(U[0], np.zeros(1), np.zeros(1), mu, W, U, la * np.exp(C), np.empty((2, 1)))[0]
     assert np.isclose(got, 2.0, rtol=1e-12, atol=0)
+
+
+def test_blocked_dce_pass_equals_the_unblocked_one():
+    """GP-FL-DCE over blocks of training points (every output per block, sums added per block) gives
+    the unblocked sums to round-off, for blocks that divide the span, do not, and exceed it."""
+    n, J, N = 2, 2, 11
+    rng = np.random.default_rng(3)
+    U, H, Pn = rng.normal(0, 1, (3 * n, N)), rng.normal(0, 1, (J, n + 1, N)), rng.normal(0, 1, (J, N))
+    args = (rng.normal(0, 0.5, n), rng.normal(0, 0.5, n), np.zeros(3 * n), rng.uniform(0.2, 1.0, (J, 3 * n)), U, H, Pn)
+    results = {}
+    for block in (None, 1, 3, 64):
+        module = _kernelcache._run(_sekernel.module_source(n, True, dce_block=block), f"test_dce_block_{block}", "<test>", cache=False)
+        results[block] = module.dce_1(*args, np.empty((_sekernel.CHUNKS, J, n + 2)))
+    for block in (1, 3, 64):
+        np.testing.assert_allclose(results[block], results[None], rtol=1e-13, atol=1e-15)

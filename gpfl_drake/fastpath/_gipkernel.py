@@ -13,7 +13,10 @@ as :meth:`~gpfl_drake.kernels.RevoluteFactor.features` forms them (a revolute fa
     acc[j, n]     = Σ_k P_jk               (ĝ before the offset ``σ0``)
     acc[j, n + 1] = Σ_k P_jk ((w1_j∘q̇)·V_k)((w2_j∘q̇)·V_k)    (the velocity part of n̂)
 
-in one pass, without intermediate arrays. The loop body is generated as source text for the
+in one pass, without intermediate arrays: the training points in blocks of :data:`BLOCK`, every
+output's loop (:data:`GROUP` outputs each) over one block while its inputs are in L2, each loop's
+sums added into ``acc`` (the per-output coefficients of the query, ``W ∘ φ(q)`` and ``w∘q̇``, formed
+once per pass). The loop body is generated as source text for the
 joint types (every sum over joints written out), so LLVM vectorises it over training points;
 a Python loop or a runtime-length inner loop would not vectorise.
 
@@ -36,19 +39,23 @@ import numpy as np
 from gpfl_drake.fastpath import _kernelcache
 from gpfl_drake.fastpath._codegen import CHUNKS, NOINLINE_SOURCE, THREADS, VECTORS_512_SOURCE, check_threads, chunked
 
-#: Outputs per loop over the training points: each training point's features, loaded once, serve
-#: two outputs (measured on the 2-core CI machine: 6-19 % faster than one output per loop).
-GROUP = 2
+#: Outputs per loop over the training points. One: its nine running sums and the factor
+#: coefficients fit sixteen 256-bit registers, where two outputs per loop spill them (an AMD EPYC
+#: without AVX-512, same-process A/B, one thread: one output per loop 0.81 of two, both blocked;
+#: on an AVX-512 Xeon, with 32 registers, one and two were within the noise: benchmarks/README.md).
+GROUP = 1
 
-#: A revolute factor ``k·[s, c, 1, s², s c, c²]`` with ``c² = 1 − s²`` folded into the constant and
-#: the ``s²`` weight (``m_a = k_2 + k_5``, ``m_b = k_3 − k_5``): four FMAs instead of five (the
-#: training features' own ``s² + c²`` is 1 to round-off, so this changes the sum by round-off only).
-_REVOLUTE = "(m{g}_{i}_a + s{i} * (k{g}_{i}_0 + m{g}_{i}_b * s{i} + k{g}_{i}_4 * c{i}) + k{g}_{i}_1 * c{i})"
-_PRISMATIC = "(k{g}_{i}_1 + s{i} * (k{g}_{i}_0 + k{g}_{i}_2 * s{i}))"
+#: Training points per block: every output's loop runs over one block (its 28 input rows and α:
+#: 280 bytes a point, 140 KB for 512, inside L2) before the next block is read, instead of each
+#: output re-reading all N points from L3 (one output per loop: 0.79-0.80 of the same without
+#: blocks, benchmarks/README.md). None: each output group over all points in turn.
+BLOCK = 512
 
 
-def kernel_source(kinds: tuple[str, ...]) -> str:
-    """Source text of ``span(...)`` for joints of the given kinds (``"revolute"``/``"prismatic"``)."""
+def kernel_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None = BLOCK) -> str:
+    """Source text of ``span(...)`` for joints of the given kinds (``"revolute"``/``"prismatic"``):
+    ``group`` outputs per loop over the training points, all outputs over each ``block`` points
+    (None: all outputs over the whole span, one group after another)."""
     n = len(kinds)
     lines = ["def span(q, v, W, S, Cc, A, V, alpha, w1, w2, lo, hi, acc):", "    noinline()", "    vectors_512()"]
     w = lines.append
@@ -58,42 +65,69 @@ def kernel_source(kinds: tuple[str, ...]) -> str:
             w(f"    f{i}_0 = s; f{i}_1 = c; f{i}_2 = 1.0; f{i}_3 = s * s; f{i}_4 = s * c; f{i}_5 = c * c")
         else:
             w(f"    f{i}_0 = q[{i}]; f{i}_1 = 1.0; f{i}_2 = q[{i}] * q[{i}]")
-
-    def emit(G):  # outputs j0 .. j0 + G − 1 in one loop over the training points
-        for g in range(G):
-            for i, kind in enumerate(kinds):
-                width = 6 if kind == "revolute" else 3
-                w("        " + "; ".join(f"k{g}_{i}_{f} = W[{i}, j0 + {g}, {f}] * f{i}_{f}" for f in range(width)))
-                if kind == "revolute":
-                    w(f"        m{g}_{i}_a = k{g}_{i}_2 + k{g}_{i}_5; m{g}_{i}_b = k{g}_{i}_3 - k{g}_{i}_5")
-            w("        " + "; ".join(f"p{g}_{d} = w1[j0 + {g}, {d}] * v[{d}]; r{g}_{d} = w2[j0 + {g}, {d}] * v[{d}]" for d in range(n)))
-            w(f"        al{g} = alpha[j0 + {g}, lo:hi]")
-            w("        " + "; ".join(f"t{g}_{d} = 0.0" for d in range(n + 2)))
-        for i, kind in enumerate(kinds):
-            cos = f"; C{i} = Cc[{i}, lo:hi]" if kind == "revolute" else ""
-            w(f"        S{i} = S[{i}, lo:hi]{cos}; A{i} = A[{i}, lo:hi]; V{i} = V[{i}, lo:hi]")
-        w("        for k in range(hi - lo):")
-        for i, kind in enumerate(kinds):
-            w(f"            s{i} = S{i}[k]" + (f"; c{i} = C{i}[k]" if kind == "revolute" else ""))
-        w("            " + "; ".join(f"a{d} = A{d}[k]; x{d} = V{d}[k]" for d in range(n)))
-        for g in range(G):
-            for i, kind in enumerate(kinds):
-                factor = (_REVOLUTE if kind == "revolute" else _PRISMATIC).format(g=g, i=i)
-                w(f"            P{g} = al{g}[k] * {factor}" if i == 0 else f"            P{g} *= {factor}")
-            for d in range(n):
-                w(f"            t{g}_{d} += P{g} * a{d}")
-            w(f"            t{g}_{n} += P{g}")
-            w("            u1 = " + " + ".join(f"p{g}_{d} * x{d}" for d in range(n)))
-            w("            u2 = " + " + ".join(f"r{g}_{d} * x{d}" for d in range(n)))
-            w(f"            t{g}_{n + 1} += P{g} * u1 * u2")
-        for g in range(G):
-            w("        " + "; ".join(f"acc[j0 + {g}, {d}] = t{g}_{d}" for d in range(n + 2)))
-
     w("    J = alpha.shape[0]")
-    w(f"    for j0 in range(0, J - J % {GROUP}, {GROUP}):")
-    emit(GROUP)
-    w(f"    for j0 in range(J - J % {GROUP}, J):")  # an odd last output alone
-    emit(1)
+    # the query's per-output constants, once per span: the factor coefficients (revolute with
+    # c² = 1 − s² folded in) and the velocity weights w1∘q̇, w2∘q̇
+    w(f"    kc = np.empty((J, {n}, 5)); pr = np.empty((J, 2, {n}))")
+    w("    for j in range(J):")
+    for i, kind in enumerate(kinds):
+        k = [f"W[{i}, j, {f}] * f{i}_{f}" for f in range(6 if kind == "revolute" else 3)]
+        if kind == "revolute":  # m_a = k2 + k5, k0, m_b = k3 − k5, k4, k1
+            vals = [f"{k[2]} + {k[5]}", k[0], f"{k[3]} - {k[5]}", k[4], k[1]]
+        else:  # k1, k0, k2
+            vals = [k[1], k[0], k[2]]
+        w("        " + "; ".join(f"kc[j, {i}, {f}] = {x}" for f, x in enumerate(vals)))
+    w("        " + "; ".join(f"pr[j, 0, {d}] = w1[j, {d}] * v[{d}]; pr[j, 1, {d}] = w2[j, {d}] * v[{d}]" for d in range(n)))
+    w("    for j in range(J):")
+    w(f"        for d in range({n + 2}):")
+    w("            acc[j, d] = 0.0")
+
+    def factor(g, i, kind):
+        if kind == "revolute":
+            return f"(m{g}_{i}_a + s{i} * (k{g}_{i}_0 + m{g}_{i}_b * s{i} + k{g}_{i}_4 * c{i}) + k{g}_{i}_1 * c{i})"
+        return f"(k{g}_{i}_1 + s{i} * (k{g}_{i}_0 + k{g}_{i}_2 * s{i}))"
+
+    def emit(G, pad):  # outputs j0 .. j0 + G − 1 in one loop over the points b0 .. b1 − 1
+        p = " " * pad
+        for g in range(G):
+            for i, kind in enumerate(kinds):
+                names = [f"m{g}_{i}_a", f"k{g}_{i}_0", f"m{g}_{i}_b", f"k{g}_{i}_4", f"k{g}_{i}_1"] if kind == "revolute" else \
+                    [f"k{g}_{i}_1", f"k{g}_{i}_0", f"k{g}_{i}_2"]
+                w(p + "; ".join(f"{x} = kc[j0 + {g}, {i}, {f}]" for f, x in enumerate(names)))
+            w(p + "; ".join(f"p{g}_{d} = pr[j0 + {g}, 0, {d}]; r{g}_{d} = pr[j0 + {g}, 1, {d}]" for d in range(n)))
+            w(p + f"al{g} = alpha[j0 + {g}, b0:b1]")
+            w(p + "; ".join(f"t{g}_{d} = 0.0" for d in range(n + 2)))
+        w(p + "for k in range(b1 - b0):")
+        q = p + "    "
+        for i, kind in enumerate(kinds):
+            w(q + f"s{i} = S{i}[k]" + (f"; c{i} = C{i}[k]" if kind == "revolute" else ""))
+        w(q + "; ".join(f"a{d} = A{d}[k]; x{d} = V{d}[k]" for d in range(n)))
+        for g in range(G):
+            for i, kind in enumerate(kinds):
+                w(q + (f"P{g} = al{g}[k] * {factor(g, i, kind)}" if i == 0 else f"P{g} *= {factor(g, i, kind)}"))
+            for d in range(n):
+                w(q + f"t{g}_{d} += P{g} * a{d}")
+            w(q + f"t{g}_{n} += P{g}")
+            w(q + "u1 = " + " + ".join(f"p{g}_{d} * x{d}" for d in range(n)))
+            w(q + "u2 = " + " + ".join(f"r{g}_{d} * x{d}" for d in range(n)))
+            w(q + f"t{g}_{n + 1} += P{g} * u1 * u2")
+        for g in range(G):
+            w(p + "; ".join(f"acc[j0 + {g}, {d}] += t{g}_{d}" for d in range(n + 2)))
+
+    size = "hi - lo" if block is None else str(int(block))
+    w(f"    for b0 in range(lo, hi, max(1, {size})):")
+    w(f"        b1 = min(b0 + max(1, {size}), hi)")
+    for i, kind in enumerate(kinds):
+        cos = f"; C{i} = Cc[{i}, b0:b1]" if kind == "revolute" else ""
+        w(f"        S{i} = S[{i}, b0:b1]{cos}; A{i} = A[{i}, b0:b1]; V{i} = V[{i}, b0:b1]")
+    if group == 1:
+        w("        for j0 in range(J):")
+        emit(1, 12)
+    else:
+        w(f"        for j0 in range(0, J - J % {group}, {group}):")
+        emit(group, 12)
+        w(f"        for j0 in range(J - J % {group}, J):")  # the last J mod group outputs alone
+        emit(1, 12)
     return "\n".join(lines) + "\n"
 
 
@@ -121,12 +155,12 @@ _FINISH = '''    J, n = wa.shape
 '''
 
 
-def module_source(kinds: tuple[str, ...]) -> str:
+def module_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None = BLOCK) -> str:
     """The whole generated module for the joint types: the span and its parallel wrapper."""
     args = "q, v, W, S, Cc, A, V, alpha, w1, w2"
     wrappers = "".join(chunked(f"run_{threads}", "span", args + ", sigma0, wa, F", threads, span_args=args, size_of="S.shape[1]",
                                finish=_FINISH) for threads in THREADS)
-    return _MODULE.format(kinds=list(kinds), chunks=CHUNKS, noinline=NOINLINE_SOURCE, vectors_512=VECTORS_512_SOURCE, span=kernel_source(kinds), wrappers=wrappers)
+    return _MODULE.format(kinds=list(kinds), chunks=CHUNKS, noinline=NOINLINE_SOURCE, vectors_512=VECTORS_512_SOURCE, span=kernel_source(kinds, group, block), wrappers=wrappers)
 
 
 @lru_cache(maxsize=None)

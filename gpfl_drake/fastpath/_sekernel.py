@@ -21,7 +21,8 @@ The sums over inputs are written out in generated source, so that LLVM vectorise
 points (512-bit vectors where the CPU has them, a per-function attribute,
 :data:`~gpfl_drake.fastpath._codegen.VECTORS_512_SOURCE`); each GP-FL loop serves two outputs
 (:data:`GROUP`), so that every training input it loads feeds two exponents, and each GP-FL-DCE
-loop one, with two vector iterations in flight (:data:`DCE_GROUP`, :data:`DCE_INTERLEAVE`). The query's ``z`` and
+loop one, with two vector iterations in flight (:data:`DCE_GROUP`, :data:`DCE_INTERLEAVE`), every
+output over one block of training points before the next (:data:`DCE_BLOCK`). The query's ``z`` and
 ``c`` are formed in the compiled wrapper too. The exponential is :func:`exp`, written here so that it vectorises (numba's own
 ``math.exp`` is a scalar libm call, 3× slower than the whole rest of the pass): Cody-Waite
 reduction by ln 2, rounded by the ``1.5 · 2^52 + 1023`` shift whose last bits, shifted, are ``2^k``, and a
@@ -155,6 +156,13 @@ DCE_GROUP = 1
 #: LLVM's loop interleave count while the GP-FL-DCE spans compile (:func:`_vector_interleave`).
 DCE_INTERLEAVE = 2
 
+#: Training points per block of the GP-FL-DCE pass: every output's loop runs over one block (its
+#: 2n input rows and the output's n + 2 weight rows, 184 bytes a point for the iiwa, 94 KB for 512)
+#: before the next block is read, so the inputs come from L3 once per pass instead of once per
+#: output (an AMD EPYC, same-process A/B: 0.87-0.93 of the same pass without blocks;
+#: benchmarks/README.md). None: each output over all points in turn.
+DCE_BLOCK = 512
+
 
 def _groups(lines: list[str], emit, group: int = GROUP) -> None:
     """Outputs ``j0 .. j0 + group − 1`` per loop: groups, then the last ``J mod group`` outputs alone."""
@@ -192,36 +200,50 @@ def fl_source(D: int, folded: bool = False) -> str:
     return "\n".join(L) + "\n"
 
 
-def dce_source(n: int, folded: bool = False) -> str:
+def dce_source(n: int, folded: bool = False, block: int | None = DCE_BLOCK) -> str:
     """``span(z, c, U, C, H, Pn, lo, hi, acc)``: with ``e_q`` over the n positions and ``e_qv`` over
     positions and velocities, ``acc[j, i] = Σ_k exp(e_q) H[j, i, k]`` (i ≤ n) and
     ``acc[j, n + 1] = Σ_k exp(e_qv) Pn[j, k]``; ``folded``: ``span(z, c, U, H, Pn, lo, hi, acc)``
-    with ``e^{C_q}`` in ``H`` and ``e^{C_q + C_v}`` in ``Pn`` (:func:`foldable`)."""
+    with ``e^{C_q}`` in ``H`` and ``e^{C_q + C_v}`` in ``Pn`` (:func:`foldable`). ``block``: every
+    output over each ``block`` training points before the next (None: each output over all)."""
     L = [f"def span(z, c, U, {'' if folded else 'C, '}H, Pn, lo, hi, acc):", _NOINLINE_CALL, "    vectors_512()"]
     w = L.append
+    p = "        " if block is None else "            "
+    lo, hi = ("lo", "hi") if block is None else ("b0", "b1")
 
     def emit(G):
         for g in range(G):
-            w("        " + "; ".join(f"z{g}_{d} = z[j0 + {g}, {d}]" for d in range(2 * n)))
-            load_C = "" if folded else f"Cq{g} = C[0, j0 + {g}, lo:hi]; Cv{g} = C[1, j0 + {g}, lo:hi]; "
-            w(f"        cq{g} = c[0, j0 + {g}]; cv{g} = c[1, j0 + {g}]; {load_C}p{g} = Pn[j0 + {g}, lo:hi]")
-            w("        " + "; ".join(f"H{g}_{i} = H[j0 + {g}, {i}, lo:hi]" for i in range(n + 1)))
-            w("        " + "; ".join(f"t{g}_{i} = 0.0" for i in range(n + 2)))
-        w("        " + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(2 * n)))
-        w("        for k in range(hi - lo):")
-        w("            " + "; ".join(f"u{d} = U{d}[k]" for d in range(2 * n)))
+            w(p + "; ".join(f"z{g}_{d} = z[j0 + {g}, {d}]" for d in range(2 * n)))
+            load_C = "" if folded else f"Cq{g} = C[0, j0 + {g}, {lo}:{hi}]; Cv{g} = C[1, j0 + {g}, {lo}:{hi}]; "
+            w(p + f"cq{g} = c[0, j0 + {g}]; cv{g} = c[1, j0 + {g}]; {load_C}p{g} = Pn[j0 + {g}, {lo}:{hi}]")
+            w(p + "; ".join(f"H{g}_{i} = H[j0 + {g}, {i}, {lo}:{hi}]" for i in range(n + 1)))
+            w(p + "; ".join(f"t{g}_{i} = 0.0" for i in range(n + 2)))
+        if block is None:
+            w(p + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(2 * n)))
+        w(p + f"for k in range({hi} - {lo}):")
+        w(p + "    " + "; ".join(f"u{d} = U{d}[k]" for d in range(2 * n)))
         for g in range(G):
             Cq, Cv = ("", "") if folded else (f"Cq{g}[k] + ", f"Cv{g}[k] + ")
-            w(f"            e{g} = {Cq}cq{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n)])}")
-            w(f"            f{g} = e{g} + {Cv}cv{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n, 2 * n)])}")
-            w(f"            a{g} = exp(e{g})")
+            w(p + f"    e{g} = {Cq}cq{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n)])}")
+            w(p + f"    f{g} = e{g} + {Cv}cv{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n, 2 * n)])}")
+            w(p + f"    a{g} = exp(e{g})")
             for i in range(n + 1):
-                w(f"            t{g}_{i} += a{g} * H{g}_{i}[k]")
-            w(f"            t{g}_{n + 1} += exp(f{g}) * p{g}[k]")
+                w(p + f"    t{g}_{i} += a{g} * H{g}_{i}[k]")
+            w(p + f"    t{g}_{n + 1} += exp(f{g}) * p{g}[k]")
         for g in range(G):
-            w("        " + "; ".join(f"acc[j0 + {g}, {i}] = t{g}_{i}" for i in range(n + 2)))
+            w(p + "; ".join(f"acc[j0 + {g}, {i}] {'=' if block is None else '+='} t{g}_{i}" for i in range(n + 2)))
 
-    _groups(L, emit, DCE_GROUP)
+    if block is None:
+        _groups(L, emit, DCE_GROUP)
+    else:
+        w("    J = z.shape[0]")
+        w(f"    for j in range(J):\n        for i in range({n + 2}):\n            acc[j, i] = 0.0")
+        w(f"    for b0 in range(lo, hi, {int(block)}):")
+        w(f"        b1 = min(b0 + {int(block)}, hi)")
+        w("        " + "; ".join(f"U{d} = U[{d}, b0:b1]" for d in range(2 * n)))
+        assert DCE_GROUP == 1
+        w("        for j0 in range(J):")
+        emit(1)
     return "\n".join(L) + "\n"
 
 
@@ -271,11 +293,12 @@ def _wrappers(n: int, folded: bool) -> str:
     return text
 
 
-def module_source(n: int, folded: bool = False) -> str:
+def module_source(n: int, folded: bool = False, dce_block: int | None = DCE_BLOCK) -> str:
     """The whole generated module for ``n`` joints: ``exp``, the two spans and their wrappers
-    (``folded``: the spans without ``C``, for weights that carry ``e^C``)."""
+    (``folded``: the spans without ``C``, for weights that carry ``e^C``; ``dce_block``: the
+    GP-FL-DCE span blocked over that many training points, :func:`dce_source`)."""
     fl_span = fl_source(3 * n, folded).replace("def span(", "def fl_span(", 1)
-    dce_span = dce_source(n, folded).replace("def span(", "def dce_span(", 1)
+    dce_span = dce_source(n, folded, dce_block).replace("def span(", "def dce_span(", 1)
     kind = ", training constants folded into the weights" if folded else ""
     return (f'"""gpfl_drake SE posterior-mean passes for n = {n} joints{kind} (generated by gpfl_drake.fastpath._sekernel; do not edit)."""\n'
             + _HEADER + f"CHUNKS = {CHUNKS}\n" + exp_source(overflow=not folded) + NOINLINE_SOURCE + VECTORS_512_SOURCE + "\n\n"
