@@ -5,6 +5,7 @@ ablation that shows what sets GIP's accuracy.
 
     python examples/fidelity.py                 # the comparison (cache in ./cache)
     python examples/fidelity.py --ablation      # and the ablation (several minutes per row)
+    python examples/fidelity.py --spread        # and the spread of test nMSE over subset seeds
     python examples/fidelity.py --ablation-only --out out/fidelity
 """
 
@@ -13,7 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-from gpfl_drake.paper.fidelity import ABLATION, WideData, ablation_markdown, nmse_markdown, run_ablation, run_fidelity, write_fidelity_report
+from gpfl_drake.paper.fidelity import (ABLATION, SPREAD, WideData, ablation_markdown, nmse_markdown, run_ablation, run_fidelity,
+                                       spread_markdown, write_fidelity_report)
 from gpfl_drake.validation import writable_folder
 
 
@@ -24,6 +26,9 @@ def main(argv=None) -> int:
     p.add_argument("--ablation", action="store_true", help="also run the ablation")
     p.add_argument("--ablation-only", action="store_true", help="run the ablation, not the comparison")
     p.add_argument("--rows", nargs="+", choices=[v.name for v in ABLATION], metavar="ROW", help="ablation rows to run (default: all)")
+    p.add_argument("--spread", action="store_true", help="also run the spread study: SE and GIP over subset seeds, "
+                   "before and with the default search (rows are cached)")
+    p.add_argument("--spread-rows", nargs="+", choices=[v.name for v in SPREAD], metavar="ROW", help="spread rows to run (default: all)")
     p.add_argument("--no-gpytorch", action="store_true", help="do not train GPyTorch's SE-ARD")
     p.add_argument("--cache", type=Path, default=Path("cache"))
     p.add_argument("--no-cache", action="store_true")
@@ -40,7 +45,7 @@ def main(argv=None) -> int:
         p.error(str(exc))
     cache, progress = None if args.no_cache else args.cache, False if args.quiet else None
     start = time.perf_counter()
-    comparison = ablation = None
+    comparison = ablation = spread = None
     if not args.ablation_only:
         comparison = run_fidelity(data, cache, progress, gpytorch=not args.no_gpytorch)
         print("\nnMSE [%] on the wide test set")
@@ -50,7 +55,11 @@ def main(argv=None) -> int:
         ablation = run_ablation(data, rows, cache, progress)
         print("\nAblation: nMSE [%] on the wide test set")
         print(ablation_markdown(ablation))
-    written = write_fidelity_report(args.out, comparison, ablation)
+    if args.spread or args.spread_rows:
+        spread = run_ablation(data, [v for v in SPREAD if not args.spread_rows or v.name in args.spread_rows], cache, progress)
+        print("\nSpread over subset seeds: nMSE [%] on the wide test set")
+        print(spread_markdown(spread))
+    written = write_fidelity_report(args.out, comparison, ablation, spread)
     print(f"\nwrote {', '.join(str(w) for w in written)} ({time.perf_counter() - start:.0f} s)")
     return 0
 

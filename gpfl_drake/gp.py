@@ -7,8 +7,9 @@ with a leading axis ``J``. Zero prior mean (paper eq. 5):
 
 Training maximizes the log marginal likelihood (type-II ML) with L-BFGS on the unconstrained
 hyperparameters, with the analytic gradient ∂(−log p)/∂K = ½(C⁻¹ − ααᵀ) (autograd only through
-the kernel); optionally on a random subset of the data, after
-which the exact posterior is formed on all N points.
+the kernel); optionally on a random subset of the data, each output's noise then chosen by
+marginal likelihood on other training points (:class:`TrainingOptions`), after which the exact
+posterior is formed on all N points.
 """
 
 from __future__ import annotations
@@ -106,15 +107,27 @@ def negative_log_marginal_likelihood(kernel: Kernel, X: torch.Tensor, Y: torch.T
 class TrainingOptions:
     """How hyperparameters are searched.
 
+    The search: L-BFGS on the marginal likelihood of a random ``subset_size``-point subset (per
+    output, with ``per_output``); then each output's noise variance is chosen by marginal
+    likelihood on a **selection set** of up to ``selection_size`` other training points, with its
+    kernel fixed (``select_noise``: a 1-D maximization, exact through one eigendecomposition per
+    output). On noise-free data the subset's likelihood drives the noise towards zero by chance
+    (a subset of 500 points can be fitted nearly exactly); points it did not see say how much
+    noise the kernel needs, and that halves the spread of test nMSE over subsets (docs/fidelity.md).
+    With ``candidates`` > 1, as many searches run on disjoint subsets and each output keeps the one
+    of highest marginal likelihood on the selection set (at its chosen noise). Only training data
+    are used.
+
     Attributes
     ----------
     subset_size : int or None
-        Points drawn at random (without replacement) for the hyperparameter search; None or ≥ N
-        uses all. The posterior is always formed on all N points.
+        Points drawn at random (without replacement) for each hyperparameter search; None or ≥ N
+        uses all (then there is one search and no selection step). The posterior is always formed
+        on all N points.
     max_iterations : int
-        L-BFGS iterations (of each search, with ``per_output``).
+        L-BFGS iterations (of each search).
     seed : int
-        Seed of the subset draw.
+        Seed of the draws (the first subset is the one drawn before the selection step existed).
     noise_floor : float
         Lower bound of each noise variance, relative to the mean square of that output
         (σ² = exp(raw) + floor · mean(y²)); keeps noise-free data well conditioned.
@@ -125,6 +138,16 @@ class TrainingOptions:
         −log-likelihoods. The outputs are independent GPs; a joint search shares one line search
         and one curvature memory among them and can leave one output far from its optimum (on
         wide iiwa data: joint 3's test nMSE 0.20 % instead of 0.05 %, docs/fidelity.md).
+    candidates : int
+        Searches, each on its own subset (default 1); fewer when the data do not hold that many
+        disjoint subsets and a point for the selection set.
+    selection_size : int or None
+        Most points of the selection set, drawn from the points in no search subset (default
+        1000); None: all of them; 0: no selection step (the search's own noise is kept).
+    select_noise : bool
+        Choose each output's noise variance by marginal likelihood on the selection set (kernel
+        fixed), between ``noise_floor`` and mean(y²) (default). Without it the candidates are
+        compared at the noise of their own search.
     """
 
     subset_size: int | None = 1000
@@ -133,6 +156,9 @@ class TrainingOptions:
     noise_floor: float = 1e-8
     verbose: bool = True
     per_output: bool = True
+    candidates: int = 1
+    selection_size: int | None = 1000
+    select_noise: bool = True
 
     def __post_init__(self):
         if self.subset_size is not None:
@@ -142,6 +168,15 @@ class TrainingOptions:
         real(self.noise_floor, "TrainingOptions.noise_floor", nonnegative=True)
         boolean(self.verbose, "TrainingOptions.verbose")
         boolean(self.per_output, "TrainingOptions.per_output")
+        integer(self.candidates, "TrainingOptions.candidates", minimum=1)
+        if self.selection_size is not None:
+            integer(self.selection_size, "TrainingOptions.selection_size", minimum=0)
+            if self.selection_size == 1:
+                raise ValueError("TrainingOptions.selection_size must be 0 (no selection), >= 2 or None (all points left), got 1")
+        boolean(self.select_noise, "TrainingOptions.select_noise")
+        if self.candidates > 1 and self.selection_size == 0:
+            raise ValueError(f"TrainingOptions.candidates={self.candidates} needs a selection set to choose among them; "
+                             "selection_size is 0 (use candidates=1, or selection_size >= 2 or None)")
 
 
 class _Objective:
@@ -220,6 +255,90 @@ def _lbfgs(objective: "_Objective", max_iterations: int, shown, say, label: str,
     return result
 
 
+def _draws(N: int, options: TrainingOptions) -> tuple[list[np.ndarray], np.ndarray]:
+    """The search subsets (disjoint, sorted) and the selection set of ``options`` on ``N`` points.
+
+    The first subset is ``default_rng(seed).choice(N, subset_size)`` (what a single search draws);
+    the others and the selection set come from the points not drawn yet, by the same generator.
+    """
+    size = options.subset_size
+    if size is None or size >= N:
+        return [np.arange(N)], np.arange(0)
+    rng = np.random.default_rng(options.seed)
+    subsets = [np.sort(rng.choice(N, size, replace=False))]
+    free = np.setdiff1d(np.arange(N), subsets[0])
+    while len(subsets) < options.candidates and len(free) > size:  # leave a point for the selection set
+        pick = np.sort(rng.choice(free, size, replace=False))
+        subsets.append(pick)
+        free = np.setdiff1d(free, pick)
+    if options.selection_size == 0 or len(free) < 2:
+        return subsets, np.arange(0)
+    m = len(free) if options.selection_size is None else min(options.selection_size, len(free))
+    return subsets, np.sort(rng.choice(free, m, replace=False))
+
+
+def _noise_by_marginal_likelihood(lam: np.ndarray, proj2: np.ndarray, lower: float, upper: float) -> tuple[float, float]:
+    """The noise variance ``σ² ∈ [lower, upper]`` that maximizes ``log N(y | 0, K + σ²I)`` given the
+    eigenvalues ``lam`` of ``K`` and the squared projections ``proj2 = (Uᵀy)²`` of ``y`` on its
+    eigenvectors; returns ``(σ², −log p / M)``.
+
+        −log p(σ²) = ½ Σ_i (u_iᵀy)² / (λ_i + σ²) + ½ Σ_i log(λ_i + σ²) + M/2 log 2π
+
+    A log-spaced grid of 49 values brackets the best one, bounded Brent refines it.
+    """
+    lam = np.maximum(lam, 0.0)
+    M = lam.shape[0]
+
+    def nll(t):
+        d = lam + np.exp(t)
+        return 0.5 * np.sum(proj2 / d) + 0.5 * np.sum(np.log(d))
+
+    grid = np.linspace(math.log(lower), math.log(upper), 49)
+    d = lam[None, :] + np.exp(grid)[:, None]
+    values = 0.5 * (proj2[None, :] / d).sum(1) + 0.5 * np.log(d).sum(1)
+    i = int(np.argmin(values))
+    best_t, best = grid[i], values[i]
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    if hi > lo:
+        result = optimize.minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6})
+        if result.fun < best:
+            best_t, best = float(result.x), float(result.fun)
+    return float(np.clip(math.exp(best_t), lower, upper)), (best + 0.5 * M * math.log(2 * math.pi)) / M
+
+
+def select_candidates(kernels: list[Kernel], noise_vars: list[np.ndarray], X, Y, floor, select_noise: bool = True) -> dict:
+    """Per output, the candidate ``(kernel, noise)`` with the highest exact log marginal likelihood
+    on ``(X [M, D], Y [J, M])``; with ``select_noise`` each candidate's noise is first set to its
+    maximum-likelihood value on that data (kernel fixed, bounded below by ``floor [J]`` and above
+    by ``mean(y²)``).
+
+    Returns ``{"chosen": [J] candidate index, "noise_var": [k, J] the noises compared,
+    "lml_per_point": [k, J] log p / M there}``.
+    """
+    X = torch.as_tensor(np.asarray(X), dtype=DTYPE)
+    Y = np.asarray(Y, dtype=float)
+    J, M = Y.shape
+    floor = np.broadcast_to(np.asarray(floor, dtype=float), (J,))
+    upper = np.maximum(np.mean(Y**2, axis=1), floor * (1 + 1e-9))
+    lower = np.maximum(floor, 1e-12 * upper)
+    noises, lml = np.zeros((len(kernels), J)), np.zeros((len(kernels), J))
+    for c, (kernel, noise_var) in enumerate(zip(kernels, noise_vars)):
+        with torch.no_grad():
+            K = kernel.forward(X, X)
+            lam, U = torch.linalg.eigh(K)  # [J, M], [J, M, M]
+        proj2 = torch.einsum("jnm,jn->jm", U, torch.from_numpy(Y)).square().numpy()
+        lam = lam.numpy()
+        for j in range(J):
+            if select_noise:
+                noises[c, j], nll = _noise_by_marginal_likelihood(lam[j], proj2[j], lower[j], upper[j])
+            else:
+                noises[c, j] = noise_var[j]
+                d = np.maximum(lam[j], 0.0) + noise_var[j]
+                nll = (0.5 * np.sum(proj2[j] / d) + 0.5 * np.sum(np.log(d)) + 0.5 * M * math.log(2 * math.pi)) / M
+            lml[c, j] = -nll
+    return {"chosen": np.argmax(lml, axis=0), "noise_var": noises, "lml_per_point": lml}
+
+
 def fit_hyperparameters(
     kernel: Kernel,
     X,
@@ -230,22 +349,24 @@ def fit_hyperparameters(
 ) -> tuple[Kernel, np.ndarray, dict]:
     """Maximize the log marginal likelihood over ``kernel``'s hyperparameters and the noise.
 
-    With ``options.per_output`` (default) each output's GP has its own L-BFGS search (the outputs
-    are independent: a joint search over all of them shares one line search and one curvature
-    memory between unrelated problems, and stops when the slowest has used the iterations);
-    otherwise one search over the sum of their −log-likelihoods.
+    ``options.candidates`` searches from the same start (``kernel``'s hyperparameters and
+    ``noise_var_init``), each on its own random subset; then, per output, the candidate of
+    highest marginal likelihood on the selection set, its noise chosen there by marginal
+    likelihood (:class:`TrainingOptions`, :func:`select_candidates`). With ``options.per_output``
+    (default) each output's GP has its own L-BFGS search (the outputs are independent: a joint
+    search over all of them shares one line search and one curvature memory between unrelated
+    problems, and stops when the slowest has used the iterations); otherwise one search over the
+    sum of their −log-likelihoods.
 
     Returns ``(kernel, noise_var [J], info)``; the kernel is updated in place (detached).
     ``info`` holds the iterations (the most of any search, and per search), evaluations, final
-    −log-likelihood per point per output and time.
+    −log-likelihood per point per output of the chosen search, the selection (candidate chosen
+    per output, the selection set's size and log-likelihoods, the noise before and after) and time.
     """
     X = torch.as_tensor(np.asarray(X), dtype=DTYPE)
     Y = torch.as_tensor(np.asarray(Y), dtype=DTYPE)
     N = X.shape[0]
-    idx = np.arange(N)
-    if options.subset_size is not None and options.subset_size < N:
-        idx = np.sort(np.random.default_rng(options.seed).choice(N, options.subset_size, replace=False))
-    Xs, Ys = X[idx], Y[:, idx]
+    subsets, selection = _draws(N, options)
     floor = options.noise_floor * (Y * Y).mean(-1)
     init = torch.as_tensor(np.asarray(noise_var_init, dtype=float)) - floor
     raw_noise = torch.log(init.clamp_min(1e-300))
@@ -253,39 +374,67 @@ def fit_hyperparameters(
     start = time.perf_counter()
     J = Y.shape[0]
     groups = [[j] for j in range(J)] if options.per_output and J > 1 else [list(range(J))]
-    shown = bar(options.max_iterations * len(groups), "marginal-likelihood search", None if options.verbose else False, unit="iter")
-    say(f"  marginal-likelihood search on {len(idx)} of {N} points, {sum(t.numel() for t in kernel.named_parameters().values()) + J} "
-        f"hyperparameters, {'one search per output' if len(groups) > 1 else 'one search'}")
-    raw = {name: t.detach().clone() for name, t in kernel.named_parameters().items()}
-    raw_noise_out, nll, results, evaluations = raw_noise.clone(), np.zeros(J), [], 0
+    shown = bar(options.max_iterations * len(groups) * len(subsets), "marginal-likelihood search", None if options.verbose else False, unit="iter")
+    say(f"  marginal-likelihood search on {len(subsets)} subset(s) of {len(subsets[0])} of {N} points, "
+        f"{sum(t.numel() for t in kernel.named_parameters().values()) + J} hyperparameters, "
+        f"{'one search per output' if len(groups) > 1 else 'one search'}"
+        + (f"; selection on {len(selection)} other points" if len(selection) else ""))
+    start_raw = {name: t.detach().clone() for name, t in kernel.named_parameters().items()}
+    found, results, evaluations = [], [], 0
     with shown:
-        for group in groups:
-            part = _output_copy(kernel, group[0]) if len(groups) > 1 else kernel
-            sl = slice(group[0], group[-1] + 1)
-            objective = _Objective(part, Xs, Ys[sl], raw_noise[sl], floor[sl])
-            result = _lbfgs(objective, options.max_iterations, shown, say, f"output {group[0] + 1}: " if len(groups) > 1 else "", start)
-            for name, t in zip(objective.names, objective.unpack(result.x)[:-1]):
-                raw[name][sl] = t.detach()
-            raw_noise_out[sl] = objective.unpack(result.x)[-1].detach()
-            nll[sl] = objective.last
-            results.append(result)
-            evaluations += objective.evaluations
+        for c, idx in enumerate(subsets):
+            Xs, Ys = X[idx], Y[:, idx]
+            raw = {name: t.clone() for name, t in start_raw.items()}
+            raw_noise_out, nll = raw_noise.clone(), np.zeros(J)
+            kernel.load_parameters(start_raw)
+            for group in groups:
+                part = _output_copy(kernel, group[0]) if len(groups) > 1 else kernel
+                sl = slice(group[0], group[-1] + 1)
+                objective = _Objective(part, Xs, Ys[sl], raw_noise[sl], floor[sl])
+                label = (f"subset {c + 1}: " if len(subsets) > 1 else "") + (f"output {group[0] + 1}: " if len(groups) > 1 else "")
+                result = _lbfgs(objective, options.max_iterations, shown, say, label, start)
+                for name, t in zip(objective.names, objective.unpack(result.x)[:-1]):
+                    raw[name][sl] = t.detach()
+                raw_noise_out[sl] = objective.unpack(result.x)[-1].detach()
+                nll[sl] = objective.last
+                results.append(result)
+                evaluations += objective.evaluations
+            found.append((raw, (torch.exp(raw_noise_out) + floor).numpy(), nll))
+    if len(selection):
+        candidates = []
+        for raw, _, _ in found:
+            kernel.load_parameters(raw)
+            candidates.append(copy.deepcopy(kernel.detach_()))
+        picked = select_candidates(candidates, [f[1] for f in found], X[selection], Y[:, selection].numpy(), floor.numpy(),
+                                   options.select_noise)
+        chosen = picked["chosen"]
+    else:
+        picked, chosen = None, np.zeros(J, dtype=int)
+    raw = {name: torch.stack([found[chosen[j]][0][name][j] for j in range(J)]) for name in start_raw}
     kernel.load_parameters(raw)
     kernel.detach_()
-    noise_var = (torch.exp(raw_noise_out) + floor).numpy()
+    search_noise = np.array([found[chosen[j]][1][j] for j in range(J)])
+    noise_var = search_noise if picked is None else np.array([picked["noise_var"][chosen[j], j] for j in range(J)])
+    nll = np.array([found[chosen[j]][2][j] for j in range(J)])
     iterations = [int(r.nit) for r in results]
     info = {
         "iterations": max(iterations),
         "iterations_per_search": iterations,
         "evaluations": int(evaluations),
-        "subset_size": int(len(idx)),
+        "subset_size": int(len(subsets[0])),
+        "candidates": len(subsets),
+        "selection_size": int(len(selection)),
+        "chosen_candidate": [int(c) for c in chosen],
+        "selection_lml_per_point": None if picked is None else picked["lml_per_point"].tolist(),
+        "search_noise_var": search_noise.tolist(),
         "nll_per_point": [float(v) for v in nll],
         "message": "; ".join(sorted({str(r.message) for r in results})),
         "converged": all(bool(r.success) for r in results),
         "final_objective": float(nll.sum()),
         "seconds": time.perf_counter() - start,
     }
-    say(f"  done: {iterations} iterations, {evaluations} evaluations, {info['seconds']:.1f} s ({info['message']})")
+    say(f"  done: {iterations} iterations, {evaluations} evaluations, {info['seconds']:.1f} s ({info['message']})"
+        + (f"; chosen subset per output {[c + 1 for c in chosen]}" if picked is not None else ""))
     return kernel, noise_var, info
 
 

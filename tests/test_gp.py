@@ -3,6 +3,7 @@ marginal-likelihood gradient against finite differences, jittered Cholesky, and 
 hyperparameter search on a synthetic problem."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from gpfl_drake.gp import (
     cholesky_with_jitter,
     fit_hyperparameters,
     negative_log_marginal_likelihood,
+    select_candidates,
 )
 from gpfl_drake.kernels import GIP, SquaredExponential
 from helpers import randomize
@@ -306,6 +308,13 @@ TRAINING = [
     (dict(noise_floor=float("nan")), ValueError, "noise_floor"),
     (dict(seed=-1), ValueError, "seed"),
     (dict(verbose="no"), TypeError, "verbose"),
+    (dict(candidates=0), ValueError, "candidates must be >= 1"),
+    (dict(candidates=2.0), TypeError, "candidates"),
+    (dict(selection_size=1), ValueError, "selection_size must be 0"),
+    (dict(selection_size=-3), ValueError, "selection_size"),
+    (dict(selection_size=10.5), TypeError, "selection_size"),
+    (dict(select_noise="yes"), TypeError, "select_noise"),
+    (dict(candidates=2, selection_size=0), ValueError, "needs a selection set"),
 ]
 
 
@@ -343,3 +352,142 @@ def test_per_output_search_gives_each_output_its_own_optimum():
     nll = negative_log_marginal_likelihood(k, torch.as_tensor(X), torch.as_tensor(Y), torch.exp(raw_noise) + 1e-8 * torch.as_tensor((Y * Y).mean(1)))
     grads = torch.autograd.grad(nll.sum() / len(X), [k.raw["lengthscale"], k.raw["variance"], raw_noise])
     assert max(float(g.abs().max()) for g in grads) < 1e-3, grads
+
+
+# -- candidates and their selection ---------------------------------------------------------------
+def _sklearn_lml(ell, lam, noise, X, y):
+    """scikit-learn's log marginal likelihood of a fixed SE kernel (the independent computation)."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
+    kern = ConstantKernel(lam, "fixed") * RBF(ell, "fixed")
+    return GaussianProcessRegressor(kernel=kern, alpha=noise, optimizer=None).fit(X, y).log_marginal_likelihood()
+
+
+@pytest.fixture(scope="module")
+def selection_problem():
+    """Three SE candidates (lengthscales 0.3, 1, 3) for two outputs on 60 points (seeded)."""
+    rng = np.random.default_rng(21)
+    X = rng.uniform(0.0, 6.0, (60, 1))
+    Y = np.stack([np.sin(2.5 * X[:, 0]), 3.0 * np.cos(0.4 * X[:, 0])]) + 0.05 * rng.normal(size=(2, 60))
+    ells, lam = (0.3, 1.0, 3.0), np.array([1.0, 9.0])
+    kernels = [SquaredExponential([0], 2, lengthscale=ell, variance=lam) for ell in ells]
+    noises = [np.array([0.01, 0.02]), np.array([0.003, 0.05]), np.array([0.02, 0.004])]
+    return X, Y, ells, lam, kernels, noises
+
+
+def test_selection_picks_the_candidate_of_highest_likelihood_at_its_own_noise(selection_problem):
+    X, Y, ells, lam, kernels, noises = selection_problem
+    picked = select_candidates(kernels, noises, X, Y, floor=np.zeros(2), select_noise=False)
+    reference = np.array([[_sklearn_lml(ell, lam[j], noises[c][j], X, Y[j]) for j in range(2)] for c, ell in enumerate(ells)])
+    np.testing.assert_allclose(picked["lml_per_point"] * len(X), reference, rtol=1e-9)
+    np.testing.assert_array_equal(picked["chosen"], np.argmax(reference, axis=0))
+    assert picked["chosen"].tolist() == [1, 2]  # the short lengthscale fits neither output best
+    np.testing.assert_array_equal(picked["noise_var"], np.stack(noises))
+
+
+def test_selection_chooses_the_noise_of_highest_likelihood(selection_problem):
+    """With ``select_noise``, each candidate's noise maximizes its likelihood (kernel fixed): no
+    value of a dense grid does better by scikit-learn's likelihood, and the candidates are
+    compared there."""
+    X, Y, ells, lam, kernels, noises = selection_problem
+    floor = np.array([1e-6, 1e-6])
+    picked = select_candidates(kernels, noises, X, Y, floor=floor, select_noise=True)
+    grid = np.geomspace(1e-6, 1.0, 400)
+    for c, ell in enumerate(ells):
+        for j in range(2):
+            best = _sklearn_lml(ell, lam[j], picked["noise_var"][c, j], X, Y[j])
+            np.testing.assert_allclose(picked["lml_per_point"][c, j] * len(X), best, rtol=1e-9)
+            assert best >= max(_sklearn_lml(ell, lam[j], s, X, Y[j]) for s in grid) - 1e-6
+    np.testing.assert_array_equal(picked["chosen"], np.argmax(picked["lml_per_point"], axis=0))
+    assert np.all(picked["noise_var"] >= floor)
+
+
+def test_selection_noise_respects_the_floor():
+    """Noise-free data: the likelihood wants σ² → 0, the floor is what binds."""
+    X = np.linspace(0.0, 5.0, 40)[:, None]
+    Y = np.sin(X.T)
+    floor = np.array([1e-4])
+    picked = select_candidates([SquaredExponential([0], 1, lengthscale=1.0)], [np.array([0.1])], X, Y, floor=floor)
+    np.testing.assert_allclose(picked["noise_var"][0, 0], 1e-4, rtol=1e-6)
+
+
+def test_candidates_searched_on_disjoint_subsets_and_selected_on_the_rest():
+    """``candidates`` searches on disjoint subsets; the selection set holds only points no search
+    saw; the first candidate is what a single search finds; per output the model keeps the
+    candidate of highest likelihood on the selection set, with the noise chosen there."""
+    from gpfl_drake.gp import _draws
+
+    rng = np.random.default_rng(22)
+    X = rng.uniform(0.0, 10.0, (200, 1))
+    Y = np.stack([np.sin(X[:, 0]), 2.0 * np.cos(0.5 * X[:, 0])]) + 0.05 * rng.normal(size=(2, 200))
+    opts = TrainingOptions(subset_size=40, max_iterations=20, seed=5, candidates=3, selection_size=70, verbose=False)
+    subsets, selection = _draws(200, opts)
+    assert [len(s) for s in subsets] == [40, 40, 40] and len(selection) == 70
+    everything = np.concatenate(subsets + [selection])
+    assert len(np.unique(everything)) == len(everything)  # disjoint
+    single = TrainingOptions(subset_size=40, max_iterations=20, seed=5, candidates=1, selection_size=0, verbose=False)
+    np.testing.assert_array_equal(_draws(200, single)[0][0], subsets[0])
+    assert len(_draws(200, single)[1]) == 0
+
+    kernel, noise_var, info = fit_hyperparameters(SquaredExponential([0], 2), X, Y, [0.1, 0.1], opts)
+    assert info["candidates"] == 3 and info["selection_size"] == 70 and len(info["iterations_per_search"]) == 6
+    lml = np.array(info["selection_lml_per_point"])
+    assert info["chosen_candidate"] == np.argmax(lml, axis=0).tolist()
+    # the chosen model's likelihood on the selection set, computed by scikit-learn, is the best one's
+    ell, lam = kernel.value("lengthscale").numpy()[:, 0], kernel.value("variance").numpy()
+    for j in range(2):
+        ref = _sklearn_lml(ell[j], lam[j], noise_var[j], X[selection], Y[j, selection])
+        np.testing.assert_allclose(ref, lml[:, j].max() * 70, rtol=1e-8)
+    # candidate 1 of each output is the single search's result
+    first, first_noise, first_info = fit_hyperparameters(SquaredExponential([0], 2), X, Y, [0.1, 0.1], single)
+    assert first_info["candidates"] == 1 and first_info["selection_lml_per_point"] is None
+    assert 0 in info["chosen_candidate"] or not np.allclose(kernel.raw["lengthscale"].numpy(), first.raw["lengthscale"].numpy())
+    for j, c in enumerate(info["chosen_candidate"]):
+        if c == 0:
+            np.testing.assert_allclose(kernel.raw["lengthscale"][j].numpy(), first.raw["lengthscale"][j].numpy(), rtol=1e-12)
+            np.testing.assert_allclose(info["search_noise_var"][j], first_noise[j], rtol=1e-12)
+
+
+def test_data_too_small_for_the_candidates():
+    """Fewer disjoint subsets fit than asked: as many as fit, a point kept for selection; a subset
+    that covers the data: one search on all of it and no selection step."""
+    from gpfl_drake.gp import _draws
+
+    subsets, selection = _draws(100, TrainingOptions(subset_size=40, candidates=5))
+    assert len(subsets) == 2 and len(selection) == 20
+    subsets, selection = _draws(80, TrainingOptions(subset_size=40, candidates=5))
+    assert len(subsets) == 1 and len(selection) == 40
+    subsets, selection = _draws(30, TrainingOptions(subset_size=40, candidates=5))
+    assert len(subsets) == 1 and len(subsets[0]) == 30 and len(selection) == 0
+    subsets, selection = _draws(100, TrainingOptions(subset_size=40, selection_size=None))
+    assert len(subsets) == 1 and len(selection) == 60  # the default: one search, every other point for the noise
+    assert len(_draws(100, TrainingOptions(subset_size=40, selection_size=None, candidates=2))[1]) == 20
+
+
+def test_default_search_chooses_the_noise_on_points_it_did_not_see():
+    """The default options (one search, ``selection_size`` 1000, ``select_noise``): the search on
+    the subset, then each output's noise set to the maximum of the likelihood of the other points
+    with the kernel fixed (checked on a dense grid by scikit-learn's likelihood); the search's
+    kernel is kept as it is."""
+    from gpfl_drake.gp import _draws
+
+    defaults = TrainingOptions()
+    assert (defaults.candidates, defaults.selection_size, defaults.select_noise, defaults.per_output) == (1, 1000, True, True)
+    rng = np.random.default_rng(23)
+    X = rng.uniform(0.0, 10.0, (160, 1))
+    Y = np.stack([np.sin(X[:, 0]) + 0.1 * np.sin(7.0 * X[:, 0]), np.cos(0.5 * X[:, 0])]) + 0.01 * rng.normal(size=(2, 160))
+    opts = TrainingOptions(subset_size=50, max_iterations=30, verbose=False)
+    kernel, noise_var, info = fit_hyperparameters(SquaredExponential([0], 2), X, Y, [0.1, 0.1], opts)
+    subsets, selection = _draws(160, opts)
+    assert info["candidates"] == 1 and info["selection_size"] == 110 == len(selection) and info["chosen_candidate"] == [0, 0]
+    alone, own_noise, _ = fit_hyperparameters(SquaredExponential([0], 2), X, Y, [0.1, 0.1], replace(opts, selection_size=0))
+    torch.testing.assert_close(kernel.raw["lengthscale"], alone.raw["lengthscale"], rtol=0, atol=0)  # the search's kernel
+    np.testing.assert_allclose(info["search_noise_var"], own_noise, rtol=0)
+    ell, lam = kernel.value("lengthscale").numpy()[:, 0], kernel.value("variance").numpy()
+    grid = np.geomspace(1e-6, 1.0, 300)
+    for j in range(2):
+        Xs, ys = X[selection], Y[j, selection]
+        best = _sklearn_lml(ell[j], lam[j], noise_var[j], Xs, ys)
+        assert best >= max(_sklearn_lml(ell[j], lam[j], s, Xs, ys) for s in grid) - 1e-6
+        assert best > _sklearn_lml(ell[j], lam[j], own_noise[j], Xs, ys)  # the held-out points want another noise

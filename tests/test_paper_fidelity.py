@@ -25,7 +25,8 @@ def test_ablation_row_is_what_the_library_trains_and_is_cached(tmp_path, monkeyp
     rows = run_ablation(TINY, [TINY_ROW, replace(TINY_ROW, name="SE", kernel="se")], tmp_path, progress=False)
     train, test = wide_data(TINY, tmp_path, progress=False)
     # the row's GIP is the library's GIP with the row's search: trained here through train_inverse_dynamics
-    model = train_inverse_dynamics(train, "gip", options=TrainingOptions(subset_size=30, max_iterations=3, seed=0, per_output=False, verbose=False))
+    model = train_inverse_dynamics(train, "gip", options=TrainingOptions(subset_size=30, max_iterations=3, seed=0, per_output=False, verbose=False,
+                                                                          candidates=1, selection_size=0))
     expected = nmse_percent(model.predict(test.q, test.v, test.vdot), test.tau)
     np.testing.assert_allclose(rows[0]["nmse"], expected, rtol=1e-6)
     assert rows[1]["variant"]["kernel"] == "se" and not np.allclose(rows[1]["nmse"], rows[0]["nmse"])
@@ -49,3 +50,27 @@ def test_comparison_table_and_report(tmp_path):
     assert record["comparison"]["rows"]["ours, GIP"] == rows["ours, GIP"]
     text = written[1].read_text()
     assert f"| ours, GIP | {rows['ours, GIP'][0]:.4f} |" in text and "τ7" in text
+
+
+def test_spread_rows_default_search_is_the_comparisons_and_table(tmp_path):
+    """The spread study's *default* row on the comparison's subset seed (its training seed) is the
+    comparison's own model (same search, same subset, same selection set); its *before* row is the
+    single search (one candidate, no selection); the table shows every seed and the spread."""
+    from gpfl_drake.paper.fidelity import SPREAD, spread_markdown
+    from gpfl_drake.paper.learning import LearningConfig
+
+    small = dict(subset_size=30, max_iterations=3)
+    chosen = [replace(v, **small) for v in SPREAD if v.kernel == "gip" and v.seed in (0, TINY.train_seed) and "candidates" not in v.name]
+    assert [v.name for v in chosen] == ["gip before, seed 0", "gip before, seed 11", "gip default, seed 0", "gip default, seed 11"]
+    defaults = LearningConfig()
+    assert (chosen[-1].candidates, chosen[-1].selection_size, chosen[-1].select_noise) == (defaults.candidates, defaults.selection_size,
+                                                                                         defaults.select_noise)
+    assert (chosen[0].candidates, chosen[0].selection_size, chosen[0].per_output) == (1, 0, True)
+    rows = run_ablation(TINY, chosen, tmp_path, progress=False)
+    comparison = run_fidelity(TINY, tmp_path, progress=False, gpytorch=False, training=small)
+    np.testing.assert_allclose(rows[-1]["nmse"], comparison["rows"]["ours, GIP"], rtol=1e-9)
+    assert not np.allclose(rows[1]["nmse"], rows[-1]["nmse"])
+    text = spread_markdown(rows)
+    assert "| GIP | before | 11 |" in text and "| GIP | default | largest / smallest |" in text
+    worst = np.max([rows[2]["nmse"], rows[3]["nmse"]], axis=0)
+    assert "| GIP | default | **largest** | " + " | ".join(f"{x:.4f}" for x in worst) + " | |" in text

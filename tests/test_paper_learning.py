@@ -114,12 +114,28 @@ def test_command_line_defaults_are_learning_config_defaults_and_bad_values_name_
     given = parser.parse_args(["--train-amplitude", "0.3", "--amplitude-measure", "std", "--limit-margin", "0.2", "--no-friction"])
     assert learning.learning_from_args(given) == LearningConfig(amplitude=0.3, amplitude_measure="std", limit_margin=0.2, friction=False)
     for argv, flag in ((["--limit-margin", "-0.1"], "--limit-margin"), (["--train-amplitude", "0"], "--train-amplitude"),
-                       (["--subset", "1"], "--subset")):
+                       (["--subset", "1"], "--subset"), (["--candidates", "0"], "--candidates"),
+                       (["--selection-size", "1"], "--selection-size")):
         with pytest.raises(ValueError, match=f"^{flag} "):
             learning.learning_from_args(parser.parse_args(argv))
+    # settings valid together but not alone: one search needs no selection set
+    one = parser.parse_args(["--candidates", "1", "--selection-size", "0"])
+    assert learning.learning_from_args(one).training_options().selection_size == 0
+    with pytest.raises(ValueError, match="needs a selection set"):
+        learning.learning_from_args(parser.parse_args(["--candidates", "3", "--selection-size", "0"]))
+    # the search's settings reach TrainingOptions
+    options = learning.learning_from_args(parser.parse_args(["--candidates", "3", "--selection-size", "200"])).training_options()
+    assert (options.candidates, options.selection_size, options.select_noise) == (3, 200, True)
 
 
 def test_keys_follow_the_excitation_revision(monkeypatch):
     before = (SMALL.data_key("train"), SMALL.model_key("gip", "fp"))
     monkeypatch.setattr(learning, "EXCITATION", learning.EXCITATION + 1)
     assert SMALL.data_key("train") != before[0] and SMALL.model_key("gip", "fp") != before[1]
+
+
+def test_model_key_follows_the_training_revision(monkeypatch):
+    """A change of the hyperparameter search (TRAINING) makes cached models stale; the data stay."""
+    before = (SMALL.data_key("train"), SMALL.model_key("gip", "fp"))
+    monkeypatch.setattr(learning, "TRAINING", learning.TRAINING + 1)
+    assert SMALL.data_key("train") == before[0] and SMALL.model_key("gip", "fp") != before[1]

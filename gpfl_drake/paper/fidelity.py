@@ -30,7 +30,7 @@ from gpfl_drake.gp import GPPosterior, TrainingOptions, fit_hyperparameters
 from gpfl_drake.gp_model import make_kernel
 from gpfl_drake.kernels import GIP, QuadraticProducts
 from gpfl_drake.metrics import nmse_percent
-from gpfl_drake.paper.learning import LearningConfig, load_or_collect
+from gpfl_drake.paper.learning import TRAINING, LearningConfig, load_or_collect
 from gpfl_drake.progress import bar
 from gpfl_drake.validation import integer
 
@@ -89,8 +89,9 @@ class Variant:
         per monomial (:class:`~gpfl_drake.kernels.QuadraticProducts`).
     friction : bool
         GIP's linear viscous-friction term.
-    subset_size, max_iterations, seed, per_output, noise_floor
-        The search (:class:`~gpfl_drake.gp.TrainingOptions`).
+    subset_size, max_iterations, seed, per_output, noise_floor, candidates, selection_size, select_noise
+        The search (:class:`~gpfl_drake.gp.TrainingOptions`); the defaults here are the previous
+        default's single search (one candidate, no selection step).
     without_q1 : bool
         GIP without joint 1's position factor (the iiwa's first axis is vertical: its dynamics does not depend on q1).
     """
@@ -106,10 +107,14 @@ class Variant:
     per_output: bool = False
     noise_floor: float = 1e-8
     without_q1: bool = False
+    candidates: int = 1
+    selection_size: int | None = 0
+    select_noise: bool = False
 
     def options(self) -> TrainingOptions:
         return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.seed,
-                               per_output=self.per_output, noise_floor=self.noise_floor, verbose=False)
+                               per_output=self.per_output, noise_floor=self.noise_floor, candidates=self.candidates,
+                               selection_size=self.selection_size, select_noise=self.select_noise, verbose=False)
 
 
 BASELINE = Variant("baseline", "previous default: GIP, MPK velocity kernel, L-BFGS 200 iterations, 500-point subset, seed 0")
@@ -138,6 +143,34 @@ ABLATION = (
     Variant("SE, seed 1", "SE kernel, subset seed 1", kernel="se", seed=1),
     Variant("SE, seed 2", "SE kernel, subset seed 2", kernel="se", seed=2),
 )
+
+
+#: Subset seeds of the spread study: the ablation's 0, 1, 2 and the comparison's 11 (its training seed).
+SPREAD_SEEDS = (0, 1, 2, 11)
+
+
+def _spread_variants() -> tuple[Variant, ...]:
+    """The spread study's rows, for GIP and SE on every subset seed of :data:`SPREAD_SEEDS`: the
+    previous default search (one per joint on one subset, its own noise), the default one
+    (``LearningConfig``'s training fields: the noise chosen on a selection set of other points),
+    and the default with two candidate searches chosen on the selection set."""
+    d = LearningConfig()
+    before = dict(per_output=True, subset_size=d.subset_size, max_iterations=d.max_iterations)
+    after = dict(before, candidates=d.candidates, selection_size=d.selection_size, select_noise=d.select_noise)
+    groups = [
+        ("before", f"previous default: one search per joint on one {d.subset_size}-point subset, its own noise", before),
+        ("default", f"default: one search per joint, its noise chosen on {d.selection_size} other points", after),
+        ("2 candidates", f"two searches per joint on disjoint subsets, chosen with their noise on {d.selection_size} other points",
+         dict(after, candidates=2)),
+    ]
+    # the previous default and the default for both kernels first, the costlier option last
+    order = [(g, k) for k in ("gip", "se") for g in groups[:2]] + [(groups[2], k) for k in ("gip", "se")]
+    return tuple(Variant(f"{kernel} {name}, seed {s}", text, kernel=kernel, seed=s, **fields)
+                 for (name, text, fields), kernel in order for s in SPREAD_SEEDS)
+
+
+#: The spread study's rows (:func:`_spread_variants`); ``python examples/fidelity.py --spread``.
+SPREAD = _spread_variants()
 
 
 class _GIPFreeVelocityWeights(GIP):
@@ -221,7 +254,7 @@ def run_ablation(data: WideData = WIDE, variants=ABLATION, cache_dir: Path | Non
     with bar(len(variants), "ablation", progress, unit="row") as shown:
         for variant in variants:
             shown.set_postfix_str(variant.name)
-            key = _digest({"data": asdict(data), "variant": asdict(variant), "version": __version__})
+            key = _digest({"data": asdict(data), "variant": asdict(variant), "version": __version__, "training": TRAINING})
             path = Path(cache_dir) / f"ablation-{key}.json" if cache_dir else None
             if path is not None and path.is_file():
                 row = json.loads(path.read_text())
@@ -364,8 +397,31 @@ def ablation_markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_fidelity_report(out: Path, comparison: dict | None = None, ablation: list[dict] | None = None) -> list[Path]:
-    """``fidelity.json`` and ``fidelity.md`` in ``out`` (what was run of the two)."""
+def spread_markdown(rows: list[dict]) -> str:
+    """The spread study's rows (:func:`run_ablation` on :data:`SPREAD`): per kernel and search, the
+    test nMSE of every subset seed, the largest and smallest per joint and their ratio, and the
+    mean training CPU seconds."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        v = r["variant"]
+        groups.setdefault((v["kernel"], v["name"].split(",")[0].split(" ", 1)[1]), []).append(r)
+    n = len(rows[0]["nmse"])
+    lines = ["| kernel | search | subset seed | " + " | ".join(f"τ{j + 1}" for j in range(n)) + " | train CPU [s] |",
+             "|---|---|---|" + "---|" * (n + 1)]
+    for (kernel, search), members in groups.items():
+        values = np.array([m["nmse"] for m in members])
+        for m in members:
+            lines.append(f"| {kernel.upper()} | {search} | {m['variant']['seed']} | " + " | ".join(f"{x:.4f}" for x in m["nmse"])
+                         + f" | {m['cpu_s']:.0f} |")
+        lines.append(f"| {kernel.upper()} | {search} | **largest** | " + " | ".join(f"{x:.4f}" for x in values.max(0)) + " | |")
+        lines.append(f"| {kernel.upper()} | {search} | largest / smallest | " + " | ".join(f"{x:.1f}" for x in values.max(0) / values.min(0))
+                     + f" | mean {np.mean([m['cpu_s'] for m in members]):.0f} |")
+    return "\n".join(lines)
+
+
+def write_fidelity_report(out: Path, comparison: dict | None = None, ablation: list[dict] | None = None,
+                          spread: list[dict] | None = None) -> list[Path]:
+    """``fidelity.json`` and ``fidelity.md`` in ``out`` (what was run of the three)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     record, text = {"library_version": __version__}, []
@@ -375,6 +431,9 @@ def write_fidelity_report(out: Path, comparison: dict | None = None, ablation: l
     if ablation is not None:
         record["ablation"] = ablation
         text += ["## Ablation (GIP unless the row says SE)", "", ablation_markdown(ablation), ""]
+    if spread is not None:
+        record["spread"] = spread
+        text += ["## Spread over subset seeds", "", spread_markdown(spread), ""]
     paths = [out / "fidelity.json", out / "fidelity.md"]
     paths[0].write_text(json.dumps(record, indent=1, default=str))
     paths[1].write_text("\n".join(text))

@@ -25,6 +25,12 @@ from gpfl_drake.plant import PlantOptions, joint_names, joint_types, make_contro
 #: and above the centre, not the nearer side's room on both).
 EXCITATION = 2
 
+#: Revision of the hyperparameter search in the model cache keys (2: each joint's noise chosen by
+#: marginal likelihood on a selection set of training points the search did not see, optionally
+#: among several searches; 1: one search per joint on one subset, its own noise). A cached model
+#: of another revision is not reused.
+TRAINING = 2
+
 
 @dataclass(frozen=True)
 class LearningConfig:
@@ -66,6 +72,10 @@ class LearningConfig:
         L-BFGS iterations of the search (of each joint's search, with ``per_output``).
     per_output : bool
         One hyperparameter search per joint (:class:`~gpfl_drake.gp.TrainingOptions`).
+    candidates, selection_size, select_noise
+        Searches per joint on disjoint subsets (default 1), the selection set of other training
+        points (default 1000) on which each joint's noise is chosen by marginal likelihood (and the
+        search, with several), :class:`~gpfl_drake.gp.TrainingOptions`; docs/fidelity.md.
     friction : bool
         GIP with the linear viscous-friction term.
     plant : PlantOptions
@@ -81,6 +91,9 @@ class LearningConfig:
     subset_size: int = 500
     max_iterations: int = 200
     per_output: bool = True
+    candidates: int = 1
+    selection_size: int = 1000
+    select_noise: bool = True
     friction: bool = True
     plant: PlantOptions = PlantOptions()
 
@@ -95,7 +108,8 @@ class LearningConfig:
 
     def training_options(self) -> TrainingOptions:
         return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed,
-                               per_output=self.per_output)
+                               per_output=self.per_output, candidates=self.candidates, selection_size=self.selection_size,
+                               select_noise=self.select_noise)
 
     def collection(self, seed: int) -> CollectionConfig:
         return CollectionConfig(duration=self.duration, seed=seed, amplitude=self.amplitude,
@@ -110,7 +124,7 @@ class LearningConfig:
     def model_key(self, kernel: str, fingerprint: str) -> str:
         """Cache key of a fitted model: the whole configuration, the robot and the library version."""
         return _digest({"config": asdict(self), "kernel": kernel, "fingerprint": fingerprint, "version": __version__,
-                        "excitation": EXCITATION})
+                        "excitation": EXCITATION, "training": TRAINING})
 
 
 #: The learning settings on the command line (``examples/track.py``, ``examples/learn.py``): flag →
@@ -125,6 +139,8 @@ OPTIONS = {
     "--noise": ("torque_noise_std", float, "torque measurement noise std [N·m]"),
     "--subset": ("subset_size", int, "points for the hyperparameter search"),
     "--iterations": ("max_iterations", int, "iterations of the hyperparameter search"),
+    "--candidates": ("candidates", int, "hyperparameter searches per joint, each on its own subset"),
+    "--selection-size": ("selection_size", int, "other training points on which each joint's search and noise are chosen"),
 }
 
 
@@ -143,12 +159,15 @@ def learning_from_args(args) -> LearningConfig:
     """The :class:`LearningConfig` of options parsed with :func:`add_learning_arguments`; a bad value
     raises ValueError naming its flag."""
     given = {field: getattr(args, f"learning_{field}") for field in [f for f, _, _ in OPTIONS.values()] + ["friction"]}
-    for flag, (field, _, _) in OPTIONS.items():
-        try:
-            LearningConfig(**{field: given[field]})
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{flag} {given[field]!r}: {exc}") from None
-    return LearningConfig(**given)
+    try:
+        return LearningConfig(**given)
+    except (TypeError, ValueError) as whole:
+        for flag, (field, _, _) in OPTIONS.items():  # name the flag whose value alone is refused
+            try:
+                LearningConfig(**{field: given[field]})
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{flag} {given[field]!r}: {exc}") from None
+        raise ValueError(f"these settings do not go together: {whole}") from None
 
 
 def _digest(obj) -> str:
