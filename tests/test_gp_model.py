@@ -398,3 +398,24 @@ def test_default_training_searches_each_joint_on_its_own(acrobot):
     searches = model.info["iterations_per_search"]
     assert len(searches) == train.num_joints and all(1 <= it <= TrainingOptions().max_iterations for it in searches)
     assert np.all(nmse(model.predict(q, v, a), tau) < 1e-6)
+
+
+def test_a_file_from_before_the_selection_step_loads(model_file, tmp_path):
+    """Model files whose training record predates ``TrainingOptions.candidates``/``selection_size``/
+    ``select_noise`` (and the selection's entries in ``info``) load and predict the same."""
+    model, path = model_file
+    arrays = npz_arrays(path)
+    header = json.loads(str(arrays.pop("header")))
+    new = ("candidates", "selection_size", "chosen_candidate", "selection_lml_per_point", "search_noise_var")
+    assert all(k in header["info"] for k in new) and "select_noise" in header["info"]["options"]
+    for k in new:
+        header["info"].pop(k)
+    for k in ("candidates", "selection_size", "select_noise"):
+        header["info"]["options"].pop(k)
+    old = tmp_path / "before_selection.npz"
+    npzfile.write(old, header, arrays)
+    loaded = GPInverseDynamics.load(old)
+    n, X = model.num_joints, model.posterior.X[:5]
+    q, v, a = X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]
+    np.testing.assert_array_equal(loaded.predict(q, v, a), model.predict(q, v, a))
+    assert "candidates" not in loaded.info["options"]
