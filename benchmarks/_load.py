@@ -11,8 +11,13 @@ bound their life, so that none outlives the benchmark:
    parent dies, and ends at once if the parent is already gone (a parent killed by SIGKILL runs
    no clean-up code of its own).
 
-Each runs as an ordinary (SCHED_OTHER) process allowed on every CPU, even when the benchmark has
-pinned itself or taken SCHED_FIFO (``--pin``, ``--fifo``), which its children would inherit.
+Each runs as an ordinary (SCHED_OTHER) process allowed on every CPU (or on the CPUs given), even
+when the benchmark has pinned itself or taken SCHED_FIFO (``--pin``, ``--fifo``), which its
+children would inherit.
+
+:class:`StepProbe` reads, around one step of the control thread, what the kernel saw: the thread's
+CPU time, its time queued behind other tasks, the rest (the hypervisor's steal on a guest that
+accounts it), the steal counters and the interrupts of the machine.
 
 Shared by the benchmark scripts (run as ``python benchmarks/<script>.py``, so this directory is on
 ``sys.path``).
@@ -30,6 +35,7 @@ from pathlib import Path
 _BUSY = r"""
 import os, sys, time
 parent, deadline = int(sys.argv[1]), time.monotonic() + float(sys.argv[2])
+cpus = [int(c) for c in sys.argv[3].split(",")] if sys.argv[3] else range(os.cpu_count())
 try:
     import ctypes
     ctypes.CDLL(None, use_errno=True).prctl(1, 9)  # PR_SET_PDEATHSIG = 1, SIGKILL = 9
@@ -39,7 +45,7 @@ if os.getppid() != parent:
     sys.exit(0)  # the parent died before the line above took effect
 try:  # compete as an ordinary process on every CPU, whatever the benchmark set for itself (--pin, --fifo)
     os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    os.sched_setaffinity(0, range(os.cpu_count()))
+    os.sched_setaffinity(0, cpus)
 except (AttributeError, OSError):
     pass
 print("busy", flush=True)
@@ -53,15 +59,20 @@ class BusyLoad:
     """``processes`` busy processes, each ending itself after ``limit_s`` seconds at the latest.
 
     Use as a context manager; :meth:`start` returns once every process runs its busy loop.
-    ``processes=0`` starts nothing (a quiet run through the same code).
+    ``processes=0`` starts nothing (a quiet run through the same code). ``cpus``: the CPUs they may
+    run on (default: every CPU), e.g. the control thread's own, to load that core alone.
     """
 
-    def __init__(self, processes: int, limit_s: float = 600.0):
+    def __init__(self, processes: int, limit_s: float = 600.0, cpus=None):
         if isinstance(processes, bool) or not isinstance(processes, int) or processes < 0:
             raise ValueError(f"processes must be a non-negative int, got {processes!r}")
         if not limit_s > 0:
             raise ValueError(f"limit_s must be positive, got {limit_s!r}")
-        self.processes, self.limit_s = processes, float(limit_s)
+        if cpus is not None:
+            cpus = sorted({int(c) for c in cpus})
+            if not cpus or cpus[0] < 0:
+                raise ValueError(f"cpus must be a non-empty set of CPU numbers, got {cpus!r}")
+        self.processes, self.limit_s, self.cpus = processes, float(limit_s), cpus
         self._procs: list[subprocess.Popen] = []
 
     @property
@@ -71,7 +82,8 @@ class BusyLoad:
     def start(self) -> "BusyLoad":
         try:
             for _ in range(self.processes):
-                self._procs.append(subprocess.Popen([sys.executable, "-c", _BUSY, str(os.getpid()), repr(self.limit_s)],
+                self._procs.append(subprocess.Popen([sys.executable, "-c", _BUSY, str(os.getpid()), repr(self.limit_s),
+                                                     ",".join(map(str, self.cpus or ()))],
                                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True))
             for p in self._procs:  # each has printed once it spins
                 if p.stdout.readline().strip() != "busy":
@@ -150,3 +162,105 @@ def _own_seconds() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def parse_schedstat(text: bytes) -> tuple[int, int]:
+    """``(run_ns, queued_ns)`` from ``/proc/<pid>/task/<tid>/schedstat`` (``run wait timeslices``):
+    the nanoseconds the thread has run on a CPU, and those it waited runnable on a run queue."""
+    fields = text.split()
+    if len(fields) < 2:
+        raise ValueError(f"schedstat: expected 'run_ns wait_ns timeslices', got {text[:80]!r}")
+    return int(fields[0]), int(fields[1])
+
+
+def parse_stat(text: bytes) -> dict:
+    """From ``/proc/stat``: ``steal`` (per CPU, in clock ticks: the 8th number of each ``cpuN``
+    line), ``interrupts`` and ``softirqs`` (the machine's totals since boot, first number of the
+    ``intr`` and ``softirq`` lines) and ``switches`` (``ctxt``)."""
+    steal, totals = {}, {}
+    for line in text.split(b"\n"):
+        name, _, rest = line.partition(b" ")
+        if name.startswith(b"cpu") and name[3:].isdigit():
+            steal[int(name[3:])] = int(rest.split()[7])
+        elif name in (b"intr", b"softirq", b"ctxt"):
+            totals[name.decode()] = int(rest.split(maxsplit=1)[0])
+    if not steal or len(totals) < 3:
+        raise ValueError(f"/proc/stat: no cpuN, intr, softirq or ctxt lines in {text[:80]!r}")
+    return {"steal": [steal[k] for k in sorted(steal)], "interrupts": totals["intr"], "softirqs": totals["softirq"],
+            "switches": totals["ctxt"]}
+
+
+def parse_processor(text: bytes) -> int:
+    """The CPU a thread last ran on: field 39 of ``/proc/<pid>/task/<tid>/stat`` (after the name in parentheses)."""
+    return int(text.rsplit(b")", 1)[1].split()[36])
+
+
+class StepProbe:
+    """What the kernel saw around one step of the calling thread, cheaply: :meth:`before` keeps the
+    clocks and the raw bytes of the thread's ``schedstat`` and of ``/proc/stat`` (two ``pread``, ~10 µs, nothing
+    parsed), :meth:`after` reads them again and gives, for the step:
+
+    - ``run_ms``: the time the thread ran on a CPU (its CPU clock, ``time.thread_time_ns``: exact;
+      ``schedstat``'s own run time of a running thread moves only at the scheduler's ticks);
+      ``queued_ms``: the time it waited runnable behind another task (``schedstat``'s wait time,
+      nanoseconds, brought up to date whenever the thread gets a CPU back);
+    - ``unaccounted_ms``: the wall time between the two calls (``wall_ms``) less both: neither running nor queued. On a
+      guest whose kernel subtracts the hypervisor's steal from its tasks' run time
+      (``CONFIG_PARAVIRT_TIME_ACCOUNTING`` with a steal clock, as KVM gives), this is the steal
+      that hit the step (the step never sleeps);
+    - ``steal_ms``: each CPU's steal counter over the step (``/proc/stat``, in clock ticks of
+      10 ms: a coarse cross-check; summed over many steps it is unbiased);
+    - ``interrupts``, ``softirqs``, ``switches``: the machine's counts over the step (every CPU);
+      with tick-based accounting (no ``CONFIG_IRQ_TIME_ACCOUNTING``) interrupt handling on the
+      thread's CPU is counted as the thread's run time;
+    - ``cpu``: the CPU the thread was on after the step.
+
+    The thread's files are opened in the thread that creates the probe (``/proc/thread-self``).
+    Where a file is missing (not Linux) :attr:`available` is False and :meth:`after` returns ``{}``.
+    """
+
+    def __init__(self):
+        self._fds = []
+        try:
+            for path in ("/proc/thread-self/schedstat", "/proc/stat", "/proc/thread-self/stat"):
+                self._fds.append(os.open(path, os.O_RDONLY))
+            parse_schedstat(os.pread(self._fds[0], 256, 0)), parse_stat(os.pread(self._fds[1], 1 << 16, 0))
+        except (OSError, ValueError):
+            self.close()
+        self.available = bool(self._fds)
+        self._before = None
+        self._tick_ms = 1e3 / os.sysconf("SC_CLK_TCK") if self.available else None
+
+    def before(self) -> None:
+        if self.available:
+            self._before = (os.pread(self._fds[0], 256, 0), os.pread(self._fds[1], 1 << 16, 0), time.thread_time_ns(), time.perf_counter_ns())
+
+    def after(self) -> dict:
+        """The readings since :meth:`before` (see the class); ``wall_ms``: the time between the two."""
+        if not self.available or self._before is None:
+            return {}
+        wall_ms = (time.perf_counter_ns() - self._before[3]) / 1e6
+        cpu_ns, sched, stat = time.thread_time_ns(), os.pread(self._fds[0], 256, 0), os.pread(self._fds[1], 1 << 16, 0)
+        (_, queued0), (_, queued1) = parse_schedstat(self._before[0]), parse_schedstat(sched)
+        s0, s1 = parse_stat(self._before[1]), parse_stat(stat)
+        run_ms, queued_ms = (cpu_ns - self._before[2]) / 1e6, (queued1 - queued0) / 1e6
+        return {"wall_ms": round(wall_ms, 3), "run_ms": round(run_ms, 3), "queued_ms": round(queued_ms, 3),
+                "unaccounted_ms": round(wall_ms - run_ms - queued_ms, 3),
+                "steal_ms": [round((b - a) * self._tick_ms, 1) for a, b in zip(s0["steal"], s1["steal"])],
+                **{k: s1[k] - s0[k] for k in ("interrupts", "softirqs", "switches")},
+                "cpu": parse_processor(os.pread(self._fds[2], 4096, 0))}
+
+    @staticmethod
+    def cause(reading: dict) -> str | None:
+        """Why a step of :meth:`after`'s ``reading`` took long, where the thread ran less than half
+        of it: ``"preempted"`` (it waited queued behind another task more than it was neither
+        running nor queued) or ``"steal"`` (the other way round: its virtual CPU was not running);
+        None where it ran at least half the step (ours, in the guest's accounting)."""
+        if reading["run_ms"] >= 0.5 * reading["wall_ms"]:
+            return None
+        return "preempted" if reading["queued_ms"] >= reading["unaccounted_ms"] else "steal"
+
+    def close(self) -> None:
+        for fd in self._fds:
+            os.close(fd)
+        self._fds = []

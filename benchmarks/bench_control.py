@@ -13,7 +13,8 @@ timed inside the simulation, two ways:
 Each GP controller's step median is also given over the exact-FL step median of one exact-FL run
 made just before it in the same condition. Inside each step the model's evaluator call is timed
 too (``model_in_step``), and every step over 1 ms is recorded with what it was made of
-(:func:`long_step_record`: preempted, not running, or our own work).
+(:func:`long_step_record`: preempted, steal, or our own work; the kernel's view of the step from
+``_load.StepProbe``: run, queued and unaccounted time, steal counters, interrupts).
 
 Per controller: median, 99th and 99.9th percentile, maximum and the number of steps over 1 ms,
 over all steps of all repeats, the real-time factor of each 5 s run, and how many cores other
@@ -55,7 +56,7 @@ from gpfl_drake.paper.study import gp_controller
 from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
 from gpfl_drake.systems import ModelBasedController
 
-from _load import BusyLoad, OtherCpu  # benchmarks/_load.py (this directory is on sys.path)
+from _load import BusyLoad, OtherCpu, StepProbe  # benchmarks/_load.py (this directory is on sys.path)
 from _machine import machine_record  # benchmarks/_machine.py
 from report_control import report_markdown  # benchmarks/report_control.py
 
@@ -71,6 +72,7 @@ class TimedController(ModelBasedController):
     """
 
     rest = None
+    probe = None  # a _load.StepProbe of the simulating thread: what the kernel saw in each step over 1 ms
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -86,6 +88,8 @@ class TimedController(ModelBasedController):
             time.sleep(1.0)  # idle across a throttling period, whatever the set-up before this run took of it
             self._since_rest = time.perf_counter()
         usage, gc_runs, cpu = resource.getrusage(resource.RUSAGE_THREAD), GC_RUNS[0], time.thread_time()  # outside the timed part
+        if self.probe is not None:
+            self.probe.before()
         start = time.perf_counter()
         self._x.Eval(context), self._xd.Eval(context), self._ad.Eval(context)  # upstream systems compute (and cache) the inputs
         own = time.perf_counter()
@@ -94,8 +98,9 @@ class TimedController(ModelBasedController):
         self.samples.append(end - own)
         self.samples_with_inputs.append(end - start)
         if end - own > DEADLINE_MS * 1e-3:
-            self.long_steps.append(long_step_record(end - own, time.thread_time() - cpu, usage,
-                                                    resource.getrusage(resource.RUSAGE_THREAD), GC_RUNS[0] - gc_runs))
+            cpu_s, usage_after = time.thread_time() - cpu, resource.getrusage(resource.RUSAGE_THREAD)
+            probe = self.probe.after() if self.probe is not None else None  # from just before the inputs' computation to here
+            self.long_steps.append(long_step_record(end - own, cpu_s, usage, usage_after, GC_RUNS[0] - gc_runs, probe))
         if len(self.states) < 400 and len(self.samples) % 12 == 0:
             self.states.append((self._x.Eval(context).copy(), self._xd.Eval(context).copy(), self._ad.Eval(context).copy()))
         if self.rest is not None and end - self._since_rest > self.rest[0]:
@@ -152,28 +157,38 @@ GC_RUNS = [0]
 gc.callbacks.append(lambda phase, info: GC_RUNS.__setitem__(0, GC_RUNS[0] + (phase == "start")))
 
 
-def long_step_record(wall_s, cpu_s, before, after, gc_runs) -> dict:
+def long_step_record(wall_s, cpu_s, before, after, gc_runs, probe=None) -> dict:
     """What one step over :data:`DEADLINE_MS` was made of: its wall and thread CPU time [ms], the
     thread's involuntary/voluntary context switches and page faults during it (``getrusage``, the
-    thread alone) and the garbage collections that ran in it, and ``cause``:
+    thread alone), the garbage collections that ran in it, the :class:`~_load.StepProbe` reading
+    ``probe`` (where given: run, queued and unaccounted time, steal counters, interrupts), and ``cause``:
 
-    - ``"preempted"``: an involuntary switch, and the thread ran less than half the step (another
-      task of this machine had its core: not ours, short of a reserved core or SCHED_FIFO);
-    - ``"not running"``: no switch, but the thread ran less than half the step (its virtual CPU
-      was not running: the hypervisor's steal, where the guest kernel keeps it out of the thread's
-      time, as KVM's paravirtual steal accounting does);
+    - ``"preempted"``: the thread ran less than half the step, and (by the probe) waited queued
+      behind another task of this machine more than it was neither running nor queued, or (no
+      probe) had an involuntary switch: not ours, short of a reserved core or SCHED_FIFO;
+    - ``"steal"`` (by the probe): it ran less than half the step and was mostly neither running nor
+      queued: its virtual CPU was not running (the hypervisor's steal; the guest kernel keeps it
+      out of the thread's time, as KVM's paravirtual steal accounting does);
+    - ``"not running"`` (no probe): it ran less than half the step without an involuntary switch
+      (steal, as above, or a wait);
     - ``"gc"``, ``"page faults"``: it ran most of the step, and a garbage collection ran or pages
       were faulted in (ours);
-    - ``"ran"``: it ran most of the step, with neither (ours, or steal that Linux counted as running).
+    - ``"ran"``: it ran most of the step, with neither: CPU time the guest charged to the thread
+      (our work, or interrupts handled on its CPU, which this accounting charges to the running
+      thread; the probe's ``interrupts`` and ``softirqs`` count them machine-wide).
     """
     switches = after.ru_nivcsw - before.ru_nivcsw
     faults = (after.ru_minflt - before.ru_minflt) + (after.ru_majflt - before.ru_majflt)
     if cpu_s < 0.5 * wall_s:
-        cause = "preempted" if switches else "not running"
+        cause = (StepProbe.cause(probe) if probe and probe["run_ms"] < 0.5 * probe["wall_ms"] else None) or \
+            ("preempted" if switches else "not running")
     else:
         cause = "gc" if gc_runs else "page faults" if faults else "ran"
-    return {"wall_ms": round(wall_s * 1e3, 3), "cpu_ms": round(cpu_s * 1e3, 3), "involuntary_switches": switches,
-            "voluntary_switches": after.ru_nvcsw - before.ru_nvcsw, "page_faults": faults, "gc_runs": gc_runs, "cause": cause}
+    record = {"wall_ms": round(wall_s * 1e3, 3), "cpu_ms": round(cpu_s * 1e3, 3), "involuntary_switches": switches,
+              "voluntary_switches": after.ru_nvcsw - before.ru_nvcsw, "page_faults": faults, "gc_runs": gc_runs, "cause": cause}
+    if probe:
+        record["probe"] = probe
+    return record
 
 
 def long_step_causes(records) -> dict:
@@ -194,10 +209,11 @@ def stats(samples) -> dict:
             "max_ms": float(np.max(s)), "mean_ms": float(np.mean(s)), "count": int(s.size), "over_1ms": int(np.sum(s > DEADLINE_MS))}
 
 
-def phase(factory, config, repeats: int, load: int, limit_s: float) -> tuple[dict, TimedController]:
-    """``repeats`` timed runs with ``load`` busy processes competing (0: quiet); ``(record, last system)``."""
+def phase(factory, config, repeats: int, load: int, limit_s: float, load_cpus=None) -> tuple[dict, TimedController]:
+    """``repeats`` timed runs with ``load`` busy processes competing (0: quiet; on ``load_cpus``,
+    default every CPU); ``(record, last system)``."""
     with OtherCpu() as others:
-        with BusyLoad(load, limit_s=limit_s) as busy:
+        with BusyLoad(load, limit_s=limit_s, cpus=load_cpus) as busy:
             before = machine_load()
             results, samples, long_steps, system = timed(factory, config, repeats)
             still = busy.running()
@@ -276,9 +292,12 @@ def main(argv=None) -> int:
                         "what --threads 2 runs on)")
     parser.add_argument("--load", type=int, default=0, metavar="K",
                         help="also run every controller while K busy processes compete for the cores (benchmarks/_load.py)")
+    parser.add_argument("--load-cpus", type=int, nargs="+", default=None, metavar="CPU",
+                        help="the CPUs the busy processes may run on (default: every CPU)")
     parser.add_argument("--pin", type=int, nargs="+", default=None, metavar="CPU", help="pin this (the control) thread to these CPUs")
     parser.add_argument("--fifo", type=int, default=None, metavar="PRIORITY",
                         help="run this thread under SCHED_FIFO (where the OS allows it; the simulation then rests 11 %% of the time, REST)")
+    parser.add_argument("--no-probe", action="store_true", help="no StepProbe reading (~10 µs before each step, outside its timed part)")
     parser.add_argument("--baseline-calls", type=int, default=100, help="states at which the baselines are timed (3 passes each)")
     parser.add_argument("--json", type=Path, default=Path("benchmarks/results/control.json"))
     args = parser.parse_args(argv)
@@ -296,12 +315,16 @@ def main(argv=None) -> int:
     scheduling = configure_control_thread(args.pin, args.fifo) if (args.pin or args.fifo) else None
     if scheduling and scheduling["policy"] in ("SCHED_FIFO", "SCHED_RR"):
         TimedController.rest = REST
+    if not args.no_probe:
+        TimedController.probe = StepProbe()  # this (the simulating) thread's
+        if not TimedController.probe.available:
+            TimedController.probe = None
     conditions = [0] + ([args.load] if args.load else [])
     limit_s = 60.0 + 30.0 * args.repeats * args.duration  # the busy processes' own deadline: far beyond a loaded phase
     report = {"command": " ".join(["python"] + sys.argv), "machine_before": machine_record(), "torch_threads": torch.get_num_threads(),
               "numba_threads": numba.get_num_threads(), "N": len(train), "repeats": args.repeats, "duration_s": args.duration,
-              "busy_processes": args.load, "deadline_ms": DEADLINE_MS, "control_thread": scheduling,
-              "rest_under_fifo_s": TimedController.rest, "runs": []}
+              "busy_processes": args.load, "busy_process_cpus": args.load_cpus, "deadline_ms": DEADLINE_MS, "control_thread": scheduling,
+              "rest_under_fifo_s": TimedController.rest, "step_probe": TimedController.probe is not None, "runs": []}
     if scheduling and scheduling["refused"]:
         print(f"scheduling refused: {scheduling['refused']}", file=sys.stderr)
 
@@ -314,8 +337,8 @@ def main(argv=None) -> int:
         entry, system = {"kernel": kernel, "controller": controller, "threads": threads}, None
         for load in conditions:
             if adjacent_exact:
-                reference, _ = phase(exact_factory, config, 1, load, limit_s)
-            record, system = phase(factory, config, args.repeats, load, limit_s)
+                reference, _ = phase(exact_factory, config, 1, load, limit_s, args.load_cpus)
+            record, system = phase(factory, config, args.repeats, load, limit_s, args.load_cpus)
             if adjacent_exact:
                 record["exact_fl_step_median_ms"] = reference["step"]["median_ms"]
                 record["step_median_over_exact_fl"] = record["step"]["median_ms"] / reference["step"]["median_ms"]

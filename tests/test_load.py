@@ -103,6 +103,16 @@ def test_processes_compete_on_every_cpu_even_when_the_benchmark_is_pinned():
         os.sched_setaffinity(0, previous)
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2, reason="needs CPU affinity and 2 CPUs")
+def test_processes_compete_on_the_cpus_given():
+    cpu = max(os.sched_getaffinity(0))
+    with BusyLoad(1, cpus=[cpu]) as load:
+        (pid,) = load.pids
+        assert os.sched_getaffinity(pid) == {cpu}
+    with pytest.raises(ValueError, match="cpus"):
+        BusyLoad(1, cpus=[])
+
+
 @pytest.mark.skipif(not Path("/proc/stat").exists(), reason="needs /proc/stat")
 def test_other_cpu_counts_the_busy_processes_as_the_benchmarks_own():
     """A busy process stopped inside the block is the benchmark's: its CPU time is subtracted."""
@@ -114,3 +124,57 @@ def test_other_cpu_counts_the_busy_processes_as_the_benchmarks_own():
             time.sleep(0.8)
     assert _own_seconds() - own0 >= 0.4  # the reaped busy process's CPU time is ours
     assert others.cores is not None and 0.0 <= others.cores <= os.cpu_count()
+
+
+# -- StepProbe: what the kernel saw in one step ---------------------------------------------------
+STAT = (b"cpu  26262 0 7112 46680 313 0 72 302 0 0\ncpu0 12696 0 1706 25771 27 0 33 152 0 0\n"
+        b"cpu1 13566 0 5405 20909 285 0 38 150 0 0\nintr 217584 0 0 7 1\nctxt 4242\nbtime 1766072400\n"
+        b"processes 900\nprocs_running 2\nsoftirq 9876 1 2 3\n")
+
+
+def test_the_probe_parses_proc_files():
+    from _load import parse_processor, parse_schedstat, parse_stat
+
+    assert parse_schedstat(b"51285830 11591324 43\n") == (51285830, 11591324)
+    assert parse_stat(STAT) == {"steal": [152, 150], "interrupts": 217584, "softirqs": 9876, "switches": 4242}
+    # the name in parentheses may hold spaces and ')' itself; the CPU is field 39
+    fields = ["S"] + [str(k) for k in range(4, 53)]  # fields 3 (the state), 4, ..., 52
+    fields[39 - 3] = "1"
+    assert parse_processor(f"4242 (py ) (x) {' '.join(fields)}\n".encode()) == 1
+    for bad, parse in ((b"12\n", parse_schedstat), (b"intr 1\n", parse_stat)):
+        with pytest.raises(ValueError):
+            parse(bad)
+
+
+@pytest.mark.skipif(not Path("/proc/thread-self/schedstat").exists(), reason="needs /proc/thread-self/schedstat")
+def test_the_probe_tells_running_from_neither_running_nor_queued():
+    """A step that spins is run time; one that sleeps is neither running nor queued (what steal
+    looks like to the guest); the counters are the machine's and only grow."""
+    from _load import StepProbe
+
+    probe = StepProbe()
+    try:
+        assert probe.available
+        probe.before()
+        start = time.perf_counter()
+        while time.perf_counter() - start < 0.01:
+            pass
+        spun = probe.after()
+        probe.before()
+        time.sleep(0.01)
+        slept = probe.after()
+    finally:
+        probe.close()
+    assert spun["wall_ms"] >= 10 and spun["run_ms"] + spun["queued_ms"] >= 0.9 * spun["wall_ms"]
+    assert slept["wall_ms"] >= 10 and slept["unaccounted_ms"] >= 0.9 * slept["wall_ms"] and slept["run_ms"] < 1
+    assert spun["cpu"] in os.sched_getaffinity(0) and len(spun["steal_ms"]) >= 1
+    assert min(spun["steal_ms"] + [spun[k] for k in ("interrupts", "softirqs", "switches")]) >= 0
+
+
+def test_the_probe_names_queued_steps_preempted_and_unaccounted_ones_steal():
+    from _load import StepProbe
+
+    reading = {"wall_ms": 4.3, "run_ms": 0.3, "queued_ms": 4.0, "unaccounted_ms": 0.0}  # one time slice behind the busy process
+    assert StepProbe.cause(reading) == "preempted"
+    assert StepProbe.cause({**reading, "queued_ms": 0.05, "unaccounted_ms": 3.95}) == "steal"  # the virtual CPU stopped
+    assert StepProbe.cause({**reading, "run_ms": 2.2, "queued_ms": 2.1}) is None  # ran half of it: ours
