@@ -112,3 +112,13 @@ def test_blocked_dce_pass_equals_the_unblocked_one():
         results[block] = module.dce_1(*args, np.empty((_sekernel.CHUNKS, J, n + 2)))
     for block in (1, 3, 64):
         np.testing.assert_allclose(results[block], results[None], rtol=1e-13, atol=1e-15)
+
+
+def test_the_compile_setting_is_part_of_the_cached_text(monkeypatch):
+    """The DCE span's LLVM interleave is set while it compiles, not written in its code: the module
+    text names it, so that the kernel cache (keyed by the text) never reuses code compiled with
+    another setting."""
+    text = _sekernel.module_source(2, True)
+    assert f"DCE_INTERLEAVE = {_sekernel.DCE_INTERLEAVE}" in text
+    monkeypatch.setattr(_sekernel, "DCE_INTERLEAVE", _sekernel.DCE_INTERLEAVE + 1)
+    assert _sekernel.module_source(2, True) != text
