@@ -13,8 +13,8 @@ processes (``--processes``).
     python benchmarks/ab_gip_passes.py --rev eb867d3 --evict-mb 4 --variants 2:512 2:256 7:512 2:none
 
 Prints one line per process and round: the medians [µs] and new/old of each variant (``G:B``:
-G outputs per loop, all outputs over each block of B training points; ``none``: no blocks; ``default``:
-the working tree's own), one thread, with ``--evict-mb`` MB of other memory read between calls
+G outputs per loop, all outputs over each block of B training points; ``none``: no blocks;
+``G:B:I``: compiled with LLVM's loop interleave fixed at I; ``default``: the working tree's own), one thread, with ``--evict-mb`` MB of other memory read between calls
 (what the simulator's own work between control steps does to the caches; 0: warm).
 """
 
@@ -49,10 +49,13 @@ def synthetic_evaluator(n: int = 7, N: int = 5000, seed: int = 0):
 
 
 def _variant(text: str):
+    """``(group, block, interleave)`` of ``G:B[:I]``; None for ``default``."""
     if text == "default":
         return None
-    group, block = text.split(":")
-    return int(group), None if block == "none" else int(block)
+    group, block, *interleave = text.split(":")
+    if len(interleave) > 1:
+        raise ValueError(text)
+    return int(group), None if block == "none" else int(block), int(interleave[0]) if interleave else None
 
 
 def one_process(rev: str, variants: list[str], rounds: int, calls: int, evict_mb: float) -> None:
@@ -65,11 +68,17 @@ def one_process(rev: str, variants: list[str], rounds: int, calls: int, evict_mb
     n = J = ev.n
     modules = [("old", _kernelcache._run(old_kernel.module_source(KINDS), "ab_old", "<ab old>", cache=False))]
     old_kernel._warm_up(modules[0][1], n)
+    from gpfl_drake.fastpath._sekernel import _vector_interleave
+
     for text in variants:
         parameters = _variant(text)
-        source = new_kernel.module_source(KINDS) if parameters is None else new_kernel.module_source(KINDS, *parameters)
+        source = new_kernel.module_source(KINDS) if parameters is None else new_kernel.module_source(KINDS, *parameters[:2])
         module = _kernelcache._run(source, f"ab_{len(modules)}", f"<ab {text}>", cache=False)
-        new_kernel._warm_up(module, n)
+        if parameters is not None and parameters[2] is not None:
+            with _vector_interleave(parameters[2]):  # LLVM's loop interleave fixed while it compiles
+                new_kernel._warm_up(module, n)
+        else:
+            new_kernel._warm_up(module, n)
         modules.append((text, module))
     q, v = X[3, :n] + 0.05, X[3, n : 2 * n] + 0.05
     args = (q, v, ev.W, ev.S, ev.Cc, ev.AT, ev.VT, ev.alpha, ev.w1, ev.w2, ev.sigma0, ev.wa, ev.Fmat)
@@ -88,7 +97,7 @@ def one_process(rev: str, variants: list[str], rounds: int, calls: int, evict_mb
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rev", default="HEAD", help="the git revision whose _gipkernel.py is 'old' (default HEAD)")
-    parser.add_argument("--variants", nargs="+", default=["default"], help="G:B (outputs per loop : block size or 'none'), or 'default'")
+    parser.add_argument("--variants", nargs="+", default=["default"], help="G:B[:I] (outputs per loop : block size or 'none' [: LLVM loop interleave]), or 'default'")
     parser.add_argument("--processes", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--calls", type=int, default=400, help="calls of each module per round")
@@ -101,7 +110,7 @@ def main(argv=None) -> int:
         try:
             _variant(text)
         except ValueError:
-            parser.error(f"--variants: {text!r} is not G:B (e.g. 2:512, 7:none) or 'default'")
+            parser.error(f"--variants: {text!r} is not G:B[:I] (e.g. 2:512, 7:none, 1:512:2) or 'default'")
     if args.child:
         one_process(args.rev, args.variants, args.rounds, args.calls, args.evict_mb)
         return 0

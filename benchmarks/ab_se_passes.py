@@ -11,6 +11,7 @@ process by a few percent (code placement), so compare over several processes (``
     python benchmarks/ab_se_passes.py                       # HEAD against the working tree, 3 processes
     python benchmarks/ab_se_passes.py --rev 319ed18 --evict-mb 1
     python benchmarks/ab_se_passes.py --processes 1 --evict-mb 4 --dce-blocks 256 512 1024   # and GP-FL-DCE blocked
+    python benchmarks/ab_se_passes.py --processes 2 --evict-mb 4 --dce-interleaves 2 8        # and other LLVM interleaves
 
 Prints one line per process and round: the medians [µs] and new/old of GP-FL and GP-FL-DCE, one
 thread, with ``--evict-mb`` MB of other memory read between calls (what the simulator's own work
@@ -75,7 +76,7 @@ def interleaved_medians_us(fns, calls: int, junk=None) -> list[float]:
     return [float(np.median(s)) * 1e6 for s in samples]
 
 
-def one_process(rev: str, rounds: int, calls: int, evict_mb: float, dce_blocks=()) -> None:
+def one_process(rev: str, rounds: int, calls: int, evict_mb: float, dce_blocks=(), dce_interleaves=()) -> None:
     from gpfl_drake.fastpath import _kernelcache
     from gpfl_drake.fastpath import _sekernel as new_kernel
     from gpfl_drake.fastpath._codegen import CHUNKS
@@ -85,10 +86,18 @@ def one_process(rev: str, rounds: int, calls: int, evict_mb: float, dce_blocks=(
     n = J = ev.n
     assert ev.folded
     modules = []
-    for label, kernel, block in (("old", old_kernel, None), ("new", new_kernel, None), *(("dce_block_" + str(b), new_kernel, b) for b in dce_blocks)):
-        source = kernel.module_source(n, True) if block is None else kernel.module_source(n, True, dce_block=block)
-        module = _kernelcache._run(source, f"ab_{label}", f"<ab {label}>", cache=False)
-        kernel._warm_up(module, n, True)
+    default_interleave = new_kernel.DCE_INTERLEAVE
+    variants = [("old", old_kernel, None, None), ("new", new_kernel, None, None), *(("block", new_kernel, b, None) for b in dce_blocks),
+                *(("interleave", new_kernel, None, i) for i in dce_interleaves)]
+    for label, kernel, block, interleave in variants:
+        if interleave is not None:
+            new_kernel.DCE_INTERLEAVE = interleave  # read by module_source (in its text) and _warm_up
+        try:
+            source = kernel.module_source(n, True) if block is None else kernel.module_source(n, True, dce_block=block)
+            module = _kernelcache._run(source, f"ab_{label}_{block}_{interleave}", f"<ab {label}>", cache=False)
+            kernel._warm_up(module, n, True)
+        finally:
+            new_kernel.DCE_INTERLEAVE = default_interleave
         modules.append(module)
     q, v, a = X[3, :n] + 0.05, X[3, n : 2 * n] + 0.05, X[3, 2 * n :] + 0.3
     fl_c, dce_c = ev._fl_constants, ev._dce_constants
@@ -104,9 +113,10 @@ def one_process(rev: str, rounds: int, calls: int, evict_mb: float, dce_blocks=(
     for r in range(rounds):
         parts = []
         for name, fns in calls_of.items():
-            old, new, *blocked = interleaved_medians_us(fns, calls, junk if evict_mb else None)
+            old, new, *others = interleaved_medians_us(fns, calls, junk if evict_mb else None)
+            labels = [f"DCE blocks of {b}" for b in dce_blocks] + [f"DCE interleave {i}" for i in dce_interleaves]
             parts.append(f"{name} old {old:.1f} µs, new {new:.1f} µs, new/old {new / old:.3f}"
-                         + "".join(f", DCE blocks of {b}: {t:.1f} µs ({t / old:.3f})" for b, t in zip(dce_blocks, blocked) if name == "GP-FL-DCE"))
+                         + "".join(f", {label}: {t:.1f} µs ({t / old:.3f})" for label, t in zip(labels, others) if name == "GP-FL-DCE"))
         print(f"pid {os.getpid()} round {r + 1}: " + "; ".join(parts), flush=True)
 
 
@@ -119,16 +129,19 @@ def main(argv=None) -> int:
     parser.add_argument("--evict-mb", type=float, default=0.0, help="MB of other memory read before each call (0: warm caches)")
     parser.add_argument("--dce-blocks", type=int, nargs="*", default=[], metavar="B",
                         help="also time the working tree's GP-FL-DCE span blocked over B training points (every output per block)")
+    parser.add_argument("--dce-interleaves", type=int, nargs="*", default=[], metavar="I",
+                        help="also time the working tree's GP-FL-DCE span compiled with LLVM's loop interleave fixed at I")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if min(args.processes, args.rounds, args.calls) < 1 or args.evict_mb < 0:
         parser.error("--processes, --rounds and --calls must be >= 1, --evict-mb >= 0")
     if args.child:
-        one_process(args.rev, args.rounds, args.calls, args.evict_mb, args.dce_blocks)
+        one_process(args.rev, args.rounds, args.calls, args.evict_mb, args.dce_blocks, args.dce_interleaves)
         return 0
     for _ in range(args.processes):
         subprocess.run([sys.executable, __file__, "--child", "--rev", args.rev, "--rounds", str(args.rounds), "--calls", str(args.calls),
-                        "--evict-mb", str(args.evict_mb), "--dce-blocks", *map(str, args.dce_blocks)], check=True, env={**os.environ, "GPFL_DRAKE_KERNEL_CACHE": "off"})
+                        "--evict-mb", str(args.evict_mb), "--dce-blocks", *map(str, args.dce_blocks),
+                        "--dce-interleaves", *map(str, args.dce_interleaves)], check=True, env={**os.environ, "GPFL_DRAKE_KERNEL_CACHE": "off"})
     return 0
 
 
