@@ -2,6 +2,7 @@
 not know (a short run), the matched noise against the reference family, the variants' settings
 refused by name, an ablation that resumes from its own output, and its tables and figures."""
 
+import functools
 import json
 
 import numpy as np
@@ -81,3 +82,14 @@ def test_ablation_resumes_from_its_output_and_reports(tmp_path, monkeypatch):
     assert set(first["coverage"]) == {"paper, 200"} and first["coverage"]["paper, 200"]["0"]["median"] > 0
     assert "| paper, 200 |" in write_ablation_report(first, tmp_path)
     assert (tmp_path / "mismatch_ablation.png").stat().st_size > 10_000
+
+
+def test_other_training_defaults_give_another_model_key(monkeypatch):
+    """A model cached before a change of the library's search defaults is not served after it."""
+    variant = Variant("tiny", "test", protocol="paper", samples=200, kernel="se", residual=True, subset=40, iterations=3)
+    before = variant.model_key()
+    assert before["training"]["subset_size"] == 40 and before["training"]["max_iterations"] == 3 and "verbose" not in before["training"]
+    monkeypatch.setattr(ablation, "TrainingOptions", functools.partial(TrainingOptions, noise_floor=1e-6))
+    after = variant.model_key()
+    assert after != before and after["training"]["noise_floor"] == 1e-6
+    assert {k: v for k, v in after.items() if k != "training"} == {k: v for k, v in before.items() if k != "training"}

@@ -113,8 +113,19 @@ class Variant:
     def data_key(self) -> dict:
         return {"protocol": self.protocol, "samples": self.samples}
 
+    def training_options(self) -> TrainingOptions:
+        """The hyperparameter search: the variant's subset and iterations, the library's other defaults."""
+        return TrainingOptions(subset_size=self.subset, max_iterations=self.iterations, seed=TRAIN_SEED, verbose=False)
+
     def model_key(self) -> dict:
-        return {**self.data_key(), "kernel": self.kernel, "residual": self.residual, "subset": self.subset, "iterations": self.iterations}
+        """What the variant's model depends on, the whole search included: a change of the library's
+        training defaults gives another key (a model trained before is not reused)."""
+        return {**self.data_key(), "kernel": self.kernel, "residual": self.residual, "training": training_key(self.training_options())}
+
+
+def training_key(options: TrainingOptions) -> dict:
+    """``options`` as cache keys and the records' settings hold them (``verbose`` changes nothing)."""
+    return {k: v for k, v in asdict(options).items() if k != "verbose"}
 
 
 #: The ablation's rows: the issue's starting point, then one lever at a time (see docs/mismatch.md).
@@ -173,7 +184,7 @@ class Cache:
         if path.is_file():
             gp = GPInverseDynamics.load(path, expected_fingerprint=fingerprint)
         else:
-            options = TrainingOptions(subset_size=variant.subset, max_iterations=variant.iterations, seed=TRAIN_SEED, verbose=False)
+            options = variant.training_options()
             target = residual_dataset(data, self.nominal) if variant.residual else data
             gp = train_inverse_dynamics(target, variant.kernel, options=options)
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -241,7 +252,7 @@ def run_ablation(out, cache_folder, variants=ABLATION, seeds=SEEDS, horizon: flo
     written (and resumed from) ``out/ablation.json``. Returns that record."""
     robot = SCENARIOS["default"]()
     settings = {"scenario": "default", "robot": robot.to_dict(), "omegas": list(OMEGAS), "seeds": list(seeds), "horizon": horizon,
-                "experiments": ["no_error"], "matched_noise": matched_noise(horizon)}
+                "experiments": ["no_error"], "matched_noise": matched_noise(horizon), "training": training_key(TrainingOptions(verbose=False))}
     path = Path(out) / "ablation.json"
     record = _load(path, settings)
     cache = Cache(cache_folder, progress=progress)
@@ -274,7 +285,7 @@ def run_ablation(out, cache_folder, variants=ABLATION, seeds=SEEDS, horizon: flo
 def run_targets(out, cache_folder, variant: Variant = CHOSEN, seeds=SEEDS, horizon: float = 5.0, progress=None) -> dict:
     """The chosen variant and nominal FL (and the oracle), learned anew on each scenario's robot, in
     both experiments at ω = 10 and 25 on ``seeds``; written (and resumed from) ``out/targets.json``."""
-    settings = {"variant": asdict(variant), "scenarios": {k: f().to_dict() for k, f in SCENARIOS.items()}, "omegas": list(OMEGAS),
+    settings = {"variant": asdict(variant), "training": training_key(variant.training_options()), "scenarios": {k: f().to_dict() for k, f in SCENARIOS.items()}, "omegas": list(OMEGAS),
                 "seeds": list(seeds), "horizon": horizon, "experiments": list(EXPERIMENTS)}
     path = Path(out) / "targets.json"
     record = _load(path, settings)
