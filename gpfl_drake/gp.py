@@ -277,6 +277,14 @@ def _draws(N: int, options: TrainingOptions) -> tuple[list[np.ndarray], np.ndarr
     return subsets, np.sort(rng.choice(free, m, replace=False))
 
 
+def _eigen_nll(lam: np.ndarray, proj2: np.ndarray, noise) -> np.ndarray:
+    """``−log N(y | 0, K + σ²I) − M/2 log 2π`` for each σ² of ``noise`` (any shape; the result has
+    its shape), from the eigenvalues ``lam ≥ 0`` of ``K`` and ``proj2 = (Uᵀy)²``:
+    ``½ Σ_i (u_iᵀy)² / (λ_i + σ²) + ½ Σ_i log(λ_i + σ²)``."""
+    d = lam + np.asarray(noise, dtype=float)[..., None]
+    return 0.5 * (proj2 / d).sum(-1) + 0.5 * np.log(d).sum(-1)
+
+
 def _noise_by_marginal_likelihood(lam: np.ndarray, proj2: np.ndarray, lower: float, upper: float) -> tuple[float, float]:
     """The noise variance ``σ² ∈ [lower, upper]`` that maximizes ``log N(y | 0, K + σ²I)`` given the
     eigenvalues ``lam`` of ``K`` and the squared projections ``proj2 = (Uᵀy)²`` of ``y`` on its
@@ -288,19 +296,14 @@ def _noise_by_marginal_likelihood(lam: np.ndarray, proj2: np.ndarray, lower: flo
     """
     lam = np.maximum(lam, 0.0)
     M = lam.shape[0]
-
-    def nll(t):
-        d = lam + np.exp(t)
-        return 0.5 * np.sum(proj2 / d) + 0.5 * np.sum(np.log(d))
-
     grid = np.linspace(math.log(lower), math.log(upper), 49)
-    d = lam[None, :] + np.exp(grid)[:, None]
-    values = 0.5 * (proj2[None, :] / d).sum(1) + 0.5 * np.log(d).sum(1)
+    values = _eigen_nll(lam, proj2, np.exp(grid))
     i = int(np.argmin(values))
     best_t, best = grid[i], values[i]
     lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
     if hi > lo:
-        result = optimize.minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6})
+        result = optimize.minimize_scalar(lambda t: float(_eigen_nll(lam, proj2, math.exp(t))), bounds=(lo, hi), method="bounded",
+                                          options={"xatol": 1e-6})
         if result.fun < best:
             best_t, best = float(result.x), float(result.fun)
     return float(np.clip(math.exp(best_t), lower, upper)), (best + 0.5 * M * math.log(2 * math.pi)) / M
@@ -333,8 +336,7 @@ def select_candidates(kernels: list[Kernel], noise_vars: list[np.ndarray], X, Y,
                 noises[c, j], nll = _noise_by_marginal_likelihood(lam[j], proj2[j], lower[j], upper[j])
             else:
                 noises[c, j] = noise_var[j]
-                d = np.maximum(lam[j], 0.0) + noise_var[j]
-                nll = (0.5 * np.sum(proj2[j] / d) + 0.5 * np.sum(np.log(d)) + 0.5 * M * math.log(2 * math.pi)) / M
+                nll = (float(_eigen_nll(np.maximum(lam[j], 0.0), proj2[j], noise_var[j])) + 0.5 * M * math.log(2 * math.pi)) / M
             lml[c, j] = -nll
     return {"chosen": np.argmax(lml, axis=0), "noise_var": noises, "lml_per_point": lml}
 
