@@ -103,6 +103,13 @@ def negative_log_marginal_likelihood(kernel: Kernel, X: torch.Tensor, Y: torch.T
     return _GaussianNLL.apply(kernel.forward(X, X), noise_var, Y)
 
 
+#: Revision of the hyperparameter search, for cache keys of trained models (2: each output's noise
+#: chosen by marginal likelihood on a selection set of training points the search did not see,
+#: optionally among several searches; 1: one search per output on one subset, its own noise). Bump it
+#: when the search changes in a way :class:`TrainingOptions`' fields do not show.
+SEARCH_REVISION = 2
+
+
 @dataclass(frozen=True)
 class TrainingOptions:
     """How hyperparameters are searched.

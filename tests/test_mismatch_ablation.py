@@ -93,3 +93,5 @@ def test_other_training_defaults_give_another_model_key(monkeypatch):
     after = variant.model_key()
     assert after != before and after["training"]["noise_floor"] == 1e-6
     assert {k: v for k, v in after.items() if k != "training"} == {k: v for k, v in before.items() if k != "training"}
+    monkeypatch.setattr(ablation, "SEARCH_REVISION", ablation.SEARCH_REVISION + 1)  # a change of the search the fields do not show
+    assert variant.model_key()["training"]["revision"] == after["training"]["revision"] + 1

@@ -135,7 +135,7 @@ def test_keys_follow_the_excitation_revision(monkeypatch):
 
 
 def test_model_key_follows_the_training_revision(monkeypatch):
-    """A change of the hyperparameter search (TRAINING) makes cached models stale; the data stay."""
+    """A change of the hyperparameter search (gp.SEARCH_REVISION) makes cached models stale; the data stay."""
     before = (SMALL.data_key("train"), SMALL.model_key("gip", "fp"))
-    monkeypatch.setattr(learning, "TRAINING", learning.TRAINING + 1)
+    monkeypatch.setattr(learning, "SEARCH_REVISION", learning.SEARCH_REVISION + 1)
     assert SMALL.data_key("train") == before[0] and SMALL.model_key("gip", "fp") != before[1]

@@ -26,7 +26,7 @@ import numpy as np
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.experiments import TrackingConfig, run_tracking
-from gpfl_drake.gp import TrainingOptions
+from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
 from gpfl_drake.gp_model import GPInverseDynamics, train_inverse_dynamics
 from gpfl_drake.mismatch.coverage import EXCITATION_SEEDS, ReferenceExcitation, collect_on_references, distance_to_task, task_states
 from gpfl_drake.mismatch.options import SCENARIOS, TrueRobot
@@ -124,8 +124,9 @@ class Variant:
 
 
 def training_key(options: TrainingOptions) -> dict:
-    """``options`` as cache keys and the records' settings hold them (``verbose`` changes nothing)."""
-    return {k: v for k, v in asdict(options).items() if k != "verbose"}
+    """``options`` as cache keys and the records' settings hold them (``verbose`` changes nothing),
+    with the search's revision (:data:`~gpfl_drake.gp.SEARCH_REVISION`)."""
+    return {**{k: v for k, v in asdict(options).items() if k != "verbose"}, "revision": SEARCH_REVISION}
 
 
 #: The ablation's rows: the issue's starting point, then one lever at a time (see docs/mismatch.md).

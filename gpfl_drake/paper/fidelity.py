@@ -26,11 +26,11 @@ import torch
 
 from gpfl_drake import __version__
 from gpfl_drake.data import InverseDynamicsDataset
-from gpfl_drake.gp import GPPosterior, TrainingOptions, fit_hyperparameters
+from gpfl_drake.gp import SEARCH_REVISION, GPPosterior, TrainingOptions, fit_hyperparameters
 from gpfl_drake.gp_model import make_kernel
 from gpfl_drake.kernels import GIP, QuadraticProducts
 from gpfl_drake.metrics import nmse_percent
-from gpfl_drake.paper.learning import TRAINING, LearningConfig, load_or_collect
+from gpfl_drake.paper.learning import LearningConfig, load_or_collect
 from gpfl_drake.progress import bar
 from gpfl_drake.validation import integer
 
@@ -254,7 +254,7 @@ def run_ablation(data: WideData = WIDE, variants=ABLATION, cache_dir: Path | Non
     with bar(len(variants), "ablation", progress, unit="row") as shown:
         for variant in variants:
             shown.set_postfix_str(variant.name)
-            key = _digest({"data": asdict(data), "variant": asdict(variant), "version": __version__, "training": TRAINING})
+            key = _digest({"data": asdict(data), "variant": asdict(variant), "version": __version__, "training": SEARCH_REVISION})
             path = Path(cache_dir) / f"ablation-{key}.json" if cache_dir else None
             if path is not None and path.is_file():
                 row = json.loads(path.read_text())

@@ -15,7 +15,7 @@ import numpy as np
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake import __version__
 from gpfl_drake.data import DataFileError, InverseDynamicsDataset
-from gpfl_drake.gp import TrainingOptions
+from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
 from gpfl_drake.gp_model import KERNELS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
 from gpfl_drake.metrics import nmse_percent
 from gpfl_drake.plant import PlantOptions, joint_names, joint_types, make_controller_plant, plant_fingerprint
@@ -24,12 +24,6 @@ from gpfl_drake.plant import PlantOptions, joint_names, joint_types, make_contro
 #: Revision of the excitation's construction in the cache keys (2: each joint's room measured below
 #: and above the centre, not the nearer side's room on both).
 EXCITATION = 2
-
-#: Revision of the hyperparameter search in the model cache keys (2: each joint's noise chosen by
-#: marginal likelihood on a selection set of training points the search did not see, optionally
-#: among several searches; 1: one search per joint on one subset, its own noise). A cached model
-#: of another revision is not reused.
-TRAINING = 2
 
 
 @dataclass(frozen=True)
@@ -124,7 +118,7 @@ class LearningConfig:
     def model_key(self, kernel: str, fingerprint: str) -> str:
         """Cache key of a fitted model: the whole configuration, the robot and the library version."""
         return _digest({"config": asdict(self), "kernel": kernel, "fingerprint": fingerprint, "version": __version__,
-                        "excitation": EXCITATION, "training": TRAINING})
+                        "excitation": EXCITATION, "training": SEARCH_REVISION})
 
 
 #: The learning settings on the command line (``examples/track.py``, ``examples/learn.py``): flag →
