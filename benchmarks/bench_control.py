@@ -180,8 +180,7 @@ def long_step_record(wall_s, cpu_s, before, after, gc_runs, probe=None) -> dict:
     switches = after.ru_nivcsw - before.ru_nivcsw
     faults = (after.ru_minflt - before.ru_minflt) + (after.ru_majflt - before.ru_majflt)
     if cpu_s < 0.5 * wall_s:
-        cause = (StepProbe.cause(probe) if probe and probe["run_ms"] < 0.5 * probe["wall_ms"] else None) or \
-            ("preempted" if switches else "not running")
+        cause = (StepProbe.cause(probe) if probe else None) or ("preempted" if switches else "not running")  # None: it ran
     else:
         cause = "gc" if gc_runs else "page faults" if faults else "ran"
     record = {"wall_ms": round(wall_s * 1e3, 3), "cpu_ms": round(cpu_s * 1e3, 3), "involuntary_switches": switches,
