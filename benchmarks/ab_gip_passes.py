@@ -13,7 +13,8 @@ processes (``--processes``).
     python benchmarks/ab_gip_passes.py --rev eb867d3 --evict-mb 4 --variants 2:512 2:256 7:512 2:none
 
 Prints one line per process and round: the medians [µs] and new/old of each variant (``G:B``:
-G outputs per loop, all outputs over each block of B training points; ``none``: no blocks;
+G outputs per loop in one fused loop, all outputs over each block of B training points; ``split:B``: each
+output's work on a block in short loops, ``_gipkernel.SPLIT``; ``none``: no blocks;
 ``G:B:I``: compiled with LLVM's loop interleave fixed at I; ``default``: the working tree's own), one thread, with ``--evict-mb`` MB of other memory read between calls
 (what the simulator's own work between control steps does to the caches; 0: warm).
 """
@@ -49,13 +50,14 @@ def synthetic_evaluator(n: int = 7, N: int = 5000, seed: int = 0):
 
 
 def _variant(text: str):
-    """``(group, block, interleave)`` of ``G:B[:I]``; None for ``default``."""
+    """``(group, block, interleave, split)`` of ``G:B[:I]`` (the fused loop) or ``split:B[:I]``; None for ``default``."""
     if text == "default":
         return None
     group, block, *interleave = text.split(":")
     if len(interleave) > 1:
         raise ValueError(text)
-    return int(group), None if block == "none" else int(block), int(interleave[0]) if interleave else None
+    split = group == "split"
+    return 1 if split else int(group), None if block == "none" else int(block), int(interleave[0]) if interleave else None, split
 
 
 def one_process(rev: str, variants: list[str], rounds: int, calls: int, evict_mb: float) -> None:
@@ -72,7 +74,7 @@ def one_process(rev: str, variants: list[str], rounds: int, calls: int, evict_mb
 
     for text in variants:
         parameters = _variant(text)
-        source = new_kernel.module_source(KINDS) if parameters is None else new_kernel.module_source(KINDS, *parameters[:2])
+        source = new_kernel.module_source(KINDS) if parameters is None else new_kernel.module_source(KINDS, *parameters[:2], split=parameters[3])
         module = _kernelcache._run(source, f"ab_{len(modules)}", f"<ab {text}>", cache=False)
         if parameters is not None and parameters[2] is not None:
             with _vector_interleave(parameters[2]):  # LLVM's loop interleave fixed while it compiles
@@ -97,7 +99,7 @@ def one_process(rev: str, variants: list[str], rounds: int, calls: int, evict_mb
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rev", default="HEAD", help="the git revision whose _gipkernel.py is 'old' (default HEAD)")
-    parser.add_argument("--variants", nargs="+", default=["default"], help="G:B[:I] (outputs per loop : block size or 'none' [: LLVM loop interleave]), or 'default'")
+    parser.add_argument("--variants", nargs="+", default=["default"], help="G:B[:I] (fused loop, outputs per loop : block size or 'none' [: LLVM loop interleave]), split:B[:I], or 'default'")
     parser.add_argument("--processes", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--calls", type=int, default=400, help="calls of each module per round")
@@ -110,7 +112,7 @@ def main(argv=None) -> int:
         try:
             _variant(text)
         except ValueError:
-            parser.error(f"--variants: {text!r} is not G:B[:I] (e.g. 2:512, 7:none, 1:512:2) or 'default'")
+            parser.error(f"--variants: {text!r} is not G:B[:I] (e.g. 2:512, 7:none, 1:512:2), split:B[:I] or 'default'")
     if args.child:
         one_process(args.rev, args.variants, args.rounds, args.calls, args.evict_mb)
         return 0

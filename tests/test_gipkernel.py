@@ -28,9 +28,10 @@ def test_the_gip_pass_is_a_cached_module(tmp_path, monkeypatch):
 
 
 def test_blocked_gip_pass_equals_the_unblocked_one():
-    """The GIP pass over blocks of training points (every output per block, sums added per block) and
-    with one or two outputs per loop gives the same sums to round-off, for blocks that divide the
-    span, do not, and exceed it, and an odd output count."""
+    """The GIP pass over blocks of training points (every output per block, sums added per block),
+    with one or two outputs per fused loop or in the split loops (one per joint factor, SPLIT),
+    gives the same sums to round-off, for blocks that divide the span, do not, and exceed it, and
+    an odd output count."""
     import numpy as np
 
     from gpfl_drake.fastpath._codegen import CHUNKS
@@ -42,9 +43,13 @@ def test_blocked_gip_pass_equals_the_unblocked_one():
             rng.normal(0, 1, (n, N)), rng.normal(0, 1, (n, N)), rng.normal(0, 1, (J, N)), rng.normal(0, 1, (J, n)), rng.normal(0, 1, (J, n)),
             rng.normal(0, 1, J), rng.normal(0, 1, (J, n)), rng.normal(0, 1, (J, n)))
     results = {}
-    for group, block in ((2, None), (1, None), (1, 3), (2, 4), (1, 64)):
-        module = _kernelcache._run(_gipkernel.module_source(kinds, group, block), f"test_gip_{group}_{block}", "<test>", cache=False)
-        results[group, block] = module.run_1(*args, np.empty((CHUNKS, J, n + 2)))
+    variants = ((2, None, False), (1, None, False), (1, 3, False), (2, 4, False), (1, 64, False), (1, None, True), (1, 3, True), (1, 64, True))
+    for group, block, split in variants:
+        source = _gipkernel.module_source(kinds, group, block, split)
+        module = _kernelcache._run(source, f"test_gip_{group}_{block}_{split}", "<test>", cache=False)
+        results[group, block, split] = module.run_1(*args, np.empty((CHUNKS, J, n + 2)))
     for key, parts in results.items():
-        for got, want in zip(parts, results[2, None]):
+        for got, want in zip(parts, results[2, None, False]):
             np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
+    with pytest.raises(ValueError, match="one output per loop"):
+        _gipkernel.kernel_source(kinds, group=2, split=True)

@@ -13,12 +13,14 @@ as :meth:`~gpfl_drake.kernels.RevoluteFactor.features` forms them (a revolute fa
     acc[j, n]     = Σ_k P_jk               (ĝ before the offset ``σ0``)
     acc[j, n + 1] = Σ_k P_jk ((w1_j∘q̇)·V_k)((w2_j∘q̇)·V_k)    (the velocity part of n̂)
 
-in one pass, without intermediate arrays: the training points in blocks of :data:`BLOCK`, every
-output's loop (:data:`GROUP` outputs each) over one block while its inputs are in L2, each loop's
-sums added into ``acc`` (the per-output coefficients of the query, ``W ∘ φ(q)`` and ``w∘q̇``, formed
-once per pass). The loop body is generated as source text for the
-joint types (every sum over joints written out), so LLVM vectorises it over training points;
-a Python loop or a runtime-length inner loop would not vectorise.
+in one pass over the training points, in blocks of :data:`BLOCK`: every output's work runs over one
+block while its inputs are in L2, and its sums are added into ``acc`` (the per-output coefficients
+of the query, ``W ∘ φ(q)`` and ``w∘q̇``, formed once per pass). An output's work on a block is a
+few short loops (:data:`SPLIT`): one per joint factor, multiplying ``P`` in a block-sized buffer
+(in L1), one for the velocity term, one for the sums; the only intermediate arrays are those two
+buffers. The loop bodies are generated as source text for the joint types (every sum over joints
+written out), so LLVM vectorises them over training points; a Python loop or a runtime-length
+inner loop would not vectorise.
 
 The training points are split into ``CHUNKS`` fixed halves summed in a fixed order, with two
 wrappers over one noinline span (:mod:`gpfl_drake.fastpath._codegen`): on the calling thread or on
@@ -51,12 +53,23 @@ GROUP = 1
 #: blocks, benchmarks/README.md). None: each output group over all points in turn.
 BLOCK = 512
 
+#: Each output's work on a block in short loops instead of one: one loop per joint factor (its
+#: few coefficients stay in registers; the running product ``P`` in a block-sized buffer, in L1),
+#: one for the velocity term, one for the sums. The fused loop holds nine running sums and some
+#: fifty coefficients at once, more than sixteen 256-bit registers: LLVM keeps the coefficients on
+#: the stack and reloads them for every vector (an AMD EPYC, same-process A/B: 0.89-0.95 of the
+#: fused loop; benchmarks/README.md). False: the fused loop, ``group`` outputs each.
+SPLIT = True
 
-def kernel_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None = BLOCK) -> str:
+
+def kernel_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None = BLOCK, split: bool = SPLIT) -> str:
     """Source text of ``span(...)`` for joints of the given kinds (``"revolute"``/``"prismatic"``):
     ``group`` outputs per loop over the training points, all outputs over each ``block`` points
-    (None: all outputs over the whole span, one group after another)."""
+    (None: all outputs over the whole span, one group after another); ``split``: each output's
+    work on a block as :data:`SPLIT` says (one output per loop only)."""
     n = len(kinds)
+    if split and group != 1:
+        raise ValueError(f"the split loops serve one output per loop; got group={group}")
     lines = ["def span(q, v, W, S, Cc, A, V, alpha, w1, w2, lo, hi, acc):", "    noinline()", "    vectors_512()"]
     w = lines.append
     for i, kind in enumerate(kinds):  # the query's features φ(q_i), as the kernel's features() forms them
@@ -87,6 +100,25 @@ def kernel_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None 
             return f"(m{g}_{i}_a + s{i} * (k{g}_{i}_0 + m{g}_{i}_b * s{i} + k{g}_{i}_4 * c{i}) + k{g}_{i}_1 * c{i})"
         return f"(k{g}_{i}_1 + s{i} * (k{g}_{i}_0 + k{g}_{i}_2 * s{i}))"
 
+    def emit_split(pad):  # output j0 over the points b0 .. b1 − 1, one short loop per joint factor (SPLIT)
+        p, q = " " * pad, " " * (pad + 4)
+        for i, kind in enumerate(kinds):
+            names = [f"m0_{i}_a", f"k0_{i}_0", f"m0_{i}_b", f"k0_{i}_4", f"k0_{i}_1"] if kind == "revolute" else [f"k0_{i}_1", f"k0_{i}_0", f"k0_{i}_2"]
+            w(p + "; ".join(f"{x} = kc[j0, {i}, {f}]" for f, x in enumerate(names)))
+        w(p + "; ".join(f"p0_{d} = pr[j0, 0, {d}]; r0_{d} = pr[j0, 1, {d}]" for d in range(n)))
+        w(p + "al0 = alpha[j0, b0:b1]")
+        for i, kind in enumerate(kinds):
+            w(p + "for k in range(b1 - b0):")
+            w(q + f"s{i} = S{i}[k]" + (f"; c{i} = C{i}[k]" if kind == "revolute" else ""))
+            w(q + (f"Pb[k] = al0[k] * {factor(0, i, kind)}" if i == 0 else f"Pb[k] *= {factor(0, i, kind)}"))
+        w(p + "for k in range(b1 - b0):")
+        w(q + "; ".join(f"x{d} = V{d}[k]" for d in range(n)))
+        w(q + "Qb[k] = Pb[k] * (" + " + ".join(f"p0_{d} * x{d}" for d in range(n)) + ") * (" + " + ".join(f"r0_{d} * x{d}" for d in range(n)) + ")")
+        w(p + "; ".join(f"t0_{d} = 0.0" for d in range(n + 2)))
+        w(p + "for k in range(b1 - b0):")
+        w(q + "P0 = Pb[k]; " + "; ".join(f"t0_{d} += P0 * A{d}[k]" for d in range(n)) + f"; t0_{n} += P0; t0_{n + 1} += Qb[k]")
+        w(p + "; ".join(f"acc[j0, {d}] += t0_{d}" for d in range(n + 2)))
+
     def emit(G, pad):  # outputs j0 .. j0 + G − 1 in one loop over the points b0 .. b1 − 1
         p = " " * pad
         for g in range(G):
@@ -115,12 +147,17 @@ def kernel_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None 
             w(p + "; ".join(f"acc[j0 + {g}, {d}] += t{g}_{d}" for d in range(n + 2)))
 
     size = "hi - lo" if block is None else str(int(block))
+    if split:  # the product of the factors and the velocity term, per point of a block (in L1)
+        w(f"    Pb = np.empty(max(1, {size})); Qb = np.empty(max(1, {size}))")
     w(f"    for b0 in range(lo, hi, max(1, {size})):")
     w(f"        b1 = min(b0 + max(1, {size}), hi)")
     for i, kind in enumerate(kinds):
         cos = f"; C{i} = Cc[{i}, b0:b1]" if kind == "revolute" else ""
         w(f"        S{i} = S[{i}, b0:b1]{cos}; A{i} = A[{i}, b0:b1]; V{i} = V[{i}, b0:b1]")
-    if group == 1:
+    if split:
+        w("        for j0 in range(J):")
+        emit_split(12)
+    elif group == 1:
         w("        for j0 in range(J):")
         emit(1, 12)
     else:
@@ -155,12 +192,12 @@ _FINISH = '''    J, n = wa.shape
 '''
 
 
-def module_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None = BLOCK) -> str:
+def module_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None = BLOCK, split: bool = SPLIT) -> str:
     """The whole generated module for the joint types: the span and its parallel wrapper."""
     args = "q, v, W, S, Cc, A, V, alpha, w1, w2"
     wrappers = "".join(chunked(f"run_{threads}", "span", args + ", sigma0, wa, F", threads, span_args=args, size_of="S.shape[1]",
                                finish=_FINISH) for threads in THREADS)
-    return _MODULE.format(kinds=list(kinds), chunks=CHUNKS, noinline=NOINLINE_SOURCE, vectors_512=VECTORS_512_SOURCE, span=kernel_source(kinds, group, block), wrappers=wrappers)
+    return _MODULE.format(kinds=list(kinds), chunks=CHUNKS, noinline=NOINLINE_SOURCE, vectors_512=VECTORS_512_SOURCE, span=kernel_source(kinds, group, block, split), wrappers=wrappers)
 
 
 @lru_cache(maxsize=None)
