@@ -8,8 +8,9 @@ from gpfl_drake.fastpath import _gipkernel, _kernelcache
 
 
 def test_gip_pass_source_is_specialised_to_joint_types():
-    src = _gipkernel.kernel_source(("revolute", "prismatic"))
+    src = _gipkernel.module_source(("revolute", "prismatic"))
     assert "np.sin(q[0])" in src and "np.sin(q[1])" not in src  # the prismatic joint uses q itself
+    assert src.count("np.sin(q[0])") == len(_gipkernel.THREADS)  # once per wrapper (per pass), not per chunk
     with pytest.raises(ValueError, match="revolute"):
         _gipkernel.compiled_pass(("revolute", "helical"))
 

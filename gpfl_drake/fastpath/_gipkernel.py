@@ -70,27 +70,8 @@ def kernel_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None 
     n = len(kinds)
     if split and group != 1:
         raise ValueError(f"the split loops serve one output per loop; got group={group}")
-    lines = ["def span(q, v, W, S, Cc, A, V, alpha, w1, w2, lo, hi, acc):", "    noinline()", "    vectors_512()"]
+    lines = ["def span(kc, pr, S, Cc, A, V, alpha, lo, hi, acc):", "    noinline()", "    vectors_512()", "    J = alpha.shape[0]"]
     w = lines.append
-    for i, kind in enumerate(kinds):  # the query's features φ(q_i), as the kernel's features() forms them
-        if kind == "revolute":
-            w(f"    s = np.sin(q[{i}]); c = np.cos(q[{i}])")
-            w(f"    f{i}_0 = s; f{i}_1 = c; f{i}_2 = 1.0; f{i}_3 = s * s; f{i}_4 = s * c; f{i}_5 = c * c")
-        else:
-            w(f"    f{i}_0 = q[{i}]; f{i}_1 = 1.0; f{i}_2 = q[{i}] * q[{i}]")
-    w("    J = alpha.shape[0]")
-    # the query's per-output constants, once per span: the factor coefficients (revolute with
-    # c² = 1 − s² folded in) and the velocity weights w1∘q̇, w2∘q̇
-    w(f"    kc = np.empty((J, {n}, 5)); pr = np.empty((J, 2, {n}))")
-    w("    for j in range(J):")
-    for i, kind in enumerate(kinds):
-        k = [f"W[{i}, j, {f}] * f{i}_{f}" for f in range(6 if kind == "revolute" else 3)]
-        if kind == "revolute":  # m_a = k2 + k5, k0, m_b = k3 − k5, k4, k1
-            vals = [f"{k[2]} + {k[5]}", k[0], f"{k[3]} - {k[5]}", k[4], k[1]]
-        else:  # k1, k0, k2
-            vals = [k[1], k[0], k[2]]
-        w("        " + "; ".join(f"kc[j, {i}, {f}] = {x}" for f, x in enumerate(vals)))
-    w("        " + "; ".join(f"pr[j, 0, {d}] = w1[j, {d}] * v[{d}]; pr[j, 1, {d}] = w2[j, {d}] * v[{d}]" for d in range(n)))
     w("    for j in range(J):")
     w(f"        for d in range({n + 2}):")
     w("            acc[j, d] = 0.0")
@@ -168,6 +149,33 @@ def kernel_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None 
     return "\n".join(lines) + "\n"
 
 
+def query_source(kinds: tuple[str, ...]) -> str:
+    """Source of the wrappers' prologue: the query's per-output constants, once per pass (both
+    chunks, and both threads, read them): the factor coefficients ``kc`` [J, n, 5] of ``W ∘ φ(q)``
+    (revolute with ``c² = 1 − s²`` folded in) and the velocity weights ``pr`` = (w1∘q̇, w2∘q̇)."""
+    n = len(kinds)
+    lines = []
+    w = lines.append
+    for i, kind in enumerate(kinds):  # the query's features φ(q_i), as the kernel's features() forms them
+        if kind == "revolute":
+            w(f"    s = np.sin(q[{i}]); c = np.cos(q[{i}])")
+            w(f"    f{i}_0 = s; f{i}_1 = c; f{i}_2 = 1.0; f{i}_3 = s * s; f{i}_4 = s * c; f{i}_5 = c * c")
+        else:
+            w(f"    f{i}_0 = q[{i}]; f{i}_1 = 1.0; f{i}_2 = q[{i}] * q[{i}]")
+    w("    J = alpha.shape[0]")
+    w(f"    kc = np.empty((J, {n}, 5)); pr = np.empty((J, 2, {n}))")
+    w("    for j in range(J):")
+    for i, kind in enumerate(kinds):
+        k = [f"W[{i}, j, {f}] * f{i}_{f}" for f in range(6 if kind == "revolute" else 3)]
+        if kind == "revolute":  # m_a = k2 + k5, k0, m_b = k3 − k5, k4, k1
+            vals = [f"{k[2]} + {k[5]}", k[0], f"{k[3]} - {k[5]}", k[4], k[1]]
+        else:  # k1, k0, k2
+            vals = [k[1], k[0], k[2]]
+        w("        " + "; ".join(f"kc[j, {i}, {f}] = {x}" for f, x in enumerate(vals)))
+    w("        " + "; ".join(f"pr[j, 0, {d}] = w1[j, {d}] * v[{d}]; pr[j, 1, {d}] = w2[j, {d}] * v[{d}]" for d in range(n)))
+    return "\n".join(lines) + "\n"
+
+
 # fastmath lets LLVM reassociate the sums over training points (vectorisation); results differ from
 # a sequential sum by round-off only. No NaN/Inf assumptions (nnan/ninf stay off), so a NaN still
 # propagates to the caller's finiteness check.
@@ -194,9 +202,9 @@ _FINISH = '''    J, n = wa.shape
 
 def module_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None = BLOCK, split: bool = SPLIT) -> str:
     """The whole generated module for the joint types: the span and its parallel wrapper."""
-    args = "q, v, W, S, Cc, A, V, alpha, w1, w2"
-    wrappers = "".join(chunked(f"run_{threads}", "span", args + ", sigma0, wa, F", threads, span_args=args, size_of="S.shape[1]",
-                               finish=_FINISH) for threads in THREADS)
+    args = "q, v, W, S, Cc, A, V, alpha, w1, w2, sigma0, wa, F"
+    wrappers = "".join(chunked(f"run_{threads}", "span", args, threads, span_args="kc, pr, S, Cc, A, V, alpha", size_of="S.shape[1]",
+                               prologue=query_source(kinds), finish=_FINISH) for threads in THREADS)
     return _MODULE.format(kinds=list(kinds), chunks=CHUNKS, noinline=NOINLINE_SOURCE, vectors_512=VECTORS_512_SOURCE, span=kernel_source(kinds, group, block, split), wrappers=wrappers)
 
 
