@@ -57,7 +57,7 @@ BLOCK = 512
 #: few coefficients stay in registers; the running product ``P`` in a block-sized buffer, in L1),
 #: one for the velocity term, one for the sums. The fused loop holds nine running sums and some
 #: fifty coefficients at once, more than sixteen 256-bit registers: LLVM keeps the coefficients on
-#: the stack and reloads them for every vector (an AMD EPYC, same-process A/B: 0.89-0.95 of the
+#: the stack and reloads them for every vector (an AMD EPYC, same-process A/B: 0.78-0.91 of the
 #: fused loop; benchmarks/README.md). False: the fused loop, ``group`` outputs each.
 SPLIT = True
 
