@@ -82,11 +82,12 @@ class TimedController(ModelBasedController):
         self.long_steps = []  # what happened during each step over DEADLINE_MS (long_step_record)
         self.states = []
         self._since_rest = time.perf_counter()
+        self._rested = False  # whether the thread slept (TimedController.rest) just before this step
 
     def _CalcTorque(self, context, output):
         if self.rest is not None and not self.samples:
             time.sleep(1.0)  # idle across a throttling period, whatever the set-up before this run took of it
-            self._since_rest = time.perf_counter()
+            self._since_rest, self._rested = time.perf_counter(), True
         usage, gc_runs, cpu = resource.getrusage(resource.RUSAGE_THREAD), GC_RUNS[0], time.thread_time()  # outside the timed part
         if self.probe is not None:
             self.probe.before()
@@ -101,11 +102,14 @@ class TimedController(ModelBasedController):
             cpu_s, usage_after = time.thread_time() - cpu, resource.getrusage(resource.RUSAGE_THREAD)
             probe = self.probe.after() if self.probe is not None else None  # from just before the inputs' computation to here
             self.long_steps.append(long_step_record(end - own, cpu_s, usage, usage_after, GC_RUNS[0] - gc_runs, probe))
+            # where in the run: its index, simulated time, and whether the thread had just slept (--fifo's rests)
+            self.long_steps[-1].update(step=len(self.samples) - 1, time_s=round(float(context.get_time()), 4), after_rest=self._rested)
+        self._rested = False
         if len(self.states) < 400 and len(self.samples) % 12 == 0:
             self.states.append((self._x.Eval(context).copy(), self._xd.Eval(context).copy(), self._ad.Eval(context).copy()))
         if self.rest is not None and end - self._since_rest > self.rest[0]:
             time.sleep(self.rest[1])
-            self._since_rest = time.perf_counter()
+            self._since_rest, self._rested = time.perf_counter(), True
 
 
 class TimedEvaluator:
