@@ -141,14 +141,14 @@ class TimedEvaluator:
 def timed(system_factory, config, repeats: int = 1):
     """Run the experiment ``repeats`` times; ``(results, {"step", "step_with_inputs", "model_in_step": samples}, long-step records, last system)``."""
     results, own, with_inputs, model, long_steps = [], [], [], [], []
-    for _ in range(repeats):
+    for repeat in range(repeats):
         system = system_factory()
         timed_system = TimedController(system.model, system.law, system._kp, system._kd, name=system.get_name())
         results.append(run_tracking(timed_system, config))
         own += timed_system.samples
         with_inputs += timed_system.samples_with_inputs
         model += timed_system._evaluator.samples
-        long_steps += timed_system.long_steps
+        long_steps += [{**record, "repeat": repeat} for record in timed_system.long_steps]
     samples = {"step": np.array(own), "step_with_inputs": np.array(with_inputs), "model_in_step": np.array(model)}
     return results, samples, long_steps, timed_system
 
