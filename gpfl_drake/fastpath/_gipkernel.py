@@ -81,13 +81,17 @@ def kernel_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None 
             return f"(m{g}_{i}_a + s{i} * (k{g}_{i}_0 + m{g}_{i}_b * s{i} + k{g}_{i}_4 * c{i}) + k{g}_{i}_1 * c{i})"
         return f"(k{g}_{i}_1 + s{i} * (k{g}_{i}_0 + k{g}_{i}_2 * s{i}))"
 
+    def load_output(g, row, p):  # output ``row``'s coefficients into the names factor() and the velocity sums read
+        for i, kind in enumerate(kinds):
+            names = [f"m{g}_{i}_a", f"k{g}_{i}_0", f"m{g}_{i}_b", f"k{g}_{i}_4", f"k{g}_{i}_1"] if kind == "revolute" else \
+                [f"k{g}_{i}_1", f"k{g}_{i}_0", f"k{g}_{i}_2"]
+            w(p + "; ".join(f"{x} = kc[{row}, {i}, {f}]" for f, x in enumerate(names)))
+        w(p + "; ".join(f"p{g}_{d} = pr[{row}, 0, {d}]; r{g}_{d} = pr[{row}, 1, {d}]" for d in range(n)))
+        w(p + f"al{g} = alpha[{row}, b0:b1]")
+
     def emit_split(pad):  # output j0 over the points b0 .. b1 − 1, one short loop per joint factor (SPLIT)
         p, q = " " * pad, " " * (pad + 4)
-        for i, kind in enumerate(kinds):
-            names = [f"m0_{i}_a", f"k0_{i}_0", f"m0_{i}_b", f"k0_{i}_4", f"k0_{i}_1"] if kind == "revolute" else [f"k0_{i}_1", f"k0_{i}_0", f"k0_{i}_2"]
-            w(p + "; ".join(f"{x} = kc[j0, {i}, {f}]" for f, x in enumerate(names)))
-        w(p + "; ".join(f"p0_{d} = pr[j0, 0, {d}]; r0_{d} = pr[j0, 1, {d}]" for d in range(n)))
-        w(p + "al0 = alpha[j0, b0:b1]")
+        load_output(0, "j0", p)
         for i, kind in enumerate(kinds):
             w(p + "for k in range(b1 - b0):")
             w(q + f"s{i} = S{i}[k]" + (f"; c{i} = C{i}[k]" if kind == "revolute" else ""))
@@ -103,12 +107,7 @@ def kernel_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None 
     def emit(G, pad):  # outputs j0 .. j0 + G − 1 in one loop over the points b0 .. b1 − 1
         p = " " * pad
         for g in range(G):
-            for i, kind in enumerate(kinds):
-                names = [f"m{g}_{i}_a", f"k{g}_{i}_0", f"m{g}_{i}_b", f"k{g}_{i}_4", f"k{g}_{i}_1"] if kind == "revolute" else \
-                    [f"k{g}_{i}_1", f"k{g}_{i}_0", f"k{g}_{i}_2"]
-                w(p + "; ".join(f"{x} = kc[j0 + {g}, {i}, {f}]" for f, x in enumerate(names)))
-            w(p + "; ".join(f"p{g}_{d} = pr[j0 + {g}, 0, {d}]; r{g}_{d} = pr[j0 + {g}, 1, {d}]" for d in range(n)))
-            w(p + f"al{g} = alpha[j0 + {g}, b0:b1]")
+            load_output(g, f"j0 + {g}", p)
             w(p + "; ".join(f"t{g}_{d} = 0.0" for d in range(n + 2)))
         w(p + "for k in range(b1 - b0):")
         q = p + "    "
