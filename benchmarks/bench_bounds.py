@@ -99,7 +99,7 @@ def bandwidths(calls: int = 60) -> dict:
 
 
 def passes():
-    """``{name: (call, bytes read per call)}`` for the three compiled passes, one thread."""
+    """``{name: (call, bytes read per call, output-points per call)}`` for the three compiled passes, one thread."""
     from ab_gip_passes import synthetic_evaluator as gip_evaluator
     from ab_se_passes import synthetic_evaluator as se_evaluator
 

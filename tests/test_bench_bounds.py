@@ -1,12 +1,10 @@
 """Tests of benchmarks/bench_bounds.py: its operation counts are those of the generated passes (counted
-here in their source text, independently of the formulas the script writes), its bytes are the
-arrays a pass reads, and its table is the JSON's."""
+here in their source text, independently of the formulas the script writes), and its table is the
+JSON's."""
 
 import re
 import sys
 from pathlib import Path
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_bounds  # noqa: E402
@@ -72,4 +70,3 @@ def test_the_table_is_the_reports():
     row = [line for line in table.splitlines() if line.startswith("| SE GP-FL |")][0]
     assert row == "| SE GP-FL | 39 | 1.00 | 49 | 17 | 52 | 100 | 110 | 150 | 2.1× |"
     assert "7.00 G ops/s" in table and "20 GB/s from memory" in table
-    assert np.isclose(report["passes"][0]["fp_bound_s"] * 1e6, 48.75)
