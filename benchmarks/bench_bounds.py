@@ -117,16 +117,11 @@ def passes():
 
 
 def time_pass(call, calls: int, evict_mb: int) -> float:
-    junk = np.ones(max(1, evict_mb * 2**20 // 8))
-    call()
-    samples = []
-    for _ in range(calls):
-        if evict_mb:
-            junk.sum()
-        start = time.perf_counter()
-        call()
-        samples.append(time.perf_counter() - start)
-    return float(np.median(samples))
+    """Median seconds of ``calls`` calls, ``evict_mb`` MB of other memory read before each (0: warm)."""
+    from ab_se_passes import interleaved_medians_us
+
+    junk = np.ones(evict_mb * 2**20 // 8) if evict_mb else None
+    return interleaved_medians_us([call], calls, junk)[0] * 1e-6
 
 
 def main(argv=None) -> int:
