@@ -1,6 +1,6 @@
 """A/B of the compiled SE passes: a git revision's ``gpfl_drake/fastpath/_sekernel.py`` against the
 working tree's, in one process, calls interleaved (old, new, old, new, ...), on a seeded synthetic
-posterior of the iiwa's size (7 joints, N = 5000, foldable constants).
+posterior of the iiwa's size (7 joints, N = 5000, foldable constants) or a trained model's (``--model``).
 
 On a shared machine absolute times drift by tens of percent within minutes; the ratio of
 interleaved medians does not. Each module is built as the evaluator builds it (the revision's own
@@ -12,6 +12,7 @@ process by a few percent (code placement), so compare over several processes (``
     python benchmarks/ab_se_passes.py --rev 319ed18 --evict-mb 1
     python benchmarks/ab_se_passes.py --processes 1 --evict-mb 4 --dce-blocks 256 512 1024   # and GP-FL-DCE blocked
     python benchmarks/ab_se_passes.py --processes 2 --evict-mb 4 --dce-interleaves 2 8        # and other LLVM interleaves
+    python benchmarks/ab_se_passes.py --model cache/model-se-*.npz --evict-mb 4              # the trained model (examples/track.py's cache)
 
 Prints one line per process and round: the medians [µs] and new/old of GP-FL and GP-FL-DCE, one
 thread, with ``--evict-mb`` MB of other memory read between calls (what the simulator's own work
@@ -76,15 +77,27 @@ def interleaved_medians_us(fns, calls: int, junk=None) -> list[float]:
     return [float(np.median(s)) * 1e6 for s in samples]
 
 
-def one_process(rev: str, rounds: int, calls: int, evict_mb: float, dce_blocks=(), dce_interleaves=()) -> None:
+def model_evaluator(path):
+    """The SE evaluator of a model file (``model.save``; e.g. examples/track.py's cache/model-se-*.npz)
+    and its training inputs: the trained iiwa model's constants instead of the synthetic ones."""
+    from gpfl_drake.gp_model import GPInverseDynamics
+
+    model = GPInverseDynamics.load(path)
+    if model.kernel_name != "se":
+        raise ValueError(f"{path}: an SE model is needed, this one is {model.kernel_name!r}")
+    return model.evaluator(), np.asarray(model.posterior.X)
+
+
+def one_process(rev: str, rounds: int, calls: int, evict_mb: float, dce_blocks=(), dce_interleaves=(), model=None) -> None:
     from gpfl_drake.fastpath import _kernelcache
     from gpfl_drake.fastpath import _sekernel as new_kernel
     from gpfl_drake.fastpath._codegen import CHUNKS
 
     old_kernel = module_at(rev, "_sekernel")
-    ev, X = synthetic_evaluator()
+    ev, X = synthetic_evaluator() if model is None else model_evaluator(model)
     n = J = ev.n
-    assert ev.folded
+    if not ev.folded:
+        raise ValueError("the A/B times the folded SE passes; these training constants are not foldable (_sekernel.foldable)")
     modules = []
     default_interleave = new_kernel.DCE_INTERLEAVE
     variants = [("old", old_kernel, None, None), ("new", new_kernel, None, None), *(("block", new_kernel, b, None) for b in dce_blocks),
@@ -131,17 +144,19 @@ def main(argv=None) -> int:
                         help="also time the working tree's GP-FL-DCE span blocked over B training points (every output per block)")
     parser.add_argument("--dce-interleaves", type=int, nargs="*", default=[], metavar="I",
                         help="also time the working tree's GP-FL-DCE span compiled with LLVM's loop interleave fixed at I")
+    parser.add_argument("--model", type=Path, default=None,
+                        help="time the SE evaluator of this model file (e.g. cache/model-se-*.npz) instead of the synthetic posterior")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if min(args.processes, args.rounds, args.calls) < 1 or args.evict_mb < 0:
         parser.error("--processes, --rounds and --calls must be >= 1, --evict-mb >= 0")
     if args.child:
-        one_process(args.rev, args.rounds, args.calls, args.evict_mb, args.dce_blocks, args.dce_interleaves)
+        one_process(args.rev, args.rounds, args.calls, args.evict_mb, args.dce_blocks, args.dce_interleaves, args.model)
         return 0
     for _ in range(args.processes):
         subprocess.run([sys.executable, __file__, "--child", "--rev", args.rev, "--rounds", str(args.rounds), "--calls", str(args.calls),
                         "--evict-mb", str(args.evict_mb), "--dce-blocks", *map(str, args.dce_blocks),
-                        "--dce-interleaves", *map(str, args.dce_interleaves)], check=True, env={**os.environ, "GPFL_DRAKE_KERNEL_CACHE": "off"})
+                        "--dce-interleaves", *map(str, args.dce_interleaves), *(["--model", str(args.model)] if args.model else [])], check=True, env={**os.environ, "GPFL_DRAKE_KERNEL_CACHE": "off"})
     return 0
 
 
