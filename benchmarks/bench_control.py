@@ -10,8 +10,9 @@ timed inside the simulation, two ways:
 - ``step_with_inputs``: the same, plus that upstream computation (the reference trajectory
   evaluated in Python, ~20 µs).
 
-Each GP controller's step median is also given over the exact-FL step median of one exact-FL run
-made just before it in the same condition. Inside each step the model's evaluator call is timed
+Each GP controller's step median is also given over the exact-FL step median of exact-FL runs
+alternating with its own in the same condition (exact, GP, exact, GP, ...; their steps pooled), and
+each of its runs over the exact-FL run just before it. Inside each step the model's evaluator call is timed
 too (``model_in_step``), and every step over 1 ms is recorded with what it was made of
 (:func:`long_step_record`: preempted, steal, or our own work; the kernel's view of the step from
 ``_load.StepProbe``: run, queued and unaccounted time, steal counters, interrupts).
@@ -215,18 +216,50 @@ def stats(samples) -> dict:
 def phase(factory, config, repeats: int, load: int, limit_s: float, load_cpus=None) -> tuple[dict, TimedController]:
     """``repeats`` timed runs with ``load`` busy processes competing (0: quiet; on ``load_cpus``,
     default every CPU); ``(record, last system)``."""
+    ((record, system),) = phases([factory], config, repeats, load, limit_s, load_cpus)
+    return record, system
+
+
+def phases(factories, config, repeats: int, load: int, limit_s: float, load_cpus=None) -> list[tuple[dict, TimedController]]:
+    """``repeats`` timed runs of each of ``factories``, alternating (a, b, a, b, ...), under one
+    condition as :func:`phase`; per factory ``(record, last system)``, the record with each run's
+    step median (``run_step_medians_ms``). Alternating, a machine whose speed drifts over minutes
+    slows every factory alike."""
+    runs = [([], {"step": [], "step_with_inputs": [], "model_in_step": []}, [], None) for _ in factories]
     with OtherCpu() as others:
         with BusyLoad(load, limit_s=limit_s, cpus=load_cpus) as busy:
             before = machine_load()
-            results, samples, long_steps, system = timed(factory, config, repeats)
+            for repeat in range(repeats):
+                for i, factory in enumerate(factories):
+                    results, samples, long_steps, _ = runs[i]
+                    r, s, steps, system = timed(factory, config, 1)
+                    results += r
+                    for key in samples:
+                        samples[key].append(s[key])
+                    long_steps += [{**record, "repeat": repeat} for record in steps]
+                    runs[i] = (results, samples, long_steps, system)
             still = busy.running()
     if still != load:
         raise RuntimeError(f"{load - still} of the {load} busy processes ended before the timed runs did (raise their limit_s)")
-    rtf = [r.realtime_factor for r in results]
-    return {"busy_processes": load, "other_processes_cores": others.cores, "steal_ms_per_s": others.steal_ms_per_s, "load_average_before": before,
-            "load_average_after": machine_load(), "step": stats(samples["step"]),
-            "step_with_inputs": stats(samples["step_with_inputs"]), "model_in_step": stats(samples["model_in_step"]),
-            "realtime_factor": float(np.median(rtf)), "realtime_factors": rtf, "long_step_causes": long_step_causes(long_steps), "long_steps": long_steps}, system
+    out = []
+    for results, samples, long_steps, system in runs:
+        rtf = [r.realtime_factor for r in results]
+        pooled = {key: np.concatenate(parts) for key, parts in samples.items()}
+        out.append(({"busy_processes": load, "other_processes_cores": others.cores, "steal_ms_per_s": others.steal_ms_per_s,
+                     "load_average_before": before, "load_average_after": machine_load(), "step": stats(pooled["step"]),
+                     "step_with_inputs": stats(pooled["step_with_inputs"]), "model_in_step": stats(pooled["model_in_step"]),
+                     "run_step_medians_ms": [float(np.median(s)) * 1e3 for s in samples["step"]],
+                     "realtime_factor": float(np.median(rtf)), "realtime_factors": rtf, "long_step_causes": long_step_causes(long_steps),
+                     "long_steps": long_steps}, system))
+    return out
+
+
+def step_ratio(record, reference) -> dict:
+    """``record``'s step median over ``reference``'s (pooled over their alternating runs), the
+    reference's median, and the ratio of each run to the reference run just before it."""
+    return {"exact_fl_step_median_ms": reference["step"]["median_ms"],
+            "step_median_over_exact_fl": record["step"]["median_ms"] / reference["step"]["median_ms"],
+            "run_step_medians_over_exact_fl": [a / b for a, b in zip(record["run_step_medians_ms"], reference["run_step_medians_ms"])]}
 
 
 def machine_load() -> list[float]:
@@ -334,17 +367,17 @@ def main(argv=None) -> int:
     exact_factory = lambda: exact_model_controller(config)  # noqa: E731
 
     def run_entry(kernel, controller, threads, factory, adjacent_exact=False):
-        """Every condition in turn; ``adjacent_exact``: each preceded by one exact-FL run in the same
-        condition, the reference of the step ratio (so that a machine whose speed drifts during the
-        benchmark compares like with like)."""
+        """Every condition in turn; ``adjacent_exact``: each of its runs preceded by an exact-FL run
+        in the same condition (exact, GP, exact, GP, ...), the pooled exact-FL steps the reference
+        of the step ratio, so that a machine whose speed drifts during the benchmark compares like
+        with like (:func:`phases`, :func:`step_ratio`)."""
         entry, system = {"kernel": kernel, "controller": controller, "threads": threads}, None
         for load in conditions:
             if adjacent_exact:
-                reference, _ = phase(exact_factory, config, 1, load, limit_s, args.load_cpus)
-            record, system = phase(factory, config, args.repeats, load, limit_s, args.load_cpus)
-            if adjacent_exact:
-                record["exact_fl_step_median_ms"] = reference["step"]["median_ms"]
-                record["step_median_over_exact_fl"] = record["step"]["median_ms"] / reference["step"]["median_ms"]
+                (reference, _), (record, system) = phases([exact_factory, factory], config, args.repeats, load, limit_s, args.load_cpus)
+                record.update(step_ratio(record, reference))
+            else:
+                record, system = phase(factory, config, args.repeats, load, limit_s, args.load_cpus)
             entry["loaded" if load else "quiet"] = record
             st = record["step"]
             print(f"{kernel} {controller} threads={threads} {'loaded' if load else 'quiet'}: step median {st['median_ms']:.3f} ms, "

@@ -13,7 +13,8 @@ over the deadline, and the targets, each with its rows' numbers:
 - under load (one thread): every GP controller's step p99 ≤ :data:`P99_TARGET_MS` and no step
   over the deadline (1 ms);
 - quiet (one thread): every GP controller's step median ≤ :data:`RATIO_TARGET` × the exact-FL
-  step of the run made just before it, in the same condition.
+  step of the exact-FL runs alternating with its own, in the same condition (with the range of
+  its runs' ratios to the exact-FL run just before each, where recorded).
 
 ``bench_control.py`` prints the same tables at the end of a run.
 """
@@ -88,9 +89,13 @@ def targets(report) -> list[tuple[str, bool, str]]:
         over = [(name(e), e["loaded"]["step"]["over_1ms"], e["loaded"]["step"]["count"], _causes(e["loaded"])) for e in gp]
         out.append((f"{report['busy_processes']} busy, one thread: no step over {report.get('deadline_ms', 1.0)} ms", all(v == 0 for _, v, _, _ in over),
                     ", ".join(f"{k} {v} of {c}" + (f" ({why})" if v else "") for k, v, c, why in over)))
-    ratio = [(name(e), e["quiet"].get("step_median_over_exact_fl")) for e in gp]
-    out.append((f"quiet, one thread: step median ≤ {RATIO_TARGET:g}× the exact-FL step", all(v is not None and v <= RATIO_TARGET for _, v in ratio),
-                ", ".join(f"{k} {v:.1f}×" if v is not None else f"{k} (no ratio)" for k, v in ratio)))
+    ratio = [(name(e), e["quiet"].get("step_median_over_exact_fl"), e["quiet"].get("run_step_medians_over_exact_fl")) for e in gp]
+
+    def runs(per_run):
+        return f" (runs {min(per_run):.1f}-{max(per_run):.1f}×)" if per_run else ""
+
+    out.append((f"quiet, one thread: step median ≤ {RATIO_TARGET:g}× the exact-FL step", all(v is not None and v <= RATIO_TARGET for _, v, _ in ratio),
+                ", ".join(f"{k} {v:.1f}×{runs(per_run)}" if v is not None else f"{k} (no ratio)" for k, v, per_run in ratio)))
     return out
 
 
