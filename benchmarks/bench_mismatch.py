@@ -3,9 +3,9 @@
 The chosen controller (:data:`gpfl_drake.mismatch.ablation.CHOSEN`: URDF + GP residual, trained on
 the default mismatch scenario, from ``--mismatch-cache`` or trained there) is timed inside the
 running 5 s simulation exactly as ``bench_control.py`` times the paper's controllers (its
-``TimedController``, ``phase`` and statistics, imported): median, p99, p99.9, maximum and the steps
-over 1 ms, each GP controller preceded by one exact-FL run whose median is its ratio's reference
-(the machine's speed drifts within a benchmark). The paper's GP-FL-DCE (SE, GIP) come from the
+``TimedController``, ``phases`` and statistics, imported): median, p99, p99.9, maximum and the steps
+over 1 ms, each GP controller's runs alternating with exact-FL runs whose pooled median is its
+ratio's reference (the machine's speed drifts within a benchmark; ``bench_control.step_ratio``). The paper's GP-FL-DCE (SE, GIP) come from the
 paper's learning cache (``--cache``), as in ``bench_control.py``. The runs simulate the nominal iiwa
 (a controller's step costs the same whichever plant it drives).
 
@@ -38,7 +38,7 @@ from gpfl_drake.paper.study import gp_controller
 from gpfl_drake.systems import ModelBasedController
 
 from _machine import machine_record  # benchmarks/_machine.py (this directory is on sys.path)
-from bench_control import DEADLINE_MS, phase  # benchmarks/bench_control.py: the same timing
+from bench_control import DEADLINE_MS, phase, phases, step_ratio  # benchmarks/bench_control.py: the same timing
 
 
 def main(argv=None) -> int:
@@ -76,10 +76,8 @@ def main(argv=None) -> int:
     record, _ = phase(exact, config, args.repeats, 0, limit_s)
     report["runs"].append({"controller": "exact FL", **record})
     for name, factory in factories.items():
-        reference, _ = phase(exact, config, 1, 0, limit_s)
-        record, _ = phase(factory, config, args.repeats, 0, limit_s)
-        record["exact_fl_step_median_ms"] = reference["step"]["median_ms"]
-        record["step_median_over_exact_fl"] = record["step"]["median_ms"] / reference["step"]["median_ms"]
+        (reference, _), (record, _) = phases([exact, factory], config, args.repeats, 0, limit_s)  # exact, GP, exact, GP, ...
+        record.update(step_ratio(record, reference))
         report["runs"].append({"controller": name, **record})
         st = record["step"]
         print(f"{name}: median {st['median_ms']:.3f} ms, p99 {st['p99_ms']:.3f}, {st['over_1ms']} over 1 ms", file=sys.stderr)
