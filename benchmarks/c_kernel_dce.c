@@ -44,8 +44,14 @@ static inline v8d vexp(v8d x) {
 }
 static inline v8d ld(const double *p) { v8d v; memcpy(&v, p, 64); return v; }
 static inline double hsum(v8d v) { double s = 0; for (int i = 0; i < 8; i++) s += v[i]; return s; }
-// rows: U[D][N], H[J][NW][N] (8 rows of H then Pn as row 8)
-void dce_rows(const double *z, const double *c, const double *U, const double *H, double *acc) {
+static const double PV[9] = {2.481127716138855e-05, 0.0001985096004518549, 0.00138888877532927, 0.008333332197684121,
+  0.04166666666715956, 0.16666666667159585, 0.49999999999999944, 0.9999999999999942, 1.0};
+static inline v8d pq(v8d r) { v8d p = (v8d){0} + P[0]; for (int i = 1; i < 12; i++) p = p * r + P[i]; return p; }
+static inline v8d pv(v8d r) { v8d p = (v8d){0} + PV[0]; for (int i = 1; i < 9; i++) p = p * r + PV[i]; return p; }
+// rows: U[D][N], H[J][NW][N] (8 rows of H then Pn as row 8). narrow: both exponentials as the
+// polynomials on centred exponents (every block narrow; here the centres are 0); a constant
+// argument, so each caller gets its own specialised loop.
+static inline void dce_rows_as(const double *z, const double *c, const double *U, const double *H, double *acc, const int narrow) {
   memset(acc, 0, sizeof(double) * NJ * NW);
   for (int b0 = 0; b0 < NPTS; b0 += BLK) {
     int b1 = b0 + BLK < NPTS ? b0 + BLK : NPTS;
@@ -53,18 +59,19 @@ void dce_rows(const double *z, const double *c, const double *U, const double *H
       v8d t[NW] = {0};
       const double *zj = z + j * D;
       for (int k = b0; k + 8 <= b1; k += 8) {
-        v8d e = (v8d){0} + c[2 * j], f = (v8d){0} + c[2 * j + 1];
+        v8d e = (v8d){0} + c[2 * j], g = (v8d){0} + c[2 * j + 1];
         for (int d = 0; d < NQ; d++) e += zj[d] * ld(U + d * NPTS + k);
-        for (int d = NQ; d < D; d++) f += zj[d] * ld(U + d * NPTS + k);
-        f += e;
-        v8d a = vexp(e);
+        for (int d = NQ; d < D; d++) g += zj[d] * ld(U + d * NPTS + k);
+        v8d a = narrow ? pq(e) : vexp(e);
         for (int i = 0; i < NW - 1; i++) t[i] += a * ld(H + (j * NW + i) * NPTS + k);
-        t[NW - 1] += vexp(f) * ld(H + (j * NW + NW - 1) * NPTS + k);
+        t[NW - 1] += (narrow ? a * pv(g) : vexp(g + e)) * ld(H + (j * NW + NW - 1) * NPTS + k);
       }
       for (int i = 0; i < NW; i++) acc[j * NW + i] += hsum(t[i]);
     }
   }
 }
+void dce_rows(const double *z, const double *c, const double *U, const double *H, double *acc) { dce_rows_as(z, c, U, H, acc, 0); }
+void dce_narrow(const double *z, const double *c, const double *U, const double *H, double *acc) { dce_rows_as(z, c, U, H, acc, 1); }
 // interleaved: Ui[NB8][D][8], Hi[J][NB8][NW][8]
 void dce_inter(const double *z, const double *c, const double *Ui, const double *Hi, double *acc) {
   memset(acc, 0, sizeof(double) * NJ * NW);
@@ -88,30 +95,6 @@ void dce_inter(const double *z, const double *c, const double *Ui, const double 
   }
 }
 
-static const double PV[9] = {2.481127716138855e-05, 0.0001985096004518549, 0.00138888877532927, 0.008333332197684121,
-  0.04166666666715956, 0.16666666667159585, 0.49999999999999944, 0.9999999999999942, 1.0};
-static inline v8d pq(v8d r) { v8d p = (v8d){0} + P[0]; for (int i = 1; i < 12; i++) p = p * r + P[i]; return p; }
-static inline v8d pv(v8d r) { v8d p = (v8d){0} + PV[0]; for (int i = 1; i < 9; i++) p = p * r + PV[i]; return p; }
-// every block narrow: e and g are the centred exponents (here the centres are 0)
-void dce_narrow(const double *z, const double *c, const double *U, const double *H, double *acc) {
-  memset(acc, 0, sizeof(double) * NJ * NW);
-  for (int b0 = 0; b0 < NPTS; b0 += BLK) {
-    int b1 = b0 + BLK < NPTS ? b0 + BLK : NPTS;
-    for (int j = 0; j < NJ; j++) {
-      v8d t[NW] = {0};
-      const double *zj = z + j * D;
-      for (int k = b0; k + 8 <= b1; k += 8) {
-        v8d e = (v8d){0} + c[2 * j], g = (v8d){0} + c[2 * j + 1];
-        for (int d = 0; d < NQ; d++) e += zj[d] * ld(U + d * NPTS + k);
-        for (int d = NQ; d < D; d++) g += zj[d] * ld(U + d * NPTS + k);
-        v8d a = pq(e);
-        for (int i = 0; i < NW - 1; i++) t[i] += a * ld(H + (j * NW + i) * NPTS + k);
-        t[NW - 1] += a * pv(g) * ld(H + (j * NW + NW - 1) * NPTS + k);
-      }
-      for (int i = 0; i < NW; i++) acc[j * NW + i] += hsum(t[i]) * 1.0;
-    }
-  }
-}
 static double now(void) { struct timespec ts; clock_gettime(CLOCK_MONOTONIC, &ts); return ts.tv_sec + 1e-9 * ts.tv_nsec; }
 static int cmp(const void *a, const void *b) { double x = *(double *)a, y = *(double *)b; return (x > y) - (x < y); }
 int main(int argc, char **argv) {
