@@ -92,7 +92,10 @@ def targets(report) -> list[tuple[str, bool, str]]:
     ratio = [(name(e), e["quiet"].get("step_median_over_exact_fl"), e["quiet"].get("run_step_medians_over_exact_fl")) for e in gp]
 
     def runs(per_run):
-        return f" (runs {min(per_run):.1f}-{max(per_run):.1f}×)" if per_run else ""
+        if not per_run:
+            return ""
+        met = sum(r <= RATIO_TARGET for r in per_run)
+        return f" (runs {min(per_run):.1f}-{max(per_run):.1f}×, ≤ {RATIO_TARGET:g}× in {met} of {len(per_run)})"
 
     out.append((f"quiet, one thread: step median ≤ {RATIO_TARGET:g}× the exact-FL step", all(v is not None and v <= RATIO_TARGET for _, v, _ in ratio),
                 ", ".join(f"{k} {v:.1f}×{runs(per_run)}" if v is not None else f"{k} (no ratio)" for k, v, per_run in ratio)))

@@ -46,7 +46,7 @@ def test_the_ratio_target_shows_the_range_of_the_runs_ratios():
     report = _report()
     report["runs"][1]["quiet"]["run_step_medians_over_exact_fl"] = [4.4, 3.1, 3.6]
     (*_, ratio) = report_control.targets(report)
-    assert ratio[1] and "SE GP-FL 3.9× (runs 3.1-4.4×)" in ratio[2]  # judged by the pooled ratio, the runs shown
+    assert ratio[1] and "SE GP-FL 3.9× (runs 3.1-4.4×, ≤ 4× in 2 of 3)" in ratio[2]  # judged by the pooled ratio, the runs shown
     assert ratio[2].endswith("GIP GP-FL 3.5×")  # none recorded: none shown
 
 
