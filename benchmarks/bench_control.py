@@ -139,19 +139,14 @@ class TimedEvaluator:
         return getattr(self.evaluator, name)
 
 
-def timed(system_factory, config, repeats: int = 1):
-    """Run the experiment ``repeats`` times; ``(results, {"step", "step_with_inputs", "model_in_step": samples}, long-step records, last system)``."""
-    results, own, with_inputs, model, long_steps = [], [], [], [], []
-    for repeat in range(repeats):
-        system = system_factory()
-        timed_system = TimedController(system.model, system.law, system._kp, system._kd, name=system.get_name())
-        results.append(run_tracking(timed_system, config))
-        own += timed_system.samples
-        with_inputs += timed_system.samples_with_inputs
-        model += timed_system._evaluator.samples
-        long_steps += [{**record, "repeat": repeat} for record in timed_system.long_steps]
-    samples = {"step": np.array(own), "step_with_inputs": np.array(with_inputs), "model_in_step": np.array(model)}
-    return results, samples, long_steps, timed_system
+def timed(system_factory, config):
+    """Run the experiment once; ``(result, {"step", "step_with_inputs", "model_in_step": samples}, long-step records, system)``."""
+    system = system_factory()
+    timed_system = TimedController(system.model, system.law, system._kp, system._kd, name=system.get_name())
+    result = run_tracking(timed_system, config)
+    samples = {"step": np.array(timed_system.samples), "step_with_inputs": np.array(timed_system.samples_with_inputs),
+               "model_in_step": np.array(timed_system._evaluator.samples)}
+    return result, samples, list(timed_system.long_steps), timed_system
 
 
 #: A step longer than this misses a 1 kHz period outright.
@@ -225,26 +220,23 @@ def phases(factories, config, repeats: int, load: int, limit_s: float, load_cpus
     condition as :func:`phase`; per factory ``(record, last system)``, the record with each run's
     step median (``run_step_medians_ms``). Alternating, a machine whose speed drifts over minutes
     slows every factory alike."""
-    runs = [([], {"step": [], "step_with_inputs": [], "model_in_step": []}, [], None) for _ in factories]
+    runs = [[] for _ in factories]  # per factory: timed()'s (result, samples, long steps, system) of each run
     with OtherCpu() as others:
         with BusyLoad(load, limit_s=limit_s, cpus=load_cpus) as busy:
             before = machine_load()
-            for repeat in range(repeats):
-                for i, factory in enumerate(factories):
-                    results, samples, long_steps, _ = runs[i]
-                    r, s, steps, system = timed(factory, config, 1)
-                    results += r
-                    for key in samples:
-                        samples[key].append(s[key])
-                    long_steps += [{**record, "repeat": repeat} for record in steps]
-                    runs[i] = (results, samples, long_steps, system)
+            for _ in range(repeats):
+                for factory, its_runs in zip(factories, runs):
+                    its_runs.append(timed(factory, config))
             still = busy.running()
     if still != load:
         raise RuntimeError(f"{load - still} of the {load} busy processes ended before the timed runs did (raise their limit_s)")
     out = []
-    for results, samples, long_steps, system in runs:
-        rtf = [r.realtime_factor for r in results]
+    for its_runs in runs:
+        rtf = [result.realtime_factor for result, _, _, _ in its_runs]
+        samples = {key: [s[key] for _, s, _, _ in its_runs] for key in its_runs[0][1]}
         pooled = {key: np.concatenate(parts) for key, parts in samples.items()}
+        long_steps = [{**record, "repeat": repeat} for repeat, (_, _, steps, _) in enumerate(its_runs) for record in steps]
+        system = its_runs[-1][3]
         out.append(({"busy_processes": load, "other_processes_cores": others.cores, "steal_ms_per_s": others.steal_ms_per_s,
                      "load_average_before": before, "load_average_after": machine_load(), "step": stats(pooled["step"]),
                      "step_with_inputs": stats(pooled["step_with_inputs"]), "model_in_step": stats(pooled["model_in_step"]),

@@ -17,14 +17,13 @@ def test_phases_alternate_the_factories_and_pool_each_ones_runs(monkeypatch):
     calls = []
     step_s = {"exact": [0.030e-3, 0.050e-3, 0.040e-3], "gp": [0.120e-3, 0.150e-3, 0.200e-3]}  # per run, every step alike
 
-    def fake_timed(factory, config, repeats):
+    def fake_timed(factory, config):
         name = factory()
-        assert repeats == 1
         run = sum(c == name for c in calls)
         calls.append(name)
         steps = np.full(5, step_s[name][run])
         samples = {"step": steps, "step_with_inputs": steps + 1e-6, "model_in_step": steps / 2}
-        return [SimpleNamespace(realtime_factor=3.0 + run)], samples, [{"wall_ms": 1.5, "cause": "ran", "repeat": 0}] if run == 2 else [], name
+        return SimpleNamespace(realtime_factor=3.0 + run), samples, [{"wall_ms": 1.5, "cause": "ran"}] if run == 2 else [], name
 
     monkeypatch.setattr(bench_control, "timed", fake_timed)
     (exact, _), (gp, system) = bench_control.phases([lambda: "exact", lambda: "gp"], None, 3, 0, limit_s=10.0)
@@ -43,7 +42,7 @@ def test_phases_alternate_the_factories_and_pool_each_ones_runs(monkeypatch):
 
 
 def test_phase_is_phases_of_one_factory(monkeypatch):
-    monkeypatch.setattr(bench_control, "timed", lambda factory, config, repeats: (
-        [SimpleNamespace(realtime_factor=2.0)], {k: np.full(3, 1e-4) for k in ("step", "step_with_inputs", "model_in_step")}, [], "s"))
+    monkeypatch.setattr(bench_control, "timed", lambda factory, config: (
+        SimpleNamespace(realtime_factor=2.0), {k: np.full(3, 1e-4) for k in ("step", "step_with_inputs", "model_in_step")}, [], "s"))
     record, system = bench_control.phase(lambda: None, None, 2, 0, limit_s=10.0)
     assert system == "s" and record["step"]["count"] == 6 and record["run_step_medians_ms"] == [0.1, 0.1]
