@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ab_se_passes import interleaved_medians_us, module_at  # benchmarks/ab_se_passes.py (this directory is on sys.path)
+from ab_se_passes import bound_call, interleaved_medians_us, module_at  # benchmarks/ab_se_passes.py (this directory is on sys.path)
 
 ROOT = Path(__file__).resolve().parent.parent
 KINDS = ("revolute",) * 7
@@ -83,8 +83,15 @@ def one_process(rev: str, variants: list[str], rounds: int, calls: int, evict_mb
             new_kernel._warm_up(module, n)
         modules.append((text, module))
     q, v = X[3, :n] + 0.05, X[3, n : 2 * n] + 0.05
-    args = (q, v, ev.W, ev.S, ev.Cc, ev.AT, ev.VT, ev.alpha, ev.w1, ev.w2, ev.sigma0, ev.wa, ev.Fmat)
-    fns = [lambda m=m: m.run_1(*args, np.empty((CHUNKS, J, n + 2))) for _, m in modules]
+    named = {"q": q, "v": v, "a": X[3, 2 * n :] + 0.3, "W": ev.W, "S": ev.S, "Cc": ev.Cc, "A": ev.AT, "V": ev.VT, "alpha": ev.alpha,
+             "w1": ev.w1, "w2": ev.w2, "sigma0": ev.sigma0, "wa": ev.wa, "F": ev.Fmat}
+    bound = [bound_call(m.run_1, named, (CHUNKS + 1, J, n + 3)) for _, m in modules]  # the chunks' sums, the result and its torque
+
+    def components_of(call):  # (M, n, g), from a revision's wrapper that returned them or from one that wrote them in place
+        result = call()
+        return result if isinstance(result, tuple) else (result[:, :n], result[:, n + 1], result[:, n])
+
+    fns = [lambda call=call: components_of(call) for call in bound]
     ref = fns[0]()
     scale = max(np.abs(part).max() for part in ref)
     diffs = ", ".join(f"{label} {max(np.abs(a - b).max() for a, b in zip(fn(), ref)) / scale:.1e}" for (label, _), fn in zip(modules[1:], fns[1:]))

@@ -71,12 +71,13 @@ def main(argv=None) -> int:
             rest = (ev.w1, ev.w2, ev.sigma0, ev.wa, ev.Fmat)
             J = post.alpha.shape[0]
 
-            def torque(arrays, i):
-                M, nn, _ = ev._pass(q[i], v[i], *arrays, *rest, np.empty((CHUNKS, J, n + 2)))
-                return M @ a[i] + nn
+            def torque(arrays, i):  # B̂ a + n̂, the pass's last column
+                out = np.zeros((CHUNKS + 1, J, n + 3))
+                ev._pass(q[i], v[i], a[i], *arrays, *rest, out)
+                return out[CHUNKS, :, n + 2]
 
             record["float32_storage_max_abs_dtau"] = float(max(np.abs(torque(narrow, i) - torque(wide, i)).max() for i in range(args.states)))
-            calls = [lambda arrays=arrays: ev._pass(q[0], v[0], *arrays, *rest, np.empty((CHUNKS, J, n + 2))) for arrays in (wide, narrow)]
+            calls = [lambda arrays=arrays: torque(arrays, 0) for arrays in (wide, narrow)]
             for fn in calls:
                 fn()  # compiles the float32 signature
             t64, t32 = interleaved_medians_us(calls, args.calls)

@@ -50,17 +50,54 @@ def synthetic_evaluator(n: int = 7, N: int = 5000, seed: int = 0):
 
 
 def module_at(rev: str, name: str):
-    """``gpfl_drake/fastpath/<name>.py`` as it is at git revision ``rev``, imported under another name."""
+    """``gpfl_drake/fastpath/<name>.py`` as it is at git revision ``rev``, imported under another
+    name, with what it imports from ``_codegen`` (the wrappers around the spans, their buffers'
+    shapes) taken from the same revision's ``_codegen.py`` where it has one: the revision's passes
+    as they were, whose warm-up then fits its own wrappers."""
     import importlib.util
 
-    source = subprocess.run(["git", "show", f"{rev}:gpfl_drake/fastpath/{name}.py"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / f"{name.strip('_')}_old.py"
-        path.write_text(source)
-        spec = importlib.util.spec_from_file_location(path.stem, path)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
+    def load(file_name: str):
+        shown = subprocess.run(["git", "show", f"{rev}:gpfl_drake/fastpath/{file_name}.py"], cwd=ROOT, capture_output=True, text=True)
+        if shown.returncode != 0:
+            return None
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder) / f"{file_name.strip('_')}_old.py"
+            path.write_text(shown.stdout)
+            spec = importlib.util.spec_from_file_location(path.stem, path)
+            loaded = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(loaded)
+        return loaded
+
+    module = load(name)
+    if module is None:
+        raise FileNotFoundError(f"gpfl_drake/fastpath/{name}.py is not in revision {rev}")
+    codegen = load("_codegen") if name != "_codegen" else None
+    if codegen is not None:
+        for attribute in ("CHUNKS", "THREADS", "NOINLINE_SOURCE", "VECTORS_512_SOURCE", "check_threads", "chunked"):
+            if hasattr(module, attribute) and hasattr(codegen, attribute):
+                setattr(module, attribute, getattr(codegen, attribute))
     return module
+
+
+def bound_call(fn, named: dict, out_shape: tuple):
+    """Compiled wrapper ``fn`` as a call without arguments: its parameters taken by name from
+    ``named`` (revisions differ in which they take: the acceleration came with the torque formed in
+    the pass) and a fresh zeroed ``out`` of ``out_shape`` per call. The call returns what ``fn``
+    returns, or ``out[-1]`` where it returns nothing (wrappers that write their result in place,
+    into the slot after the chunks'; a revision's spans are built with the working tree's wrappers,
+    ``gpfl_drake/fastpath/_codegen.py``)."""
+    code = fn.py_func.__code__
+    names = code.co_varnames[: code.co_argcount]
+    if names[-1] != "out":
+        raise ValueError(f"{fn.__name__}: expected the last parameter to be out, got {names}")
+    args = tuple(named[name] for name in names[:-1])
+
+    def call():
+        out = np.zeros(out_shape)
+        result = fn(*args, out)
+        return out[-1] if result is None else result
+
+    return call
 
 
 def interleaved_medians_us(fns, calls: int, junk=None) -> list[float]:
@@ -113,14 +150,16 @@ def one_process(rev: str, rounds: int, calls: int, evict_mb: float, dce_blocks=(
             new_kernel.DCE_INTERLEAVE = default_interleave
         modules.append(module)
     q, v, a = X[3, :n] + 0.05, X[3, n : 2 * n] + 0.05, X[3, 2 * n :] + 0.3
-    fl_c, dce_c = ev._fl_constants, ev._dce_constants
+    U, la = ev._fl_constants
+    _, H, Pn = ev._dce_constants
+    named = {"x0": q, "x1": v, "x2": a, "mu": ev.mu, "W": ev.WT, "U": U, "la": la, "H": H, "Pn": Pn}
     junk = np.ones(max(1, int(evict_mb * 2**20 / 8)))
     calls_of = {
-        "GP-FL": [lambda m=m: m.fl_1(q, v, a, ev.mu, ev.WT, *fl_c, np.empty((CHUNKS, J))) for m in modules],
-        "GP-FL-DCE": [lambda m=m: m.dce_1(q, v, ev.mu, ev.WT, *dce_c, np.empty((CHUNKS, J, n + 2))) for m in modules],
+        "GP-FL": [bound_call(m.fl_1, named, (CHUNKS + 1, J)) for m in modules],
+        "GP-FL-DCE": [bound_call(m.dce_1, named, (CHUNKS + 1, J, n + 3)) for m in modules],  # n + 2 sums and the torque
     }
-    fl = [m.fl_1(q, v, a, ev.mu, ev.WT, *fl_c, np.empty((CHUNKS, J))) for m in modules]
-    dce = [m.dce_1(q, v, ev.mu, ev.WT, *dce_c, np.empty((CHUNKS, J, n + 2))) for m in modules]
+    fl = [call() for call in calls_of["GP-FL"]]
+    dce = [call()[:, : n + 2] for call in calls_of["GP-FL-DCE"]]
     print(f"pid {os.getpid()}: max |new − old| / max |old|: GP-FL {np.max(np.abs(fl[1] - fl[0])) / np.abs(fl[0]).max():.1e}, "
           f"GP-FL-DCE {np.max(np.abs(dce[1] - dce[0])) / np.abs(dce[0]).max():.1e}")
     for r in range(rounds):

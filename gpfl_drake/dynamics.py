@@ -71,6 +71,10 @@ class StepEvaluator(Protocol):
 
     Inputs are single float64 vectors ``[n]`` that the caller has already checked (finite, right
     size): an evaluator checks nothing again. It holds no per-call state unless its model says so.
+
+    An evaluator may also have ``components_torque(q, v, vdot)``, equal to
+    ``components(q, v).torque(vdot)`` to round-off but cheaper (the fast GP evaluators form it in
+    their compiled pass); :func:`components_torque` uses it where it is there.
     """
 
     def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
@@ -78,6 +82,13 @@ class StepEvaluator(Protocol):
 
     def components(self, q, v) -> "DynamicsComponents":
         ...
+
+
+def components_torque(evaluator: StepEvaluator, q, v, vdot) -> np.ndarray:
+    """``B̂(q) vdot + n̂(q, q̇)`` from a step evaluator (GP-FL-DCE's torque, paper eq. 12): its own
+    ``components_torque`` where it has one, else ``evaluator.components(q, v).torque(vdot)``."""
+    own = getattr(evaluator, "components_torque", None)
+    return own(q, v, vdot) if own is not None else evaluator.components(q, v).torque(vdot)
 
 
 @runtime_checkable

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpfl_drake.dynamics import component_queries
+from gpfl_drake.dynamics import component_queries, components_torque
 from gpfl_drake.validation import integer, real
 
 
@@ -75,10 +75,10 @@ class FeedbackLinearizationDCE:
         self.pd_floor = pd_floor
 
     def torque(self, evaluator, q, v, r, rd, rdd, kp, kd):
-        c = evaluator.components(q, v)
         a = commanded_acceleration(q, v, r, rd, rdd, kp, kd)
         if self.pd_floor is None:
-            return c.torque(a)
+            return components_torque(evaluator, q, v, a)
+        c = evaluator.components(q, v)
         return positive_definite(c.M, self.pd_floor) @ a + c.n
 
     @staticmethod

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from gpfl_drake.data import InverseDynamicsDataset
-from gpfl_drake.dynamics import DynamicsComponents, IncompatibleModelError, InverseDynamicsModel, check_vector
+from gpfl_drake.dynamics import DynamicsComponents, IncompatibleModelError, InverseDynamicsModel, check_vector, components_torque
 
 
 def nominal_fingerprint_of(residual) -> str | None:
@@ -97,6 +97,9 @@ class _SumStep:
 
     def components(self, q, v):
         return _add(self._a.components(q, v), self._b.components(q, v))
+
+    def components_torque(self, q, v, vdot):
+        return components_torque(self._a, q, v, vdot) + components_torque(self._b, q, v, vdot)
 
 
 def residual_dataset(data: InverseDynamicsDataset, nominal: InverseDynamicsModel) -> InverseDynamicsDataset:

@@ -121,6 +121,21 @@ def test_fast_evaluator_equals_plain_evaluation(trained, iiwa_data, kind):
 
 
 @pytest.mark.parametrize("kind", ["se", "gip"])
+def test_components_torque_is_the_torque_of_the_components(trained, iiwa_data, kind):
+    """The compiled pass's own ``B̂ a + n̂`` (GP-FL-DCE's torque) equals numpy's product of the
+    components it gives, to round-off; for GIP it is the posterior mean at ``a`` too."""
+    model = trained[kind, 1e-8]
+    fast = model.evaluator()
+    for q, v, a in zip(*query_states(iiwa_data, count=5, seed=9)):
+        c = fast.components(q, v)
+        want = c.M @ a + c.n
+        scale = np.abs(c.M).sum(axis=1) * np.abs(a).max() + np.abs(c.n)
+        np.testing.assert_array_less(np.abs(fast.components_torque(q, v, a) - want), 1e-14 * scale + 1e-300)
+        if kind == "gip":
+            np.testing.assert_array_less(np.abs(fast.inverse_dynamics(q, v, a) - want), 1e-14 * scale + 1e-300)
+
+
+@pytest.mark.parametrize("kind", ["se", "gip"])
 def test_fast_evaluator_within_1e10_of_torque_scale_with_noise_floor(trained, iiwa_data, kind):
     model = trained[kind, 1e-4]
     scale = np.abs(iiwa_data.tau).max(axis=0)
@@ -219,11 +234,11 @@ def test_results_do_not_depend_on_thread_count(trained, iiwa_data, kind):
     try:
         for threads in (1, 2):
             numba.set_num_threads(threads)
-            results.append([(fast.inverse_dynamics(*x), fast.components(*x[:2])) for x in zip(q, v, a)])
+            results.append([(fast.inverse_dynamics(*x), fast.components(*x[:2]), fast.components_torque(*x)) for x in zip(q, v, a)])
     finally:
         numba.set_num_threads(previous)
-    for (f1, c1), (f2, c2) in zip(*results):
-        assert np.array_equal(f1, f2)
+    for (f1, c1, t1), (f2, c2, t2) in zip(*results):
+        assert np.array_equal(f1, f2) and np.array_equal(t1, t2)
         assert np.array_equal(c1.M, c2.M) and np.array_equal(c1.n, c2.n) and np.array_equal(c1.g, c2.g)
 
 

@@ -40,7 +40,8 @@ def test_blocked_gip_pass_equals_the_unblocked_one():
     kinds, J, N = ("revolute", "prismatic"), 3, 11
     n = len(kinds)
     rng = np.random.default_rng(5)
-    args = (rng.normal(0, 1, n), rng.normal(0, 1, n), rng.normal(0, 1, (n, J, 6)), rng.uniform(-1, 1, (n, N)), rng.uniform(-1, 1, (n, N)),
+    a = rng.normal(0, 1, n)
+    args = (rng.normal(0, 1, n), rng.normal(0, 1, n), a, rng.normal(0, 1, (n, J, 6)), rng.uniform(-1, 1, (n, N)), rng.uniform(-1, 1, (n, N)),
             rng.normal(0, 1, (n, N)), rng.normal(0, 1, (n, N)), rng.normal(0, 1, (J, N)), rng.normal(0, 1, (J, n)), rng.normal(0, 1, (J, n)),
             rng.normal(0, 1, J), rng.normal(0, 1, (J, n)), rng.normal(0, 1, (J, n)))
     results = {}
@@ -48,9 +49,12 @@ def test_blocked_gip_pass_equals_the_unblocked_one():
     for group, block, split in variants:
         source = _gipkernel.module_source(kinds, group, block, split)
         module = _kernelcache._run(source, f"test_gip_{group}_{block}_{split}", "<test>", cache=False)
-        results[group, block, split] = module.run_1(*args, np.empty((CHUNKS, J, n + 2)))
-    for key, parts in results.items():
-        for got, want in zip(parts, results[2, None, False]):
-            np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
+        out = np.zeros((CHUNKS + 1, J, n + 3))
+        module.run_1(*args, out)
+        results[group, block, split] = out[CHUNKS]  # B̂, ĝ, n̂, B̂ a + n̂
+    for key, res in results.items():
+        np.testing.assert_allclose(res, results[2, None, False], rtol=1e-13, atol=1e-14)
+    res = results[1, 64, True]
+    np.testing.assert_allclose(res[:, n + 2], res[:, :n] @ a + res[:, n + 1], rtol=1e-14, atol=1e-14)
     with pytest.raises(ValueError, match="one output per loop"):
         _gipkernel.kernel_source(kinds, group=2, split=True)

@@ -63,6 +63,20 @@ def test_laws_follow_their_formulas(gp_models, rng):
     np.testing.assert_allclose(FeedforwardPD().torque(evaluator, q, v, r, rd, rdd, 1500.0, 80.0), expected, rtol=1e-9, atol=1e-9)
 
 
+def test_se_dce_law_follows_its_formula(gp_models, rng):
+    """GP-FL-DCE's torque from the SE fast path's compiled ``B̂ a + n̂`` equals the plain
+    components' (eq. 8-10 by the plain kernel evaluation) ``B̂ a + n̂``."""
+    model = gp_models["se"]
+    kp, kd = pd_gains(100.0, 2.0)
+    q, v, r, rd, rdd = inputs_near_data(rng)
+    a = rdd + kp * (r - q) + kd * (rd - v)
+    comps = model.components_plain(q, v)
+    want = comps.M @ a + comps.n
+    got = FeedbackLinearizationDCE().torque(model.evaluator(), q, v, r, rd, rdd, kp, kd)
+    # the plain B̂ differences two cancelling posterior means: ~1e-7 of the torque apart here
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+
+
 def test_gip_dce_torque_std_equals_the_point_std(gp_models, gip_posterior, rng):
     """GP-FL-DCE's std against a numpy posterior written out in helpers.NumpyPosterior (its own
     Cholesky factor, the n + 2 queries and the weights w = (−Σa, a, 1) written there), and the

@@ -69,11 +69,14 @@ def test_opt_in_controllers_are_not_in_the_default_study():
 
 
 def test_pd_b_hat_dce_equals_gp_fl_dce_where_b_hat_is_positive_definite(gp_models):
+    """Where B̂ is positive definite the floor leaves it alone: the same torques as GP-FL-DCE, to the
+    round-off of forming B̂ a + n̂ (numpy's product here, the compiled pass's own in GP-FL-DCE)
+    grown over 300 closed-loop steps; a floor that changed B̂ would move them by orders more."""
     config = TrackingConfig(duration=0.3)
     for kernel in ("se", "gip"):
         pd = run_tracking(gp_controller(gp_models[kernel], "GP-FL-DCE (PD B̂)", config), config)
         plain = run_tracking(gp_controller(gp_models[kernel], "GP-FL-DCE", config), config)
-        np.testing.assert_array_equal(pd.tau, plain.tau)
+        np.testing.assert_allclose(pd.tau, plain.tau, rtol=1e-7, atol=1e-5)
 
 
 def test_supervised_study_entry_switches_before_the_unsupervised_failure_and_reports_it(gp_models):

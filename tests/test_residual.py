@@ -61,6 +61,10 @@ def test_components_are_the_sums_of_the_nominal_and_the_gp_components(gp_models,
     for got, want in ((c.M, cn.M + cg.M), (c.n, cn.n + cg.n), (c.g, cn.g + cg.g)):
         assert np.array_equal(got, want)
     assert np.array_equal(model.evaluator().inverse_dynamics(q, v, a), nominal.inverse_dynamics(q, v, a) + gp.inverse_dynamics(q, v, a))
+    # GP-FL-DCE's torque: the nominal's exact M a + n (Drake) plus the GP's own compiled one
+    want = cn.M @ a + cn.n + gp.evaluator().components_torque(q, v, a)
+    assert np.array_equal(model.evaluator().components_torque(q, v, a), want)
+    np.testing.assert_allclose(want, c.torque(a), rtol=1e-12, atol=1e-9)
     assert model.fingerprint == gp.fingerprint and model.kernel_name == kernel
 
 

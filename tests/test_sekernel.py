@@ -51,7 +51,9 @@ def test_the_se_passes_are_a_cached_module(tmp_path, monkeypatch):
     # it computes: one training point at the query, unit weights -> exp(0) * 1
     U = np.zeros((3, 1))
     zero = np.zeros(1)
-    assert fl(zero, zero, zero, np.zeros(3), np.ones((1, 3)), U, np.zeros((1, 1)), np.ones((1, 1)), np.empty((2, 1)))[0] == 1.0
+    out = np.empty((3, 1))  # two chunks and the result
+    fl(zero, zero, zero, np.zeros(3), np.ones((1, 3)), U, np.zeros((1, 1)), np.ones((1, 1)), out)
+    assert out[2, 0] == 1.0
 
 
 def test_folded_passes_exp_has_no_overflow_branch_and_needs_none():
@@ -88,14 +90,18 @@ def test_folded_passes_exp_has_no_overflow_branch_and_needs_none():
     for q, v, a_ in ((0.0, 0.0, 0.0), (1e3, 0.0, 0.0), (0.0, 1e150, 0.0), (0.5, -0.5, 2.0)):
         x3 = np.array([q, v, a_])
         want = 2.0 * np.exp(-0.5 * np.sum(W[0] * x3**2))
-        got = fl(np.array([q]), np.array([v]), np.array([a_]), mu, W, U, la, np.empty((2, 1)))[0]
+        out = np.empty((3, 1))
+        fl(np.array([q]), np.array([v]), np.array([a_]), mu, W, U, la, out)
+        got = out[2, 0]
         assert np.isfinite(got) and abs(got - want) <= 4 * np.spacing(max(want, 1e-300)) + 1e-290
     # the limit itself: a training point whose constant is -FOLD_LIMIT, queried at that point:
     # the exponent is +350 before the folded weight λα e^C brings the term back to λα
     U = np.array([[np.sqrt(2 * _sekernel.FOLD_LIMIT / 4.0)], [0.0], [0.0]])
     C = -0.5 * 4.0 * U[0, 0] ** 2
     assert _sekernel.foldable(np.array([[C]])) and not _sekernel.foldable(np.array([[C - 1.0]]))
-    got = fl(U[0], np.zeros(1), np.zeros(1), mu, W, U, la * np.exp(C), np.empty((2, 1)))[0]
+    out = np.empty((3, 1))
+    fl(U[0], np.zeros(1), np.zeros(1), mu, W, U, la * np.exp(C), out)
+    got = out[2, 0]
     assert np.isclose(got, 2.0, rtol=1e-12, atol=0)
 
 
@@ -105,13 +111,19 @@ def test_blocked_dce_pass_equals_the_unblocked_one():
     n, J, N = 2, 2, 11
     rng = np.random.default_rng(3)
     U, H, Pn = rng.normal(0, 1, (3 * n, N)), rng.normal(0, 1, (J, n + 1, N)), rng.normal(0, 1, (J, N))
-    args = (rng.normal(0, 0.5, n), rng.normal(0, 0.5, n), np.zeros(3 * n), rng.uniform(0.2, 1.0, (J, 3 * n)), U, H, Pn)
+    a = rng.normal(0, 1, n)
+    args = (rng.normal(0, 0.5, n), rng.normal(0, 0.5, n), a, np.zeros(3 * n), rng.uniform(0.2, 1.0, (J, 3 * n)), U, H, Pn)
     results = {}
     for block in (None, 1, 3, 64):
         module = _kernelcache._run(_sekernel.module_source(n, True, dce_block=block), f"test_dce_block_{block}", "<test>", cache=False)
-        results[block] = module.dce_1(*args, np.empty((_sekernel.CHUNKS, J, n + 2)))
+        out = np.zeros((_sekernel.CHUNKS + 1, J, n + 3))
+        module.dce_1(*args, out)
+        results[block] = out[_sekernel.CHUNKS]
     for block in (1, 3, 64):
         np.testing.assert_allclose(results[block], results[None], rtol=1e-13, atol=1e-15)
+    # the last column is the torque B̂ a + n̂ of the same sums (ĝ, B̂ columns, n̂ before it)
+    res = results[None]
+    np.testing.assert_allclose(res[:, n + 2], res[:, 1 : n + 1] @ a + res[:, n + 1], rtol=1e-14, atol=1e-15)
 
 
 def test_the_compile_setting_is_part_of_the_cached_text(monkeypatch):

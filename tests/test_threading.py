@@ -74,6 +74,7 @@ def test_results_are_the_same_bits_on_one_and_two_threads(model):
             numba.set_num_threads(numba_threads)
             for q, v, a in states(model.num_joints):
                 assert same_bits(one.inverse_dynamics(q, v, a), two.inverse_dynamics(q, v, a))
+                assert same_bits(one.components_torque(q, v, a), two.components_torque(q, v, a))
                 c1, c2 = one.components(q, v), two.components(q, v)
                 assert same_bits(c1.M, c2.M) and same_bits(c1.n, c2.n) and same_bits(c1.g, c2.g)
     finally:

@@ -41,6 +41,12 @@ from gpfl_drake.kernels import GIP, SquaredExponential
 ALIGNMENT = 64
 
 
+def _contiguous(x) -> np.ndarray:
+    """``x`` as a C-contiguous float64 array (itself where it is one): every call of a compiled pass
+    then has the one signature it was compiled for."""
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
 def _aligned(array) -> np.ndarray:
     """A C-contiguous float64 copy of ``array`` whose data start on an :data:`ALIGNMENT`-byte boundary
     (numpy guarantees 16; its rows are aligned too where a row's bytes are a multiple of it)."""
@@ -131,6 +137,7 @@ class SEEvaluator:
         else:
             self._fl_constants = (self.UT, c(C_fl), c(lam_alpha))
             self._dce_constants = (self.UT, c(C_dce), c(H), c(Pn))
+        self._no_acceleration = np.zeros(n)  # read only: the torque column of components() is n̂
         self._threads = threads
         self._passes = compiled_passes(n, threads, self.folded)  # loads (or compiles) every variant now, not in a control step
         self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # and with the arguments' own types
@@ -146,14 +153,25 @@ class SEEvaluator:
         return other
 
     def inverse_dynamics(self, q, v, vdot):
-        q, v, vdot = (np.ascontiguousarray(x, dtype=np.float64) for x in (q, v, vdot))  # one compiled signature
-        return self._passes[0](q, v, vdot, self.mu, self.WT, *self._fl_constants, np.empty((CHUNKS, self.J)))
+        out = np.empty((CHUNKS + 1, self.J))  # the chunks' sums and the result, per call
+        # C-contiguous float64 arguments: one compiled signature
+        self._passes[0](_contiguous(q), _contiguous(v), _contiguous(vdot), self.mu, self.WT, *self._fl_constants, out)
+        return out[CHUNKS]
+
+    def _dce(self, q, v, a) -> np.ndarray:
+        """``[ĝ | B̂ | n̂ | B̂ a + n̂]`` [J, n + 3] at ``(q, q̇)`` and the acceleration ``a`` (one pass)."""
+        out = np.zeros((CHUNKS + 1, self.J, self.n + 3))  # the chunks' sums (first n + 2 columns) and the result
+        self._passes[1](_contiguous(q), _contiguous(v), a, self.mu, self.WT, *self._dce_constants, out)
+        return out[CHUNKS]
 
     def components(self, q, v):
         n = self.n
-        q, v = np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64)  # one compiled signature
-        acc = self._passes[1](q, v, self.mu, self.WT, *self._dce_constants, np.empty((CHUNKS, self.J, n + 2)))
-        return DynamicsComponents(M=acc[:, 1 : n + 1], n=acc[:, n + 1], g=acc[:, 0])
+        res = self._dce(q, v, self._no_acceleration)
+        return DynamicsComponents(M=res[:, 1 : n + 1], n=res[:, n + 1], g=res[:, 0])
+
+    def components_torque(self, q, v, vdot):
+        """``components(q, v).torque(vdot)``, formed inside the compiled pass (GP-FL-DCE's torque)."""
+        return self._dce(q, v, _contiguous(vdot))[:, self.n + 2]
 
 
 class GIPEvaluator:
@@ -198,6 +216,7 @@ class GIPEvaluator:
             self.Fmat = np.ascontiguousarray(wf * (alpha @ V))  # [J, n]
         else:
             self.Fmat = np.zeros((J, n))
+        self._no_acceleration = np.zeros(n)  # read only: the torque column of components() is n̂
         self._threads = threads
         self._pass = compiled_pass(self.kinds, threads)  # loads (or compiles) every variant now, not in a control step
         self.components(np.zeros(n), np.zeros(n))  # and with the arguments' own types
@@ -211,15 +230,23 @@ class GIPEvaluator:
         other._pass = compiled_pass(self.kinds, other._threads)
         return other
 
+    def _run(self, q, v, a) -> np.ndarray:
+        """``[B̂ | ĝ | n̂ | B̂ a + n̂]`` [J, n + 3] at ``(q, q̇)`` and the acceleration ``a`` (one pass)."""
+        out = np.zeros((CHUNKS + 1, self.J, self.n + 3))  # per call: no state shared between calls
+        self._pass(_contiguous(q), _contiguous(v), a, self.W, self.S, self.Cc, self.AT, self.VT, self.alpha, self.w1, self.w2,
+                   self.sigma0, self.wa, self.Fmat, out)
+        return out[CHUNKS]
+
     def components(self, q, v):
-        out = np.empty((CHUNKS, self.J, self.n + 2))  # per call: no state shared between calls
-        q, v = np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64)  # one compiled signature
-        M, n, g = self._pass(q, v, self.W, self.S, self.Cc, self.AT, self.VT, self.alpha, self.w1, self.w2,
-                             self.sigma0, self.wa, self.Fmat, out)
-        return DynamicsComponents(M=M, n=n, g=g)
+        n = self.n
+        res = self._run(q, v, self._no_acceleration)
+        return DynamicsComponents(M=res[:, :n], n=res[:, n + 1], g=res[:, n])
 
     def inverse_dynamics(self, q, v, vdot):
-        return self.components(q, v).torque(vdot)
+        """``B̂ vdot + n̂``, formed inside the compiled pass (the GIP posterior mean is affine in q̈)."""
+        return self._run(q, v, _contiguous(vdot))[:, self.n + 2]
+
+    components_torque = inverse_dynamics  # components(q, v).torque(vdot): the same sums
 
 
 def make_fast_evaluator(posterior, num_joints: int, plain=None, threads: int = 1):

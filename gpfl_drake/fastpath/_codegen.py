@@ -60,11 +60,15 @@ def check_threads(threads) -> int:
 
 
 def chunked(name: str, span: str, args: str, threads: int, span_args: str | None = None, size_of: str = "U.shape[1]",
-            finish: str = "    return total\n", prologue: str = "") -> str:
+            finish: str = "", prologue: str = "") -> str:
     """Source of ``name(args, out)``: ``prologue``, then ``span(span_args, lo, hi, out[i])`` over the
     ``CHUNKS`` fixed chunks of the ``size_of`` training points, the chunk sums added in chunk order
-    into ``total``, then ``finish``. ``threads=2``: the chunks are a ``numba.prange``; ``threads=1``:
-    a plain loop."""
+    into ``total = out[CHUNKS]``, then ``finish`` (statements on ``total``). ``threads=2``: the
+    chunks are a ``numba.prange``; ``threads=1``: a plain loop.
+
+    ``out`` has ``CHUNKS + 1`` slots, the last for the result: the wrapper allocates nothing for it
+    and returns nothing (a returned array is boxed into a new numpy array, ~1 µs of a 1 kHz step;
+    the caller reads ``out[CHUNKS]``)."""
     head = "@numba.njit(parallel=True, " if threads == 2 else "@numba.njit("
     loop = "numba.prange" if threads == 2 else "range"
     return f"""
@@ -76,7 +80,8 @@ def {name}({args}, out):
     for i in {loop}(CHUNKS):
         lo = min(i * size, N)
         {span}({span_args or args}, lo, min(lo + size, N), out[i])
-    total = out[0].copy()
+    total = out[CHUNKS]
+    total[:] = out[0]
     for i in range(1, CHUNKS):
         total += out[i]
 {finish}"""

@@ -192,16 +192,30 @@ CHUNKS = {chunks}
 {span}
 {wrappers}'''
 
-#: After the chunk sums: ĝ, B̂ and n̂ from ``total`` [J, n + 2].
+#: After the chunk sums, in place in ``total`` [J, n + 3]: B̂ over the first n columns, then ĝ, n̂
+#: and the torque ``τ = B̂ a + n̂`` (the written-out sums cost less than numpy's or BLAS's calls on
+#: arrays this small, and nothing is allocated).
 _FINISH = '''    J, n = wa.shape
-    g = sigma0 * total[:, n]
-    return wa * total[:, :n], g + total[:, n + 1] + F @ v, g
+    for j in range(J):
+        fv = 0.0
+        for d in range(n):
+            fv += F[j, d] * v[d]
+        g = sigma0[j] * total[j, n]
+        nn = g + total[j, n + 1] + fv
+        tau = 0.0
+        for d in range(n):
+            m = wa[j, d] * total[j, d]
+            total[j, d] = m
+            tau += m * a[d]
+        total[j, n] = g
+        total[j, n + 1] = nn
+        total[j, n + 2] = tau + nn
 '''
 
 
 def module_source(kinds: tuple[str, ...], group: int = GROUP, block: int | None = BLOCK, split: bool = SPLIT) -> str:
     """The whole generated module for the joint types: the span and its parallel wrapper."""
-    args = "q, v, W, S, Cc, A, V, alpha, w1, w2, sigma0, wa, F"
+    args = "q, v, a, W, S, Cc, A, V, alpha, w1, w2, sigma0, wa, F"
     wrappers = "".join(chunked(f"run_{threads}", "span", args, threads, span_args="kc, pr, S, Cc, A, V, alpha", size_of="S.shape[1]",
                                prologue=query_source(kinds), finish=_FINISH) for threads in THREADS)
     return _MODULE.format(kinds=list(kinds), chunks=CHUNKS, noinline=NOINLINE_SOURCE, vectors_512=VECTORS_512_SOURCE, span=kernel_source(kinds, group, block, split), wrappers=wrappers)
@@ -214,12 +228,15 @@ def _module(kinds: tuple[str, ...]):
 
 
 def compiled_pass(kinds: tuple[str, ...], threads: int = 1):
-    """``run(q, v, W, S, Cc, A, V, alpha, w1, w2, sigma0, wa, F, out) -> (M, n, g)`` on ``threads``
-    threads (:data:`THREADS`; the same results, bit for bit), compiled (machine code cached on
-    disk, :mod:`gpfl_drake.fastpath._kernelcache`).
+    """``run(q, v, a, W, S, Cc, A, V, alpha, w1, w2, sigma0, wa, F, out)`` on ``threads`` threads
+    (:data:`THREADS`; the same results, bit for bit), compiled (machine code cached on disk,
+    :mod:`gpfl_drake.fastpath._kernelcache`); it returns nothing.
 
-    ``out`` [CHUNKS, J, n + 2] receives each chunk's sums (``acc`` above), added in chunk order;
-    then ``g = σ0 ∘ acc[:, n]``, ``M = wa ∘ acc[:, :n]`` and ``n = g + acc[:, n + 1] + F q̇``.
+    ``out`` [CHUNKS + 1, J, n + 3], zeros: ``out[i, :, :n + 2]`` receives chunk ``i``'s sums
+    (``acc`` above), added in chunk order into ``res = out[CHUNKS]``; then, in place,
+    ``res[:, :n] = M = wa ∘ acc[:, :n]``, ``res[:, n] = g = σ0 ∘ acc[:, n]``,
+    ``res[:, n + 1] = n = g + acc[:, n + 1] + F q̇`` and ``res[:, n + 2] = M a + n``, the torque
+    at the acceleration ``a``.
     """
     if not kinds or any(kind not in ("revolute", "prismatic") for kind in kinds):
         raise ValueError(f"joint kinds must be 'revolute' or 'prismatic', got {kinds!r}")
@@ -235,5 +252,5 @@ def _warm_up(module, n: int, N: int = 4) -> None:
     J = n
     z = np.zeros
     for threads in THREADS:
-        getattr(module, f"run_{threads}")(z(n), z(n), z((n, J, 6)), z((n, N)), z((n, N)), z((n, N)), z((n, N)), z((J, N)),
-                                          z((J, n)), z((J, n)), z(J), z((J, n)), z((J, n)), np.empty((CHUNKS, J, n + 2)))
+        getattr(module, f"run_{threads}")(z(n), z(n), z(n), z((n, J, 6)), z((n, N)), z((n, N)), z((n, N)), z((n, N)), z((J, N)),
+                                          z((J, n)), z((J, n)), z(J), z((J, n)), z((J, n)), z((CHUNKS + 1, J, n + 3)))

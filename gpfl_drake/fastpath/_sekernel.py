@@ -284,14 +284,26 @@ def _prologue(n: int, groups: int, one_sum: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _dce_finish(n: int) -> str:
+    """After the GP-FL-DCE chunk sums ``total`` [J, n + 3] (ĝ, B̂ columns, n̂): the torque
+    ``τ = B̂ x2 + n̂`` at the acceleration ``x2`` into its last column (written-out sums: numpy's
+    call on a 7 × 7 matrix costs more than the arithmetic)."""
+    return f"""    for j in range(total.shape[0]):
+        tau = 0.0
+        for d in range({n}):
+            tau += total[j, 1 + d] * x2[d]
+        total[j, {n + 2}] = tau + total[j, {n + 1}]
+"""
+
+
 def _wrappers(n: int, folded: bool) -> str:
     C = "" if folded else "C, "
     text = ""
     for threads in THREADS:
         text += chunked(f"fl_{threads}", "fl_span", f"x0, x1, x2, mu, W, U, {C}la", threads, span_args=f"z, c, U, {C}la",
                         prologue=_prologue(n, 3, one_sum=True))
-        text += chunked(f"dce_{threads}", "dce_span", f"x0, x1, mu, W, U, {C}H, Pn", threads, span_args=f"z, c, U, {C}H, Pn",
-                        prologue=_prologue(n, 2, one_sum=False))
+        text += chunked(f"dce_{threads}", "dce_span", f"x0, x1, x2, mu, W, U, {C}H, Pn", threads, span_args=f"z, c, U, {C}H, Pn",
+                        prologue=_prologue(n, 2, one_sum=False), finish=_dce_finish(n))
     return text
 
 
@@ -325,11 +337,14 @@ def compiled_passes(n: int, threads: int = 1, folded: bool = False):
     """``(fl, dce)`` for ``n`` joints on ``threads`` threads (:data:`THREADS`), compiled (machine
     code cached on disk, :mod:`gpfl_drake.fastpath._kernelcache`):
 
-    - ``fl(q [n], v [n], q̈ [n], mu [3n], W [J, 3n], U [3n, N], C [J, N], la [J, N], out [CHUNKS, J]) -> f̂ [J]``
-    - ``dce(q [n], v [n], mu [3n], W [J, 3n], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N],
-      out [CHUNKS, J, n + 2]) -> [J, n + 2]`` (ĝ, B̂ columns, n̂)
+    - ``fl(q [n], v [n], q̈ [n], mu [3n], W [J, 3n], U [3n, N], C [J, N], la [J, N], out [CHUNKS + 1, J])``:
+      ``f̂ [J]`` into ``out[CHUNKS]``
+    - ``dce(q [n], v [n], a [n], mu [3n], W [J, 3n], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N],
+      out [CHUNKS + 1, J, n + 3])``, ``out`` zeros: ``[J, n + 3]`` (ĝ, B̂ columns, n̂, and the
+      torque ``B̂ a + n̂``) into ``out[CHUNKS]``
 
-    (``μ`` the training mean, ``W = 1/ℓ²``; each forms its ``z`` and ``c`` inside.)
+    (``μ`` the training mean, ``W = 1/ℓ²``; each forms its ``z`` and ``c`` inside; ``out[:CHUNKS]``
+    receives the chunks' sums, :func:`~gpfl_drake.fastpath._codegen.chunked`; nothing is returned.)
 
     ``folded``: the same without ``C``, for weights that carry ``e^C`` (:func:`foldable`). Both
     thread counts give the same results, bit for bit.
@@ -346,11 +361,11 @@ def _warm_up(module, n: int, folded: bool, N: int = 4) -> None:
     C_fl, C_dce = (() if folded else (np.zeros((J, N)),)), (() if folded else (np.zeros((2, J, N)),))
     for threads in THREADS:
         getattr(module, f"fl_{threads}")(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_fl,
-                                         np.zeros((J, N)), np.empty((CHUNKS, J)))
+                                         np.zeros((J, N)), np.empty((CHUNKS + 1, J)))
     with _vector_interleave(DCE_INTERLEAVE):  # the DCE span compiles in its first wrapper's call
         for threads in THREADS:
-            getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_dce,
-                                              np.zeros((J, n + 1, N)), np.zeros((J, N)), np.empty((CHUNKS, J, n + 2)))
+            getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_dce,
+                                              np.zeros((J, n + 1, N)), np.zeros((J, N)), np.zeros((CHUNKS + 1, J, n + 3)))
 
 
 @contextmanager
