@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gpfl_drake.dynamics import components_torque
 from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
 from gpfl_drake.fastpath.threads import configure_control_thread, with_threads
 from gpfl_drake.paper.study import gp_controller
@@ -130,6 +131,12 @@ class TimedEvaluator:
     def components(self, q, v):
         start = time.perf_counter()
         out = self.evaluator.components(q, v)
+        self.samples.append(time.perf_counter() - start)
+        return out
+
+    def components_torque(self, q, v, vdot):  # GP-FL-DCE's call (the evaluator's own where it has one)
+        start = time.perf_counter()
+        out = components_torque(self.evaluator, q, v, vdot)
         self.samples.append(time.perf_counter() - start)
         return out
 
@@ -420,8 +427,8 @@ def baselines(model, evaluator, controller, system, gpyt, count) -> dict:
         from gpfl_drake.dynamics import component_queries
 
         plain = time_calls(lambda q, v, a: model.components_plain(q, v).torque(a), queries)
-        fast = time_calls(lambda q, v, a: evaluator.components(q, v).torque(a), queries)
-        diffs = [np.max(np.abs(evaluator.components(q, v).torque(a) - model.components_plain(q, v).torque(a))) for q, v, a in queries]
+        fast = time_calls(lambda q, v, a: components_torque(evaluator, q, v, a), queries)  # what the law calls
+        diffs = [np.max(np.abs(components_torque(evaluator, q, v, a) - model.components_plain(q, v).torque(a))) for q, v, a in queries]
         gq = [(np.hstack(component_queries(q, v)),) for q, v, _ in queries]
     out = {"fast_call": fast, "plain_call": plain, "max_abs_torque_difference_fast_vs_plain": float(np.max(diffs))}
     if gpyt is not None:

@@ -9,6 +9,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from gpfl_drake.dynamics import DynamicsComponents
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_control  # noqa: E402
 
@@ -46,3 +48,31 @@ def test_phase_is_phases_of_one_factory(monkeypatch):
         SimpleNamespace(realtime_factor=2.0), {k: np.full(3, 1e-4) for k in ("step", "step_with_inputs", "model_in_step")}, [], "s"))
     record, system = bench_control.phase(lambda: None, None, 2, 0, limit_s=10.0)
     assert system == "s" and record["step"]["count"] == 6 and record["run_step_medians_ms"] == [0.1, 0.1]
+
+
+def test_timed_evaluator_times_every_call_a_law_makes():
+    """Each of the three calls a control law makes of its evaluator is timed once and passed
+    through: ``components_torque`` (GP-FL-DCE's) through the evaluator's own where it has one, else
+    through ``components(q, v).torque`` — a law whose calls went untimed would leave the step's model
+    share empty."""
+    M, n = np.array([[2.0, 0.5], [0.0, 1.0]]), np.array([0.3, -0.1])
+
+    class Plain:  # inverse_dynamics and components only
+        def inverse_dynamics(self, q, v, vdot):
+            return M @ vdot + n
+
+        def components(self, q, v):
+            return DynamicsComponents(M=M, n=n, g=np.zeros(2))
+
+    class Own(Plain):
+        def components_torque(self, q, v, vdot):
+            return np.array([7.0, 8.0])  # not the components' torque: shows which path was taken
+
+    q = v = np.zeros(2)
+    a = np.array([1.0, 2.0])
+    plain, own = bench_control.TimedEvaluator(Plain()), bench_control.TimedEvaluator(Own())
+    np.testing.assert_array_equal(plain.components_torque(q, v, a), M @ a + n)
+    np.testing.assert_array_equal(own.components_torque(q, v, a), [7.0, 8.0])
+    np.testing.assert_array_equal(plain.inverse_dynamics(q, v, a), M @ a + n)
+    plain.components(q, v)
+    assert len(plain.samples) == 3 and len(own.samples) == 1 and all(s >= 0 for s in plain.samples)
