@@ -156,8 +156,10 @@ def one_process(rev: str, rounds: int, calls: int, evict_mb: float, dce_blocks=(
     junk = np.ones(max(1, int(evict_mb * 2**20 / 8)))
     calls_of = {
         "GP-FL": [bound_call(m.fl_1, named, (CHUNKS + 1, J)) for m in modules],
-        "GP-FL-DCE": [bound_call(m.dce_1, named, (CHUNKS + 1, J, n + 3)) for m in modules],  # n + 2 sums and the torque
+        "GP-FL-DCE": [bound_call(m.dce_1, named, (CHUNKS + 1, J, n + 3)) for m in modules],  # room for a revision that added the torque
     }
+    if all(hasattr(m, "dce_torque_1") for m in modules):  # GP-FL-DCE's torque pass, where both sides have one
+        calls_of["GP-FL-DCE torque"] = [bound_call(m.dce_torque_1, named, (CHUNKS + 1, J, 2)) for m in modules]
     fl = [call() for call in calls_of["GP-FL"]]
     dce = [call()[:, : n + 2] for call in calls_of["GP-FL-DCE"]]
     print(f"pid {os.getpid()}: max |new − old| / max |old|: GP-FL {np.max(np.abs(fl[1] - fl[0])) / np.abs(fl[0]).max():.1e}, "

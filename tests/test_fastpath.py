@@ -99,6 +99,11 @@ def check_against_plain(model, q, v, a):
             assert d.shape == b.shape
             assert np.all(d <= C * b), (name, d, b)
             worst, max_abs = max(worst, np.max(d / b)), max(max_abs, d.max())
+        # GP-FL-DCE's torque from its own pass: the bounds of B̂'s columns weighted by |a|, and n̂'s
+        d = np.abs(fast.components_torque(qi, vi, ai) - (plain.M @ ai + plain.n))
+        b = bounds["M"] @ np.abs(ai) + bounds["n"]
+        assert np.all(d <= C * b), ("components_torque", d, b)
+        worst, max_abs = max(worst, np.max(d / b)), max(max_abs, d.max())
         if isinstance(model.posterior.kernel, GIP):
             # GIP means are affine in vdot: M̂ vdot + n̂ is the posterior mean itself (SE's are not)
             S_sum = S[1 : n + 1].T @ np.abs(ai) + S[0] * np.abs(ai).sum() + S[n + 1]
@@ -126,13 +131,16 @@ def test_components_torque_is_the_torque_of_the_components(trained, iiwa_data, k
     components it gives, to round-off; for GIP it is the posterior mean at ``a`` too."""
     model = trained[kind, 1e-8]
     fast = model.evaluator()
+    n = model.num_joints
     for q, v, a in zip(*query_states(iiwa_data, count=5, seed=9)):
         c = fast.components(q, v)
         want = c.M @ a + c.n
-        scale = np.abs(c.M).sum(axis=1) * np.abs(a).max() + np.abs(c.n)
-        np.testing.assert_array_less(np.abs(fast.components_torque(q, v, a) - want), 1e-14 * scale + 1e-300)
-        if kind == "gip":
-            np.testing.assert_array_less(np.abs(fast.inverse_dynamics(q, v, a) - want), 1e-14 * scale + 1e-300)
+        S = cancellation_scale(model, np.hstack(component_queries(q, v)))  # rows: g, B columns, n
+        bound = 2 * C * ((S[1 : n + 1] + S[0]).T @ np.abs(a) + S[n + 1])  # each side within C of the plain path
+        assert np.all(np.abs(fast.components_torque(q, v, a) - want) <= bound)
+        if kind == "gip":  # the GIP posterior mean is affine in q̈: f̂(q, q̇, a) is this torque too
+            assert np.all(np.abs(fast.inverse_dynamics(q, v, a) - want) <= bound)
+        assert np.max(bound) < 1e-3 * np.abs(want).max()  # far below the torque itself (a wrong term is of its order)
 
 
 @pytest.mark.parametrize("kind", ["se", "gip"])

@@ -43,7 +43,7 @@ def test_the_se_passes_are_a_cached_module(tmp_path, monkeypatch):
     monkeypatch.setenv(_kernelcache.ENV, str(tmp_path))
     _sekernel.compiled_passes.cache_clear()
     try:
-        fl, _ = _sekernel.compiled_passes(1)
+        fl, *_ = _sekernel.compiled_passes(1)
     finally:  # later callers get their own (disk-cached) build again
         _sekernel.compiled_passes.cache_clear()
     (se_file,) = tmp_path.glob("se_n1_*.py")
@@ -86,7 +86,7 @@ def test_folded_passes_exp_has_no_overflow_branch_and_needs_none():
     # query part c + z·U = -½ Σ W u², whatever u: e^{-½ Σ W u²} λα, the SE kernel itself.
     W = np.array([[4.0, 1e-6, 1.0]])
     mu, U, la = np.zeros(3), np.zeros((3, 1)), np.array([[2.0]])
-    fl, dce = _sekernel.compiled_passes(1, folded=True)
+    fl, dce, _ = _sekernel.compiled_passes(1, folded=True)
     for q, v, a_ in ((0.0, 0.0, 0.0), (1e3, 0.0, 0.0), (0.0, 1e150, 0.0), (0.5, -0.5, 2.0)):
         x3 = np.array([q, v, a_])
         want = 2.0 * np.exp(-0.5 * np.sum(W[0] * x3**2))
@@ -107,23 +107,32 @@ def test_folded_passes_exp_has_no_overflow_branch_and_needs_none():
 
 def test_blocked_dce_pass_equals_the_unblocked_one():
     """GP-FL-DCE over blocks of training points (every output per block, sums added per block) gives
-    the unblocked sums to round-off, for blocks that divide the span, do not, and exceed it."""
+    the unblocked sums to round-off, for blocks that divide the span, do not, and exceed it; its
+    torque pass (two sums per output, the weights combined with the acceleration per point) gives
+    numpy's ``B̂ a + n̂`` of those sums, for the folded and the general constants."""
     n, J, N = 2, 2, 11
     rng = np.random.default_rng(3)
     U, H, Pn = rng.normal(0, 1, (3 * n, N)), rng.normal(0, 1, (J, n + 1, N)), rng.normal(0, 1, (J, N))
     a = rng.normal(0, 1, n)
-    args = (rng.normal(0, 0.5, n), rng.normal(0, 0.5, n), a, np.zeros(3 * n), rng.uniform(0.2, 1.0, (J, 3 * n)), U, H, Pn)
-    results = {}
+    q, v, mu, W = rng.normal(0, 0.5, n), rng.normal(0, 0.5, n), np.zeros(3 * n), rng.uniform(0.2, 1.0, (J, 3 * n))
+    C = -rng.uniform(0, 2, (2, J, N))  # the general passes' training constants (≤ 0)
+    chunks = _sekernel.CHUNKS
+    results, torques = {}, {}
     for block in (None, 1, 3, 64):
-        module = _kernelcache._run(_sekernel.module_source(n, True, dce_block=block), f"test_dce_block_{block}", "<test>", cache=False)
-        out = np.zeros((_sekernel.CHUNKS + 1, J, n + 3))
-        module.dce_1(*args, out)
-        results[block] = out[_sekernel.CHUNKS]
-    for block in (1, 3, 64):
-        np.testing.assert_allclose(results[block], results[None], rtol=1e-13, atol=1e-15)
-    # the last column is the torque B̂ a + n̂ of the same sums (ĝ, B̂ columns, n̂ before it)
-    res = results[None]
-    np.testing.assert_allclose(res[:, n + 2], res[:, 1 : n + 1] @ a + res[:, n + 1], rtol=1e-14, atol=1e-15)
+        for folded in (True, False):
+            module = _kernelcache._run(_sekernel.module_source(n, folded, dce_block=block), f"test_dce_block_{block}_{folded}", "<test>",
+                                       cache=False)
+            constants = (H, Pn) if folded else (C, H, Pn)
+            out = np.empty((chunks + 1, J, n + 2))
+            module.dce_1(q, v, mu, W, U, *constants, out)
+            results[block, folded] = out[chunks]
+            out = np.empty((chunks + 1, J, 2))
+            module.dce_torque_1(q, v, a, mu, W, U, *constants, out)
+            torques[block, folded] = out[chunks, :, 0]
+    for (block, folded), res in results.items():
+        np.testing.assert_allclose(res, results[None, folded], rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(torques[block, folded], res[:, 1 : n + 1] @ a + res[:, n + 1], rtol=1e-13, atol=1e-14)
+    assert not np.allclose(results[None, True], results[None, False])  # C is in the general passes' exponents
 
 
 def test_the_compile_setting_is_part_of_the_cached_text(monkeypatch):

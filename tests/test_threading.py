@@ -106,6 +106,8 @@ def test_folding_the_constants_changes_se_results_by_round_off_only(monkeypatch)
         c1, c2 = folded.components(q, v), general.components(q, v)
         assert np.all(np.abs(c1.g - c2.g) <= scale) and np.all(np.abs(c1.n - c2.n) <= 10 * scale)
         assert np.all(np.abs(c1.M - c2.M) <= scale[:, None])
+        t1, t2 = folded.components_torque(q, v, a), general.components_torque(q, v, a)
+        assert np.all(np.abs(t1 - t2) <= (10 + np.abs(a).sum()) * scale)
 
 
 def test_two_threads_from_the_constructor_equal_the_default(model):

@@ -88,7 +88,9 @@ class SEEvaluator:
     GP-FL-DCE shares the position factor across its n + 2 queries; the ``q̇ = 0`` and
     ``q̈ ∈ {0, 1_j}`` factors are training-set constants folded into one weight tensor ``H``, so ĝ, B̂
     and n̂ come from two exponent rows per output and one weighted pass. B̂ uses ``expm1`` of the
-    exact exponent change, not a difference of two posterior means.
+    exact exponent change, not a difference of two posterior means. GP-FL-DCE's torque
+    (:meth:`components_torque`) has a pass of its own, with B̂'s weights combined with the
+    acceleration per training point.
     """
 
     def __init__(self, kernel: SquaredExponential, X: np.ndarray, alpha: np.ndarray, n: int, threads: int = 1):
@@ -137,11 +139,11 @@ class SEEvaluator:
         else:
             self._fl_constants = (self.UT, c(C_fl), c(lam_alpha))
             self._dce_constants = (self.UT, c(C_dce), c(H), c(Pn))
-        self._no_acceleration = np.zeros(n)  # read only: the torque column of components() is n̂
         self._threads = threads
         self._passes = compiled_passes(n, threads, self.folded)  # loads (or compiles) every variant now, not in a control step
         self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # and with the arguments' own types
         self.components(np.zeros(n), np.zeros(n))
+        self.components_torque(np.zeros(n), np.zeros(n), np.zeros(n))
 
     threads = property(lambda self: self._threads, doc="Threads each pass runs on (1 or 2; the results do not depend on it).")
 
@@ -158,20 +160,20 @@ class SEEvaluator:
         self._passes[0](_contiguous(q), _contiguous(v), _contiguous(vdot), self.mu, self.WT, *self._fl_constants, out)
         return out[CHUNKS]
 
-    def _dce(self, q, v, a) -> np.ndarray:
-        """``[ĝ | B̂ | n̂ | B̂ a + n̂]`` [J, n + 3] at ``(q, q̇)`` and the acceleration ``a`` (one pass)."""
-        out = np.zeros((CHUNKS + 1, self.J, self.n + 3))  # the chunks' sums (first n + 2 columns) and the result
-        self._passes[1](_contiguous(q), _contiguous(v), a, self.mu, self.WT, *self._dce_constants, out)
-        return out[CHUNKS]
-
     def components(self, q, v):
         n = self.n
-        res = self._dce(q, v, self._no_acceleration)
-        return DynamicsComponents(M=res[:, 1 : n + 1], n=res[:, n + 1], g=res[:, 0])
+        out = np.empty((CHUNKS + 1, self.J, n + 2))  # the chunks' sums and the result
+        self._passes[1](_contiguous(q), _contiguous(v), self.mu, self.WT, *self._dce_constants, out)
+        acc = out[CHUNKS]
+        return DynamicsComponents(M=acc[:, 1 : n + 1], n=acc[:, n + 1], g=acc[:, 0])
 
     def components_torque(self, q, v, vdot):
-        """``components(q, v).torque(vdot)``, formed inside the compiled pass (GP-FL-DCE's torque)."""
-        return self._dce(q, v, _contiguous(vdot))[:, self.n + 2]
+        """``components(q, v).torque(vdot)`` (GP-FL-DCE's torque) from a pass of its own: per output
+        two running sums, ``Σ_k e^{e_q} (H_k · vdot)`` and n̂'s, instead of n + 2 (ĝ's weights are
+        not read); the same terms, summed in another order (round-off)."""
+        out = np.empty((CHUNKS + 1, self.J, 2))
+        self._passes[2](_contiguous(q), _contiguous(v), _contiguous(vdot), self.mu, self.WT, *self._dce_constants, out)
+        return out[CHUNKS, :, 0]
 
 
 class GIPEvaluator:

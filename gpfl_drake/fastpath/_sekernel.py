@@ -10,7 +10,10 @@ with no intermediate arrays:
 - GP-FL: ``f̂_j = Σ_k e^{…} λα_jk`` over all 3n inputs;
 - GP-FL-DCE: two exponents per point, over the positions alone (ĝ and B̂, against the weights
   ``H`` of the training-set constants at ``q̇ = 0``, ``q̈ ∈ {0, 1_j}``) and over positions and
-  velocities (n̂, against ``Pn``).
+  velocities (n̂, against ``Pn``);
+- GP-FL-DCE's torque ``B̂ a + n̂`` alone: the same two exponents, B̂'s weights combined with the
+  acceleration per point (``H_k · a``), two running sums per output instead of n + 2 (ĝ's weights
+  not read): nine sums per output, four vector iterations in flight, do not fit the registers.
 
 Where no exponent can leave ±350 (:func:`foldable`; the iiwa models are far inside), ``e^C`` is
 folded into the weights once, at construction, and the passes read one array and add one term
@@ -202,13 +205,19 @@ def fl_source(D: int, folded: bool = False) -> str:
     return "\n".join(L) + "\n"
 
 
-def dce_source(n: int, folded: bool = False, block: int | None = DCE_BLOCK) -> str:
+def dce_source(n: int, folded: bool = False, block: int | None = DCE_BLOCK, torque: bool = False) -> str:
     """``span(z, c, U, C, H, Pn, lo, hi, acc)``: with ``e_q`` over the n positions and ``e_qv`` over
     positions and velocities, ``acc[j, i] = Σ_k exp(e_q) H[j, i, k]`` (i ≤ n) and
     ``acc[j, n + 1] = Σ_k exp(e_qv) Pn[j, k]``; ``folded``: ``span(z, c, U, H, Pn, lo, hi, acc)``
     with ``e^{C_q}`` in ``H`` and ``e^{C_q + C_v}`` in ``Pn`` (:func:`foldable`). ``block``: every
-    output over each ``block`` training points before the next (None: each output over all)."""
-    L = [f"def span(z, c, U, {'' if folded else 'C, '}H, Pn, lo, hi, acc):", _NOINLINE_CALL, "    vectors_512()"]
+    output over each ``block`` training points before the next (None: each output over all).
+
+    ``torque``: ``span(z, c, U, [C,] H, Pn, a, lo, hi, acc)`` with only the torque's two sums,
+    ``acc[j, 0] = Σ_k exp(e_q) Σ_i a_i H[j, 1 + i, k]`` (``B̂ a``: the weights combined per point
+    first) and ``acc[j, 1] = Σ_k exp(e_qv) Pn[j, k]`` (``n̂``): two running sums per output
+    instead of n + 2, ĝ's weights not read."""
+    args = f"z, c, U, {'' if folded else 'C, '}H, Pn, {'a, ' if torque else ''}lo, hi, acc"
+    L = [f"def span({args}):", _NOINLINE_CALL, "    vectors_512()"]
     w = L.append
     p = "        " if block is None else "            "
     lo, hi = ("lo", "hi") if block is None else ("b0", "b1")
@@ -218,8 +227,8 @@ def dce_source(n: int, folded: bool = False, block: int | None = DCE_BLOCK) -> s
             w(p + "; ".join(f"z{g}_{d} = z[j0 + {g}, {d}]" for d in range(2 * n)))
             load_C = "" if folded else f"Cq{g} = C[0, j0 + {g}, {lo}:{hi}]; Cv{g} = C[1, j0 + {g}, {lo}:{hi}]; "
             w(p + f"cq{g} = c[0, j0 + {g}]; cv{g} = c[1, j0 + {g}]; {load_C}p{g} = Pn[j0 + {g}, {lo}:{hi}]")
-            w(p + "; ".join(f"H{g}_{i} = H[j0 + {g}, {i}, {lo}:{hi}]" for i in range(n + 1)))
-            w(p + "; ".join(f"t{g}_{i} = 0.0" for i in range(n + 2)))
+            w(p + "; ".join(f"H{g}_{i} = H[j0 + {g}, {i}, {lo}:{hi}]" for i in range(1 if torque else 0, n + 1)))
+            w(p + "; ".join(f"t{g}_{i} = 0.0" for i in (range(2) if torque else range(n + 2))))
         if block is None:
             w(p + "; ".join(f"U{d} = U[{d}, lo:hi]" for d in range(2 * n)))
         w(p + f"for k in range({hi} - {lo}):")
@@ -228,18 +237,24 @@ def dce_source(n: int, folded: bool = False, block: int | None = DCE_BLOCK) -> s
             Cq, Cv = ("", "") if folded else (f"Cq{g}[k] + ", f"Cv{g}[k] + ")
             w(p + f"    e{g} = {Cq}cq{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n)])}")
             w(p + f"    f{g} = e{g} + {Cv}cv{g} + {_sum([f'z{g}_{d} * u{d}' for d in range(n, 2 * n)])}")
+            if torque:
+                w(p + f"    t{g}_0 += exp(e{g}) * ({_sum([f'a_{i} * H{g}_{i + 1}[k]' for i in range(n)])})")
+                w(p + f"    t{g}_1 += exp(f{g}) * p{g}[k]")
+                continue
             w(p + f"    a{g} = exp(e{g})")
             for i in range(n + 1):
                 w(p + f"    t{g}_{i} += a{g} * H{g}_{i}[k]")
             w(p + f"    t{g}_{n + 1} += exp(f{g}) * p{g}[k]")
         for g in range(G):
-            w(p + "; ".join(f"acc[j0 + {g}, {i}] {'=' if block is None else '+='} t{g}_{i}" for i in range(n + 2)))
+            w(p + "; ".join(f"acc[j0 + {g}, {i}] {'=' if block is None else '+='} t{g}_{i}" for i in (range(2) if torque else range(n + 2))))
 
+    if torque:
+        L.append("    " + "; ".join(f"a_{i} = a[{i}]" for i in range(n)))
     if block is None:
         _groups(L, emit, DCE_GROUP)
     else:
         w("    J = z.shape[0]")
-        w(f"    for j in range(J):\n        for i in range({n + 2}):\n            acc[j, i] = 0.0")
+        w(f"    for j in range(J):\n        for i in range({2 if torque else n + 2}):\n            acc[j, i] = 0.0")
         w(f"    for b0 in range(lo, hi, {int(block)}):")
         w(f"        b1 = min(b0 + {int(block)}, hi)")
         w("        " + "; ".join(f"U{d} = U[{d}, b0:b1]" for d in range(2 * n)))
@@ -284,26 +299,17 @@ def _prologue(n: int, groups: int, one_sum: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _dce_finish(n: int) -> str:
-    """After the GP-FL-DCE chunk sums ``total`` [J, n + 3] (ĝ, B̂ columns, n̂): the torque
-    ``τ = B̂ x2 + n̂`` at the acceleration ``x2`` into its last column (written-out sums: numpy's
-    call on a 7 × 7 matrix costs more than the arithmetic)."""
-    return f"""    for j in range(total.shape[0]):
-        tau = 0.0
-        for d in range({n}):
-            tau += total[j, 1 + d] * x2[d]
-        total[j, {n + 2}] = tau + total[j, {n + 1}]
-"""
-
-
 def _wrappers(n: int, folded: bool) -> str:
     C = "" if folded else "C, "
     text = ""
     for threads in THREADS:
         text += chunked(f"fl_{threads}", "fl_span", f"x0, x1, x2, mu, W, U, {C}la", threads, span_args=f"z, c, U, {C}la",
                         prologue=_prologue(n, 3, one_sum=True))
-        text += chunked(f"dce_{threads}", "dce_span", f"x0, x1, x2, mu, W, U, {C}H, Pn", threads, span_args=f"z, c, U, {C}H, Pn",
-                        prologue=_prologue(n, 2, one_sum=False), finish=_dce_finish(n))
+        text += chunked(f"dce_{threads}", "dce_span", f"x0, x1, mu, W, U, {C}H, Pn", threads, span_args=f"z, c, U, {C}H, Pn",
+                        prologue=_prologue(n, 2, one_sum=False))
+        text += chunked(f"dce_torque_{threads}", "dce_torque_span", f"x0, x1, x2, mu, W, U, {C}H, Pn", threads,
+                        span_args=f"z, c, U, {C}H, Pn, x2", prologue=_prologue(n, 2, one_sum=False),
+                        finish="    for j in range(total.shape[0]):\n        total[j, 0] += total[j, 1]  # B̂ a + n̂\n")
     return text
 
 
@@ -313,13 +319,14 @@ def module_source(n: int, folded: bool = False, dce_block: int | None = DCE_BLOC
     GP-FL-DCE span blocked over that many training points, :func:`dce_source`)."""
     fl_span = fl_source(3 * n, folded).replace("def span(", "def fl_span(", 1)
     dce_span = dce_source(n, folded, dce_block).replace("def span(", "def dce_span(", 1)
+    dce_torque_span = dce_source(n, folded, dce_block, torque=True).replace("def span(", "def dce_torque_span(", 1)
     kind = ", training constants folded into the weights" if folded else ""
     return (f'"""gpfl_drake SE posterior-mean passes for n = {n} joints{kind} (generated by gpfl_drake.fastpath._sekernel; do not edit)."""\n'
             + _HEADER + f"CHUNKS = {CHUNKS}\n"
             # the compile setting of the DCE span (_warm_up), in the text so that the kernel cache's
             # key (the text's hash) changes with it and never reuses code compiled with another
             + f"DCE_INTERLEAVE = {DCE_INTERLEAVE}  # LLVM's loop interleave while dce_span compiles\n" + exp_source(overflow=not folded) + NOINLINE_SOURCE + VECTORS_512_SOURCE + "\n\n"
-            + _SPAN + "\n" + fl_span + "\n\n" + _SPAN + "\n" + dce_span + _wrappers(n, folded))
+            + _SPAN + "\n" + fl_span + "\n\n" + _SPAN + "\n" + dce_span + "\n\n" + _SPAN + "\n" + dce_torque_span + _wrappers(n, folded))
 
 
 @lru_cache(maxsize=None)
@@ -334,14 +341,15 @@ def _module(n: int, folded: bool):
 
 
 def compiled_passes(n: int, threads: int = 1, folded: bool = False):
-    """``(fl, dce)`` for ``n`` joints on ``threads`` threads (:data:`THREADS`), compiled (machine
+    """``(fl, dce, dce_torque)`` for ``n`` joints on ``threads`` threads (:data:`THREADS`), compiled (machine
     code cached on disk, :mod:`gpfl_drake.fastpath._kernelcache`):
 
     - ``fl(q [n], v [n], q̈ [n], mu [3n], W [J, 3n], U [3n, N], C [J, N], la [J, N], out [CHUNKS + 1, J])``:
       ``f̂ [J]`` into ``out[CHUNKS]``
-    - ``dce(q [n], v [n], a [n], mu [3n], W [J, 3n], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N],
-      out [CHUNKS + 1, J, n + 3])``, ``out`` zeros: ``[J, n + 3]`` (ĝ, B̂ columns, n̂, and the
-      torque ``B̂ a + n̂``) into ``out[CHUNKS]``
+    - ``dce(q [n], v [n], mu [3n], W [J, 3n], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N],
+      out [CHUNKS + 1, J, n + 2])``: ``[J, n + 2]`` (ĝ, B̂ columns, n̂) into ``out[CHUNKS]``
+    - ``dce_torque(q [n], v [n], a [n], mu, W, U, C, H, Pn, out [CHUNKS + 1, J, 2])``: GP-FL-DCE's
+      torque ``B̂ a + n̂`` [J] into ``out[CHUNKS, :, 0]`` (two running sums per output, :func:`dce_source`)
 
     (``μ`` the training mean, ``W = 1/ℓ²``; each forms its ``z`` and ``c`` inside; ``out[:CHUNKS]``
     receives the chunks' sums, :func:`~gpfl_drake.fastpath._codegen.chunked`; nothing is returned.)
@@ -351,7 +359,7 @@ def compiled_passes(n: int, threads: int = 1, folded: bool = False):
     """
     threads = check_threads(threads)
     module = _module(n, bool(folded))
-    return getattr(module, f"fl_{threads}"), getattr(module, f"dce_{threads}")
+    return getattr(module, f"fl_{threads}"), getattr(module, f"dce_{threads}"), getattr(module, f"dce_torque_{threads}")
 
 compiled_passes.cache_clear = _module.cache_clear  # forgets the loaded modules (a later call loads them again)
 
@@ -364,8 +372,10 @@ def _warm_up(module, n: int, folded: bool, N: int = 4) -> None:
                                          np.zeros((J, N)), np.empty((CHUNKS + 1, J)))
     with _vector_interleave(DCE_INTERLEAVE):  # the DCE span compiles in its first wrapper's call
         for threads in THREADS:
-            getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_dce,
-                                              np.zeros((J, n + 1, N)), np.zeros((J, N)), np.zeros((CHUNKS + 1, J, n + 3)))
+            getattr(module, f"dce_{threads}")(np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_dce,
+                                              np.zeros((J, n + 1, N)), np.zeros((J, N)), np.empty((CHUNKS + 1, J, n + 2)))
+            getattr(module, f"dce_torque_{threads}")(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(3 * n), np.zeros((J, 3 * n)), U, *C_dce,
+                                                     np.zeros((J, n + 1, N)), np.zeros((J, N)), np.zeros((CHUNKS + 1, J, 2)))
 
 
 @contextmanager
