@@ -56,6 +56,14 @@ def test_the_se_passes_are_a_cached_module(tmp_path, monkeypatch):
     assert out[2, 0] == 1.0
 
 
+def test_the_gp_fl_span_realigns_its_stack_to_64_bytes():
+    """The GP-FL span's machine code aligns its stack pointer to 64 bytes on entry (its 512-bit
+    spills then sit alike whatever the caller's stack depth)."""
+    module = _kernelcache._run(_sekernel.module_source(2, True), "test_aligned_stack", "<test>", cache=False)
+    _sekernel._warm_up(module, 2, True)
+    assert "andq\t$-64, %rsp" in "".join(module.fl_span.inspect_asm().values())
+
+
 def test_folded_passes_exp_has_no_overflow_branch_and_needs_none():
     """The folded module's exp drops the test for exponents above 709: its exponents cannot pass
     FOLD_LIMIT. Below 709 it is the checked exp bit for bit; on a folded model, queries far from

@@ -50,6 +50,26 @@ def vectors_512(typingctx):
 '''
 
 
+#: Source of the intrinsic ``aligned_stack()``: called in a function, it makes LLVM realign that
+#: function's stack to 64 bytes in its prologue (the attribute ``alignstack(64)``). A span that
+#: spills 512-bit vectors does so with unaligned moves at offsets from the stack pointer, which the
+#: ABI aligns to 16 bytes only: where its spill slots sit across 64-byte lines then depends on the
+#: caller's frames. The SE GP-FL span uses it (measured at five caller stack depths, same process:
+#: 0.92-0.95 of the unaligned build where that one was at a slow offset, 1.00-1.03 where at a fast
+#: one); the GP-FL-DCE spans did not gain from it (benchmarks/README.md).
+ALIGNED_STACK_SOURCE = '''
+
+@intrinsic
+def aligned_stack(typingctx):
+    """Realign the calling function's stack to 64 bytes on entry."""
+    def codegen(context, builder, signature, args):
+        builder.function.attributes.alignstack = 64
+        return context.get_dummy_value()
+
+    return types.none(), codegen
+'''
+
+
 def check_threads(threads) -> int:
     """``threads`` as an int from :data:`THREADS`, else ``ValueError``/``TypeError``."""
     if isinstance(threads, bool) or not isinstance(threads, int):

@@ -52,7 +52,7 @@ from functools import lru_cache
 import numpy as np
 
 from gpfl_drake.fastpath import _kernelcache
-from gpfl_drake.fastpath._codegen import CHUNKS, NOINLINE_SOURCE, THREADS, VECTORS_512_SOURCE, check_threads, chunked
+from gpfl_drake.fastpath._codegen import ALIGNED_STACK_SOURCE, CHUNKS, NOINLINE_SOURCE, THREADS, VECTORS_512_SOURCE, check_threads, chunked
 
 #: Exponents below this are raised to it before ``exp`` (see the module docstring).
 MIN_EXPONENT = -700.0
@@ -185,7 +185,7 @@ def _groups(lines: list[str], emit, group: int = GROUP) -> None:
 def fl_source(D: int, folded: bool = False) -> str:
     """``span(z, c, U, C, la, lo, hi, acc)``: ``acc[j] = Σ_k exp(C_jk + c_j + Σ_d z_jd U_dk) la_jk``;
     ``folded``: ``span(z, c, U, la, lo, hi, acc)`` with ``e^C`` already in ``la`` (:func:`foldable`)."""
-    L = [f"def span(z, c, U, {'' if folded else 'C, '}la, lo, hi, acc):", _NOINLINE_CALL, "    vectors_512()"]
+    L = [f"def span(z, c, U, {'' if folded else 'C, '}la, lo, hi, acc):", _NOINLINE_CALL, "    vectors_512()", "    aligned_stack()"]
     w = L.append
 
     def emit(G):
@@ -325,7 +325,7 @@ def module_source(n: int, folded: bool = False, dce_block: int | None = DCE_BLOC
             + _HEADER + f"CHUNKS = {CHUNKS}\n"
             # the compile setting of the DCE span (_warm_up), in the text so that the kernel cache's
             # key (the text's hash) changes with it and never reuses code compiled with another
-            + f"DCE_INTERLEAVE = {DCE_INTERLEAVE}  # LLVM's loop interleave while dce_span compiles\n" + exp_source(overflow=not folded) + NOINLINE_SOURCE + VECTORS_512_SOURCE + "\n\n"
+            + f"DCE_INTERLEAVE = {DCE_INTERLEAVE}  # LLVM's loop interleave while dce_span compiles\n" + exp_source(overflow=not folded) + NOINLINE_SOURCE + VECTORS_512_SOURCE + ALIGNED_STACK_SOURCE + "\n\n"
             + _SPAN + "\n" + fl_span + "\n\n" + _SPAN + "\n" + dce_span + "\n\n" + _SPAN + "\n" + dce_torque_span + _wrappers(n, folded))
 
 
