@@ -84,8 +84,7 @@ def bound_call(fn, named: dict, out_shape: tuple):
     ``named`` (revisions differ in which they take: the acceleration came with the torque formed in
     the pass) and a fresh zeroed ``out`` of ``out_shape`` per call. The call returns what ``fn``
     returns, or ``out[-1]`` where it returns nothing (wrappers that write their result in place,
-    into the slot after the chunks'; a revision's spans are built with the working tree's wrappers,
-    ``gpfl_drake/fastpath/_codegen.py``)."""
+    into the slot after the chunks'; each revision's wrappers are its own, :func:`module_at`)."""
     code = fn.py_func.__code__
     names = code.co_varnames[: code.co_argcount]
     if names[-1] != "out":

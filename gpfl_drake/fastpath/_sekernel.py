@@ -13,7 +13,8 @@ with no intermediate arrays:
   velocities (n̂, against ``Pn``);
 - GP-FL-DCE's torque ``B̂ a + n̂`` alone: the same two exponents, B̂'s weights combined with the
   acceleration per point (``H_k · a``), two running sums per output instead of n + 2 (ĝ's weights
-  not read): nine sums per output, four vector iterations in flight, do not fit the registers.
+  not read) — the components pass's nine sums per output, with four vector iterations in flight,
+  do not fit the registers and spill.
 
 Where no exponent can leave ±350 (:func:`foldable`; the iiwa models are far inside), ``e^C`` is
 folded into the weights once, at construction, and the passes read one array and add one term
