@@ -15,7 +15,7 @@ Each runs as an ordinary (SCHED_OTHER) process allowed on every CPU (or on the C
 when the benchmark has pinned itself or taken SCHED_FIFO (``--pin``, ``--fifo``), which its
 children would inherit.
 
-:class:`StepProbe` reads, around one step of the control thread, what the kernel saw: the thread's
+:class:`StepProbe` reads, before and after one step of the control thread, what the kernel saw: the thread's
 CPU time, its time queued behind other tasks, the rest (the hypervisor's steal on a guest that
 accounts it), the steal counters and the interrupts of the machine.
 
@@ -196,7 +196,7 @@ def parse_processor(text: bytes) -> int:
 
 
 class StepProbe:
-    """What the kernel saw around one step of the calling thread, cheaply: :meth:`before` keeps the
+    """What the kernel saw during one step of the calling thread, cheaply: :meth:`before` keeps the
     clocks and the raw bytes of the thread's ``schedstat`` and of ``/proc/stat`` (two ``pread``, ~10 µs, nothing
     parsed), :meth:`after` reads them again and gives, for the step:
 
@@ -254,7 +254,7 @@ class StepProbe:
     def cause(reading: dict) -> str | None:
         """Why a step of :meth:`after`'s ``reading`` took long, where the thread ran less than half
         of it: ``"preempted"`` (it waited queued behind another task more than it was neither
-        running nor queued) or ``"steal"`` (the other way round: its virtual CPU was not running);
+        running nor queued) or ``"steal"`` (the reverse: its virtual CPU was not running);
         None where it ran at least half the step (ours, in the guest's accounting)."""
         if reading["run_ms"] >= 0.5 * reading["wall_ms"]:
             return None

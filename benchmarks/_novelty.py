@@ -116,7 +116,7 @@ def time_novelty_in_loop(model, law, config, scorer, repeats: int = 2) -> dict:
 def time_supervisor_runs(model, config, repeats: int = 2) -> dict:
     """Wall time per step [ms] of whole runs (alternating, same process) of plain GP-FL, of the
     supervisor held in GP-FL (thresholds out of reach: the supervision's own overhead) and of the
-    default supervisor (which runs GP-FL-DCE with PD B̂ after its switch); ``added_ms`` is each
+    default supervisor (which runs GP-FL-DCE with PD M̂ after its switch); ``added_ms`` is each
     one's median minus plain GP-FL's."""
     kp, kd = config.gains()
     modes = default_modes(model)

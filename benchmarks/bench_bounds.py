@@ -7,7 +7,7 @@ caches (what other programs on the machine, or the simulator's own work between 
     python benchmarks/bench_bounds.py --json /tmp/bounds.json --calls 200
 
 The passes run on seeded synthetic posteriors of the iiwa's size (7 joints, N = 5000, the SE one
-foldable like the trained models; ``ab_se_passes.py``, ``ab_gip_passes.py``): a pass's time does
+foldable like the trained models; :func:`se_evaluator`, :func:`gip_evaluator`): a pass's time does
 not depend on the numbers in its constants. Per pass and output-point, the vector operations are
 counted from the pass's formulas (:data:`OPS`); the bytes are those of the arrays the pass reads
 per call. Lower bounds: ``ops / peak`` (every operation on the two FMA pipes at full rate) and
@@ -25,8 +25,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from _machine import machine_record  # benchmarks/_machine.py (this directory is on sys.path)
+
 
 def _exp_ops() -> int:
     """Vector operations of the passes' ``exp``: the clamp, ``t``, ``k``, the two-part reduction (2),
@@ -40,13 +40,57 @@ def _exp_ops() -> int:
 #: formulas (gpfl_drake/fastpath/_sekernel.py, _gipkernel.py; tests/test_bench_bounds.py counts
 #: them in the generated source): SE GP-FL: 21 FMAs for the exponent, the exponential, one FMA
 #: into the sum; SE GP-FL-DCE: 7 + 8 for the two exponents, two exponentials, 9 FMAs into the
-#: sums; GIP: 7 factors of 4 FMAs and 7 products, 7 + 1 into B̂ and ĝ, 14 FMAs and 2 more for the
+#: sums; GIP: 7 factors of 4 FMAs and 7 products, 7 + 1 into M̂ and ĝ, 14 FMAs and 2 more for the
 #: velocity term.
 N_JOINTS = 7
 OPS = {"SE GP-FL": 3 * N_JOINTS + _exp_ops() + 1, "SE GP-FL-DCE": N_JOINTS + (N_JOINTS + 1) + 2 * _exp_ops() + (N_JOINTS + 2),
        "GIP (GP-FL and GP-FL-DCE)": 5 * N_JOINTS + (N_JOINTS + 1) + (2 * N_JOINTS + 2)}
 
-LANES = 4  # float64 lanes of a 256-bit vector (the machines of this project's CI: AVX2; AVX-512 would be 8)
+LANES = 4  # float64 lanes of a 256-bit vector (AVX2; Zen 4 runs a 512-bit operation as two 256-bit halves)
+
+
+def se_evaluator(n: int = N_JOINTS, N: int = 5000, seed: int = 0):
+    """An SEEvaluator over seeded random data and hyperparameters (lengthscales near e^1.5, so
+    its constants are foldable like the trained iiwa models'), and its inputs X."""
+    import torch
+
+    from gpfl_drake.fastpath import SEEvaluator
+    from gpfl_drake.kernels import SquaredExponential
+
+    rng = np.random.default_rng(seed)
+    kernel = SquaredExponential(range(3 * n), n)
+    kernel.load_parameters({k: torch.as_tensor(rng.normal(1.5 if k == "lengthscale" else 0.0, 0.3, tuple(t.shape)))
+                            for k, t in kernel.named_parameters().items()})
+    X = np.hstack([rng.uniform(-1, 1, (N, n)), rng.normal(0, 1, (N, n)), rng.normal(0, 2, (N, n))])
+    return SEEvaluator(kernel, X, rng.normal(0, 1e4, (n, N)), n), X
+
+
+def gip_evaluator(n: int = N_JOINTS, N: int = 5000, seed: int = 0):
+    """A GIPEvaluator (revolute joints, with viscous friction) over seeded random data and hyperparameters, and its inputs X."""
+    import torch
+
+    from gpfl_drake.fastpath import GIPEvaluator
+    from gpfl_drake.kernels import GIP, ViscousFriction, velocity_dims
+
+    rng = np.random.default_rng(seed)
+    kernel = GIP(("revolute",) * n, n) + ViscousFriction(velocity_dims(n), n)
+    kernel.load_parameters({k: torch.as_tensor(rng.normal(0.0, 0.5, tuple(t.shape))) for k, t in kernel.named_parameters().items()})
+    X = np.hstack([rng.uniform(-2, 2, (N, n)), rng.normal(0, 1, (N, n)), rng.normal(0, 2, (N, n))])
+    return GIPEvaluator(kernel, X, rng.normal(0, 1e4, (n, N)), n), X
+
+
+def interleaved_medians_us(fns, calls: int, junk=None) -> list[float]:
+    """Each of ``fns`` called ``calls`` times, interleaved (one call of each in turn, ``junk.sum()``
+    before each call where given: its bytes pushed through the caches); the median of each [µs]."""
+    samples = [[] for _ in fns]
+    for _ in range(calls):
+        for i, fn in enumerate(fns):
+            if junk is not None:
+                junk.sum()
+            start = time.perf_counter()
+            fn()
+            samples[i].append(time.perf_counter() - start)
+    return [float(np.median(s)) * 1e6 for s in samples]
 
 
 def peak_vector_ops_per_s(repeats: int = 7) -> float:
@@ -100,9 +144,6 @@ def bandwidths(calls: int = 60) -> dict:
 
 def passes():
     """``{name: (call, bytes read per call, output-points per call)}`` for the three compiled passes, one thread."""
-    from ab_gip_passes import synthetic_evaluator as gip_evaluator
-    from ab_se_passes import synthetic_evaluator as se_evaluator
-
     se, X = se_evaluator()
     gip, _ = gip_evaluator()
     n = se.n
@@ -118,8 +159,6 @@ def passes():
 
 def time_pass(call, calls: int, evict_mb: int) -> float:
     """Median seconds of ``calls`` calls, ``evict_mb`` MB of other memory read before each (0: warm)."""
-    from ab_se_passes import interleaved_medians_us
-
     junk = np.ones(evict_mb * 2**20 // 8) if evict_mb else None
     return interleaved_medians_us([call], calls, junk)[0] * 1e-6
 

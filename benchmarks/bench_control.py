@@ -50,17 +50,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from gpfl_drake.dynamics import components_torque
-from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
-from gpfl_drake.fastpath.threads import configure_control_thread, with_threads
-from gpfl_drake.paper.study import gp_controller
-from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
-from gpfl_drake.systems import ModelBasedController
-
 from _load import BusyLoad, OtherCpu, StepProbe  # benchmarks/_load.py (this directory is on sys.path)
 from _machine import machine_record  # benchmarks/_machine.py
 from report_control import report_markdown  # benchmarks/report_control.py
+
+from gpfl_drake.app.controllers import exact_model_controller, gp_controller
+from gpfl_drake.app.learning import LearningConfig, load_or_collect, load_or_train
+from gpfl_drake.dynamics import StepEvaluator
+from gpfl_drake.experiments import TrackingConfig, run_tracking
+from gpfl_drake.fastpath.threads import configure_control_thread, with_threads
+from gpfl_drake.systems import ModelBasedController
 
 
 class TimedController(ModelBasedController):
@@ -114,7 +113,7 @@ class TimedController(ModelBasedController):
             self._since_rest, self._rested = time.perf_counter(), True
 
 
-class TimedEvaluator:
+class TimedEvaluator(StepEvaluator):
     """A step evaluator that records the wall time of each call (``samples``): the model's share
     of a controller step, inside the running simulation. Every controller, the exact-FL baseline
     included, gets one, so that the ~0.3 µs it adds to a step is in every row alike."""
@@ -134,9 +133,9 @@ class TimedEvaluator:
         self.samples.append(time.perf_counter() - start)
         return out
 
-    def components_torque(self, q, v, vdot):  # GP-FL-DCE's call (the evaluator's own where it has one)
+    def components_torque(self, q, v, vdot):  # GP-FL-DCE's call
         start = time.perf_counter()
-        out = components_torque(self.evaluator, q, v, vdot)
+        out = self.evaluator.components_torque(q, v, vdot)
         self.samples.append(time.perf_counter() - start)
         return out
 
@@ -427,8 +426,8 @@ def baselines(model, evaluator, controller, system, gpyt, count) -> dict:
         from gpfl_drake.dynamics import component_queries
 
         plain = time_calls(lambda q, v, a: model.components_plain(q, v).torque(a), queries)
-        fast = time_calls(lambda q, v, a: components_torque(evaluator, q, v, a), queries)  # what the law calls
-        diffs = [np.max(np.abs(components_torque(evaluator, q, v, a) - model.components_plain(q, v).torque(a))) for q, v, a in queries]
+        fast = time_calls(lambda q, v, a: evaluator.components_torque(q, v, a), queries)  # what the law calls
+        diffs = [np.max(np.abs(evaluator.components_torque(q, v, a) - model.components_plain(q, v).torque(a))) for q, v, a in queries]
         gq = [(np.hstack(component_queries(q, v)),) for q, v, _ in queries]
     out = {"fast_call": fast, "plain_call": plain, "max_abs_torque_difference_fast_vs_plain": float(np.max(diffs))}
     if gpyt is not None:
@@ -441,7 +440,7 @@ def baselines(model, evaluator, controller, system, gpyt, count) -> dict:
 
 
 def print_tables(report) -> None:
-    """The step table, the baselines table and the targets of #10 (markdown; benchmarks/report_control.py)."""
+    """The step table, the baselines table and the control step's targets (markdown; benchmarks/report_control.py)."""
     print(report_markdown(report))
 
 

@@ -1,4 +1,4 @@
-"""Control budget of issue #16's chosen controller: its step time against exact FL and the paper's GP controllers, in one run.
+"""Control budget of the model-mismatch study's chosen controller: its step time against exact FL and the paper's GP controllers, in one run.
 
 The chosen controller (:data:`gpfl_drake.mismatch.ablation.CHOSEN`: URDF + GP residual, trained on
 the default mismatch scenario, from ``--mismatch-cache`` or trained there) is timed inside the
@@ -28,17 +28,16 @@ from pathlib import Path
 
 import numba
 import torch
-
-from gpfl_drake.experiments import TrackingConfig, exact_model_controller
-from gpfl_drake.mismatch.ablation import CHOSEN, Cache
-from gpfl_drake.mismatch.options import default_robot
-from gpfl_drake.mismatch.study import one_thread
-from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
-from gpfl_drake.paper.study import gp_controller
-from gpfl_drake.systems import ModelBasedController
-
 from _machine import machine_record  # benchmarks/_machine.py (this directory is on sys.path)
 from bench_control import DEADLINE_MS, phase, phases, step_ratio  # benchmarks/bench_control.py: the same timing
+
+from gpfl_drake.app.controllers import exact_model_controller, gp_controller
+from gpfl_drake.app.learning import LearningConfig, load_or_collect, load_or_train
+from gpfl_drake.app.threads import limited_threads
+from gpfl_drake.experiments import TrackingConfig
+from gpfl_drake.mismatch.ablation import CHOSEN, Cache
+from gpfl_drake.mismatch.options import default_robot
+from gpfl_drake.systems import ModelBasedController
 
 
 def main(argv=None) -> int:
@@ -53,7 +52,7 @@ def main(argv=None) -> int:
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
     config = TrackingConfig(duration=5.0)
-    with one_thread():  # training, if a model is missing, on one thread (as the study)
+    with limited_threads(1):  # training, if a model is missing, on one thread (as the study)
         chosen, _ = Cache(args.mismatch_cache).model(CHOSEN, default_robot())
         learning = LearningConfig()
         if args.paper_search:

@@ -29,19 +29,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _machine import machine_record  # benchmarks/_machine.py (this directory is on sys.path)
+from _novelty import time_calls, time_novelty_in_loop, time_supervisor_runs  # benchmarks/_novelty.py
 from scipy.stats import rankdata, spearmanr
 
+from gpfl_drake.app.controllers import SUPERVISED, gp_controller
+from gpfl_drake.app.learning import LearningConfig, load_or_collect, load_or_train
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.experiments import TrackingConfig, run_tracking
 from gpfl_drake.laws import commanded_acceleration
 from gpfl_drake.metrics import tracking_metrics
 from gpfl_drake.novelty import NoveltyScore, component_query_inputs, lengthscale_weights
-from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
-from gpfl_drake.paper.study import SUPERVISED, gp_controller, supervised_replay
+from gpfl_drake.paper.study import supervised_replay
 from gpfl_drake.plant import NOMINAL_Q0
-
-from _machine import machine_record  # benchmarks/_machine.py (this directory is on sys.path)
-from _novelty import time_calls, time_novelty_in_loop, time_supervisor_runs  # benchmarks/_novelty.py
 
 
 def say(*parts):

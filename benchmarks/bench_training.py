@@ -29,14 +29,13 @@ import sys
 import time
 from pathlib import Path
 
+import gpytorch
 import numpy as np
 import torch
+from _machine import cpu_name  # benchmarks/_machine.py (this directory is on sys.path)
 
-import gpytorch
 from gpfl_drake.gp import negative_log_marginal_likelihood
 from gpfl_drake.gp_model import make_kernel
-
-from _machine import cpu_name  # benchmarks/_machine.py (this directory is on sys.path)
 
 DTYPE = torch.float64
 JOINT_TYPES = ("revolute",) * 7
@@ -56,10 +55,10 @@ def load_data(path: str | None) -> tuple[np.ndarray, np.ndarray, dict]:
         from gpfl_drake.collection import CollectionConfig, collect_dataset
 
         start = time.perf_counter()
-        ds = collect_dataset(CollectionConfig(seed=1), progress=False)
+        ds = collect_dataset(CollectionConfig(seed=1, amplitude=0.3, limit_margin=0.2), progress=False)
         seconds = time.perf_counter() - start
-        say(f"collected {len(ds)} samples with collect_dataset(CollectionConfig(seed=1)) in {seconds:.1f} s")
-        return ds.X, ds.tau.T.copy(), {"source": "collect_dataset(CollectionConfig(seed=1))", "samples": len(ds), "seconds": seconds}
+        say(f"collected {len(ds)} samples with collect_dataset(CollectionConfig(seed=1, amplitude=0.3, limit_margin=0.2)) in {seconds:.1f} s")
+        return ds.X, ds.tau.T.copy(), {"source": "collect_dataset(CollectionConfig(seed=1, amplitude=0.3, limit_margin=0.2))", "samples": len(ds), "seconds": seconds}
     with np.load(path, allow_pickle=False) as z:
         files = set(z.files)
         if {"q", "v", "vdot", "tau"} <= files:  # a gpfl_drake data set

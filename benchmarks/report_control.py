@@ -1,8 +1,9 @@
 """The markdown tables of benchmarks/README.md's control results, from a ``bench_control.py`` JSON,
-with issue #10's targets marked met or missed.
+with the control step's targets marked met or missed.
 
-    python benchmarks/report_control.py benchmarks/results/control_load.json
-    python benchmarks/report_control.py benchmarks/results/control_fifo.json > /tmp/fifo.md
+    python benchmarks/report_control.py benchmarks/results/control.json
+    python benchmarks/report_control.py benchmarks/results/control_load.json > /tmp/load.md
+    python benchmarks/report_control.py --summary benchmarks/results/control{,_load,_fifo}.json   # benchmarks/README.md's tables
 
 Printed (stdout): the step table (every controller, thread count and condition; "model in the
 step" is the median of the model's evaluator call inside the step, the rest is the controller's
@@ -26,10 +27,10 @@ import json
 import sys
 from pathlib import Path
 
-#: Issue #10: step p99 under one busy process [ms].
+#: Target: step p99 under one busy process [ms].
 P99_TARGET_MS = 0.5
 
-#: Issue #10: quiet one-thread step median over the exact-FL step median.
+#: Target: quiet one-thread step median over the exact-FL step median.
 RATIO_TARGET = 4.0
 
 
@@ -78,7 +79,7 @@ def baselines_table(report) -> list[str]:
 
 
 def targets(report) -> list[tuple[str, bool, str]]:
-    """``(target, met, the numbers)`` for issue #10's targets, on the one-thread GP rows."""
+    """``(target, met, the numbers)`` for the control step's targets, on the one-thread GP rows."""
     gp = [e for e in report["runs"] if e["kernel"] != "exact" and e["threads"] in (1, None)]
     name = lambda e: f"{e['kernel'].upper()} {e['controller']}"  # noqa: E731
     out = []
@@ -110,26 +111,99 @@ def machine_line(report) -> str:
 
 
 def report_markdown(report) -> str:
-    """Everything :mod:`report_control` prints, as one markdown text."""
+    """Everything :mod:`report_control` prints for one file, as one markdown text."""
     lines = [f"`{report['command']}`", ""] + step_table(report) + [""] + baselines_table(report) + [""]
     lines += [f"- **{'met' if met else 'missed'}**: {target} ({numbers})" for target, met, numbers in targets(report)]
     return "\n".join(lines + ["", machine_line(report)]) + "\n"
 
 
+def _one_thread_gp(report) -> list[dict]:
+    return [e for e in report["runs"] if e["kernel"] != "exact" and e["threads"] in (1, None)]
+
+
+def _name(e) -> str:
+    return "exact FL" if e["kernel"] == "exact" else f"{e['kernel'].upper()} {e['controller']}"
+
+
+def _over(record) -> str:
+    st = record["step"]
+    return f"{st['over_1ms']} of {st['count']}" + (f" ({_causes(record)})" if st["over_1ms"] else "")
+
+
+def scheduling(report) -> str:
+    """``"SCHED_FIFO"`` where the control thread ran under it, else ``"default scheduling"``."""
+    thread = report.get("control_thread") or {}
+    return "SCHED_FIFO" if thread.get("policy") in ("SCHED_FIFO", "SCHED_RR") else "default scheduling"
+
+
+def quiet_summary(report) -> list[str]:
+    """One row per one-thread controller, quiet: step median, p99, steps over the deadline, the
+    model's share, the pooled ratio to the alternating exact-FL runs, the range of the runs' ratios
+    and the real-time factor (median over the runs)."""
+    lines = ["| controller | step median [ms] | p99 [ms] | steps > 1 ms | model in the step [ms] | median / exact FL | runs' ratios | "
+             "real-time factor |", "|---|---|---|---|---|---|---|---|"]
+    for e in [report["runs"][0]] + _one_thread_gp(report):
+        r = e["quiet"]
+        per_run = r.get("run_step_medians_over_exact_fl")
+        runs = (f"{min(per_run):.1f}-{max(per_run):.1f}× (≤ {RATIO_TARGET:g}× in {sum(x <= RATIO_TARGET for x in per_run)} of {len(per_run)})"
+                if per_run else "–")
+        ratio = f"{r['step_median_over_exact_fl']:.1f}×" if "step_median_over_exact_fl" in r else "1.0×"
+        lines.append(f"| {_name(e)} | {r['step']['median_ms']:.3f} | {r['step']['p99_ms']:.3f} | {_over(r)} | "
+                     f"{r['model_in_step']['median_ms']:.3f} | {ratio} | {runs} | {r['realtime_factor']:.1f} |")
+    return lines
+
+
+def loaded_summary(reports) -> list[str]:
+    """One row per one-thread controller under load, one column group per report in ``reports``,
+    headed by its scheduling: the step median (and its ratio to the alternating exact-FL runs, same
+    condition), p99, and the steps over the deadline with their causes."""
+    heads = [scheduling(r) for r in reports]
+    lines = ["| controller | " + " | ".join(f"{h}: median [ms] (/ exact FL) | {h}: p99 [ms] | {h}: steps > 1 ms" for h in heads) + " |",
+             "|---|" + "---|---|---|" * len(reports)]
+    for i, e in enumerate([reports[0]["runs"][0]] + _one_thread_gp(reports[0])):
+        cells = []
+        for report in reports:
+            r = ([report["runs"][0]] + _one_thread_gp(report))[i]["loaded"]
+            ratio = f" ({r['step_median_over_exact_fl']:.1f}×)" if "step_median_over_exact_fl" in r else ""
+            cells.append(f"{r['step']['median_ms']:.3f}{ratio} | {r['step']['p99_ms']:.3f} | {_over(r)}")
+        lines.append(f"| {_name(e)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def summary_markdown(reports) -> str:
+    """benchmarks/README.md's control tables: the quiet rows of the first report, and the loaded
+    rows of every report that has them, side by side."""
+    loaded = [r for r in reports if r.get("busy_processes")]
+    lines = quiet_summary(reports[0])
+    if loaded:
+        lines += [""] + loaded_summary(loaded)
+    return "\n".join(lines) + "\n"
+
+
+def _read(parser, path: Path) -> dict:
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        parser.error(f"cannot read {path}: {exc}")
+    if not isinstance(report, dict) or "runs" not in report:
+        parser.error(f"{path} is not a bench_control.py result (no 'runs')")
+    if not all("quiet" in e for e in report["runs"]):
+        parser.error(f"{path} was written by an older bench_control.py (its runs have no 'quiet'/'loaded' records); "
+                     "this report reads the current format")
+    return report
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("json", type=Path, help="a bench_control.py result, e.g. benchmarks/results/control_load.json")
+    parser.add_argument("json", type=Path, nargs="+", help="bench_control.py results, e.g. benchmarks/results/control.json")
+    parser.add_argument("--summary", action="store_true", help="only the README's tables: the first file's quiet rows, "
+                        "every file's loaded rows side by side")
     args = parser.parse_args(argv)
-    try:
-        report = json.loads(args.json.read_text())
-    except (OSError, ValueError) as exc:
-        parser.error(f"cannot read {args.json}: {exc}")
-    if not isinstance(report, dict) or "runs" not in report:
-        parser.error(f"{args.json} is not a bench_control.py result (no 'runs')")
-    if not all("quiet" in e for e in report["runs"]):
-        parser.error(f"{args.json} was written by bench_control.py before #10 (its runs have no 'quiet'/'loaded' records); "
-                     "this report reads the later files")
-    sys.stdout.write(report_markdown(report))
+    reports = [_read(parser, path) for path in args.json]
+    if args.summary:
+        sys.stdout.write(summary_markdown(reports))
+    else:
+        sys.stdout.write("\n".join(report_markdown(r) for r in reports))
     return 0
 
 

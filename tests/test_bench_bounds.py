@@ -70,3 +70,27 @@ def test_the_table_is_the_reports():
     row = [line for line in table.splitlines() if line.startswith("| SE GP-FL |")][0]
     assert row == "| SE GP-FL | 39 | 1.00 | 49 | 17 | 52 | 100 | 110 | 150 | 2.1× |"
     assert "7.00 G ops/s" in table and "20 GB/s from memory" in table
+
+
+def test_interleaved_medians_call_each_in_turn_and_read_the_junk_before_each():
+    """The timing loop of bench_bounds: one call of each function in turn, the junk read before
+    every call, each function's own median: a 2 ms call reads ≥ 2000 µs, an empty one far less."""
+    import time
+
+    order, reads = [], []
+
+    class Junk:
+        def sum(self):
+            reads.append(len(order))
+
+    def slow():
+        order.append("slow")
+        time.sleep(0.002)
+
+    def fast():
+        order.append("fast")
+
+    slow_us, fast_us = bench_bounds.interleaved_medians_us([slow, fast], 3, Junk())
+    assert order == ["slow", "fast"] * 3 and reads == [0, 1, 2, 3, 4, 5]
+    assert slow_us >= 2000 and fast_us < 500
+    assert bench_bounds.interleaved_medians_us([fast], 2)[0] < 500 and len(order) == 8  # no junk: nothing read

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from gpfl_drake.dynamics import DynamicsComponents
+from gpfl_drake.dynamics import DynamicsComponents, StepEvaluator
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_control  # noqa: E402
@@ -52,12 +52,12 @@ def test_phase_is_phases_of_one_factory(monkeypatch):
 
 def test_timed_evaluator_times_every_call_a_law_makes():
     """Each of the three calls a control law makes of its evaluator is timed once and passed
-    through: ``components_torque`` (GP-FL-DCE's) through the evaluator's own where it has one, else
-    through ``components(q, v).torque`` — a law whose calls went untimed would leave the step's model
+    through: ``components_torque`` (GP-FL-DCE's) through the evaluator's own, else its default
+    ``components(q, v).torque`` — a law whose calls went untimed would leave the step's model
     share empty."""
     M, n = np.array([[2.0, 0.5], [0.0, 1.0]]), np.array([0.3, -0.1])
 
-    class Plain:  # inverse_dynamics and components only
+    class Plain(StepEvaluator):  # inverse_dynamics and components only
         def inverse_dynamics(self, q, v, vdot):
             return M @ vdot + n
 
@@ -75,4 +75,45 @@ def test_timed_evaluator_times_every_call_a_law_makes():
     np.testing.assert_array_equal(own.components_torque(q, v, a), [7.0, 8.0])
     np.testing.assert_array_equal(plain.inverse_dynamics(q, v, a), M @ a + n)
     plain.components(q, v)
-    assert len(plain.samples) == 3 and len(own.samples) == 1 and all(s >= 0 for s in plain.samples)
+    assert len(plain.samples) == 3 and len(own.samples) == 1
+
+
+def test_timed_evaluator_times_the_call_itself():
+    """Each sample is the wrapped call's own duration: a call that takes 5 ms reads at least 5 ms,
+    one that returns at once far less."""
+    import time
+
+    class Slow:
+        def inverse_dynamics(self, q, v, vdot):
+            time.sleep(0.005)
+            return vdot
+
+        def components(self, q, v):
+            return None
+
+    timed = bench_control.TimedEvaluator(Slow())
+    timed.inverse_dynamics(None, None, 1.0)
+    timed.components(None, None)
+    assert timed.samples[0] >= 0.005 and timed.samples[1] < 0.001
+
+
+def _usage(nivcsw=0, nvcsw=0, minflt=0, majflt=0):
+    return SimpleNamespace(ru_nivcsw=nivcsw, ru_nvcsw=nvcsw, ru_minflt=minflt, ru_majflt=majflt)
+
+
+def test_long_step_record_names_each_cause():
+    """The rules of long_step_record on hand-made readings: less than half the step on the CPU is the
+    scheduler's or the hypervisor's (by the probe, else by the switches); most of it on the CPU is ours."""
+    record = bench_control.long_step_record
+    before = _usage()
+    assert record(3e-3, 0.5e-3, before, _usage(nivcsw=1), 0)["cause"] == "preempted"
+    assert record(3e-3, 0.5e-3, before, _usage(), 0)["cause"] == "not running"
+    steal = {"wall_ms": 3.0, "run_ms": 0.5, "queued_ms": 0.1, "unaccounted_ms": 2.4}
+    by_probe = record(3e-3, 0.5e-3, before, _usage(nivcsw=1), 0, steal)
+    assert by_probe["cause"] == "steal" and by_probe["probe"] is steal  # the probe overrides the switch
+    assert record(3e-3, 2.9e-3, before, _usage(), 1)["cause"] == "gc"
+    assert record(3e-3, 2.9e-3, before, _usage(minflt=2, majflt=1), 0)["cause"] == "page faults"
+    ran = record(3e-3, 2.9e-3, before, _usage(nvcsw=2), 0)
+    assert ran == {"wall_ms": 3.0, "cpu_ms": 2.9, "involuntary_switches": 0, "voluntary_switches": 2, "page_faults": 0,
+                   "gc_runs": 0, "cause": "ran"}
+    assert bench_control.long_step_causes([ran, by_probe, ran]) == {"ran": 2, "steal": 1}

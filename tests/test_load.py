@@ -116,13 +116,20 @@ def test_processes_compete_on_the_cpus_given():
 @pytest.mark.skipif(not Path("/proc/stat").exists(), reason="needs /proc/stat")
 def test_other_cpu_counts_the_busy_processes_as_the_benchmarks_own():
     """A busy process stopped inside the block is the benchmark's: its CPU time is subtracted."""
+    import resource
+
     from _load import OtherCpu, _own_seconds
 
-    own0 = _own_seconds()
+    def children():
+        c = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return c.ru_utime + c.ru_stime
+
+    own0, children0 = _own_seconds(), children()
     with OtherCpu() as others:
         with BusyLoad(1):
             time.sleep(0.8)
-    assert _own_seconds() - own0 >= 0.4  # the reaped busy process's CPU time is ours
+    spun = children() - children0  # the reaped busy process's CPU time (its share of a loaded machine)
+    assert spun >= 0.1 and _own_seconds() - own0 >= spun  # counted as ours
     assert others.cores is not None and 0.0 <= others.cores <= os.cpu_count()
 
 
@@ -149,7 +156,7 @@ def test_the_probe_parses_proc_files():
 @pytest.mark.skipif(not Path("/proc/thread-self/schedstat").exists(), reason="needs /proc/thread-self/schedstat")
 def test_the_probe_tells_running_from_neither_running_nor_queued():
     """A step that spins is run time; one that sleeps is neither running nor queued (what steal
-    looks like to the guest); the counters are the machine's and only grow."""
+    looks like to the guest); the steal counters are one per CPU of the machine."""
     from _load import StepProbe
 
     probe = StepProbe()
@@ -167,8 +174,41 @@ def test_the_probe_tells_running_from_neither_running_nor_queued():
         probe.close()
     assert spun["wall_ms"] >= 10 and spun["run_ms"] + spun["queued_ms"] >= 0.9 * spun["wall_ms"]
     assert slept["wall_ms"] >= 10 and slept["unaccounted_ms"] >= 0.9 * slept["wall_ms"] and slept["run_ms"] < 1
-    assert spun["cpu"] in os.sched_getaffinity(0) and len(spun["steal_ms"]) >= 1
-    assert min(spun["steal_ms"] + [spun[k] for k in ("interrupts", "softirqs", "switches")]) >= 0
+    assert spun["cpu"] in os.sched_getaffinity(0)
+    cpu_lines = [line for line in Path("/proc/stat").read_text().splitlines() if line[:3] == "cpu" and line[3:4].isdigit()]
+    assert len(spun["steal_ms"]) == len(slept["steal_ms"]) == len(cpu_lines)
+
+
+def test_the_probe_reports_the_counters_differences(tmp_path):
+    """after() on /proc files whose contents change between before() and after() by known amounts:
+    the steal ticks per CPU (× the tick length), the machine's interrupts, softirqs and switches,
+    the thread's queued time, its CPU and the rest of the wall time, each as it was written."""
+    from _load import StepProbe
+
+    def stat(steal0, steal1, intr, softirq, ctxt):
+        return (f"cpu  1 0 1 1 0 0 0 {steal0 + steal1} 0 0\ncpu0 1 0 1 1 0 0 0 {steal0} 0 0\ncpu1 1 0 1 1 0 0 0 {steal1} 0 0\n"
+                f"intr {intr} 0 1\nctxt {ctxt}\nbtime 1\nsoftirq {softirq} 1 2\n").encode()
+
+    fields = ["S"] + ["0"] * 49
+    files = {"schedstat": tmp_path / "schedstat", "stat": tmp_path / "stat", "thread": tmp_path / "thread_stat"}
+    files["schedstat"].write_bytes(b"1000000 5000000 7\n")
+    files["stat"].write_bytes(stat(152, 150, 217584, 9876, 4242))
+    fields[39 - 3] = "1"
+    files["thread"].write_bytes(f"42 (python) {' '.join(fields)}\n".encode())
+    probe = StepProbe.__new__(StepProbe)  # the same object, reading these files instead of /proc
+    probe._fds = [os.open(files[k], os.O_RDONLY) for k in ("schedstat", "stat", "thread")]
+    probe.available, probe._before, probe._tick_ms = True, None, 10.0
+    try:
+        probe.before()
+        files["schedstat"].write_bytes(b"1300000 7500000 9\n")  # 2.5 ms more queued
+        files["stat"].write_bytes(stat(152, 153, 217684, 9883, 4254))  # cpu1: 3 ticks of steal
+        reading = probe.after()
+    finally:
+        probe.close()
+    assert reading["steal_ms"] == [0.0, 30.0]
+    assert (reading["interrupts"], reading["softirqs"], reading["switches"]) == (100, 7, 12)
+    assert reading["queued_ms"] == 2.5 and reading["cpu"] == 1
+    assert abs(reading["unaccounted_ms"] - (reading["wall_ms"] - reading["run_ms"] - reading["queued_ms"])) <= 2e-3
 
 
 def test_the_probe_names_queued_steps_preempted_and_unaccounted_ones_steal():
