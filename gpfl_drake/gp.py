@@ -157,7 +157,7 @@ class TrainingOptions:
         compared at the noise of their own search.
     """
 
-    subset_size: int | None = 1000
+    subset_size: int | None = 500
     max_iterations: int = 200
     seed: int = 0
     noise_floor: float = 1e-8
@@ -348,6 +348,76 @@ def select_candidates(kernels: list[Kernel], noise_vars: list[np.ndarray], X, Y,
     return {"chosen": np.argmax(lml, axis=0), "noise_var": noises, "lml_per_point": lml}
 
 
+@dataclass
+class _Search:
+    """One hyperparameter search's end point: the kernel's raw hyperparameters (by name, leading
+    axis J), the noise variances [J], −log p / N per output on its subset, scipy's results (one per
+    L-BFGS search, in order) and the objective's evaluations."""
+
+    raw: dict[str, torch.Tensor]
+    noise_var: np.ndarray
+    nll: np.ndarray
+    results: list
+    evaluations: int
+
+
+def _output_groups(J: int, per_output: bool) -> list[list[int]]:
+    """The outputs each L-BFGS search covers: one each (``per_output``, J > 1), else all together."""
+    return [[j] for j in range(J)] if per_output and J > 1 else [list(range(J))]
+
+
+def _search(kernel: Kernel, X: torch.Tensor, Y: torch.Tensor, start_raw: dict, raw_noise: torch.Tensor, floor: torch.Tensor,
+            groups: list[list[int]], max_iterations: int, shown, say, label: str, start: float) -> _Search:
+    """L-BFGS from ``start_raw`` (kernel) and ``raw_noise`` on ``(X [M, D], Y [J, M])``, one search per
+    group of outputs (:func:`_output_groups`); ``kernel`` is left holding ``start_raw``, detached."""
+    J = Y.shape[0]
+    raw = {name: t.clone() for name, t in start_raw.items()}
+    raw_noise_out, nll = raw_noise.clone(), np.zeros(J)
+    results, evaluations = [], 0
+    kernel.load_parameters(start_raw)
+    for group in groups:
+        part = _output_copy(kernel, group[0]) if len(groups) > 1 else kernel
+        sl = slice(group[0], group[-1] + 1)
+        objective = _Objective(part, X, Y[sl], raw_noise[sl], floor[sl])
+        result = _lbfgs(objective, max_iterations, shown, say, label + (f"output {group[0] + 1}: " if len(groups) > 1 else ""), start)
+        for name, t in zip(objective.names, objective.unpack(result.x)[:-1]):
+            raw[name][sl] = t.detach()
+        raw_noise_out[sl] = objective.unpack(result.x)[-1].detach()
+        nll[sl] = objective.last
+        results.append(result)
+        evaluations += objective.evaluations
+    return _Search(raw, (torch.exp(raw_noise_out) + floor).numpy(), nll, results, evaluations)
+
+
+def _select(kernel: Kernel, found: list[_Search], X: torch.Tensor, Y: torch.Tensor, selection: np.ndarray, floor: torch.Tensor,
+            select_noise: bool) -> tuple[dict | None, np.ndarray]:
+    """Per output, the search whose kernel has the highest marginal likelihood on the selection set
+    (:func:`select_candidates`); ``(picked, chosen [J])``, ``picked`` None (and search 0 chosen)
+    without a selection set."""
+    if not len(selection):
+        return None, np.zeros(Y.shape[0], dtype=int)
+    candidates = []
+    for search in found:
+        kernel.load_parameters(search.raw)
+        candidates.append(copy.deepcopy(kernel.detach_()))
+    picked = select_candidates(candidates, [f.noise_var for f in found], X[selection], Y[:, selection].numpy(), floor.numpy(), select_noise)
+    return picked, picked["chosen"]
+
+
+def _adopt(kernel: Kernel, found: list[_Search], chosen: np.ndarray, picked: dict | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Load into ``kernel`` (detached) each output's hyperparameters from its chosen search; returns
+    ``(noise_var, search_noise_var, nll)`` [J] each: the noise chosen on the selection set (the
+    search's own without one), the search's noise and its −log p / N."""
+    J = len(chosen)
+    raw = {name: torch.stack([found[chosen[j]].raw[name][j] for j in range(J)]) for name in found[0].raw}
+    kernel.load_parameters(raw)
+    kernel.detach_()
+    search_noise = np.array([found[chosen[j]].noise_var[j] for j in range(J)])
+    noise_var = search_noise if picked is None else np.array([picked["noise_var"][chosen[j], j] for j in range(J)])
+    nll = np.array([found[chosen[j]].nll[j] for j in range(J)])
+    return noise_var, search_noise, nll
+
+
 def fit_hyperparameters(
     kernel: Kernel,
     X,
@@ -367,6 +437,9 @@ def fit_hyperparameters(
     problems, and stops when the slowest has used the iterations); otherwise one search over the
     sum of their −log-likelihoods.
 
+    Steps: draw the subsets and the selection set (:func:`_draws`), search on each subset
+    (:func:`_search`), choose per output (:func:`_select`), load the choice (:func:`_adopt`).
+
     Returns ``(kernel, noise_var [J], info)``; the kernel is updated in place (detached).
     ``info`` holds the iterations (the most of any search, and per search), evaluations, final
     −log-likelihood per point per output of the chosen search, the selection (candidate chosen
@@ -374,58 +447,28 @@ def fit_hyperparameters(
     """
     X = torch.as_tensor(np.asarray(X), dtype=DTYPE)
     Y = torch.as_tensor(np.asarray(Y), dtype=DTYPE)
-    N = X.shape[0]
+    N, J = X.shape[0], Y.shape[0]
     subsets, selection = _draws(N, options)
     floor = options.noise_floor * (Y * Y).mean(-1)
-    init = torch.as_tensor(np.asarray(noise_var_init, dtype=float)) - floor
-    raw_noise = torch.log(init.clamp_min(1e-300))
+    raw_noise = torch.log((torch.as_tensor(np.asarray(noise_var_init, dtype=float)) - floor).clamp_min(1e-300))
     say = progress or (lambda msg: None)
     start = time.perf_counter()
-    J = Y.shape[0]
-    groups = [[j] for j in range(J)] if options.per_output and J > 1 else [list(range(J))]
+    groups = _output_groups(J, options.per_output)
     shown = bar(options.max_iterations * len(groups) * len(subsets), "marginal-likelihood search", None if options.verbose else False, unit="iter")
     say(f"  marginal-likelihood search on {len(subsets)} subset(s) of {len(subsets[0])} of {N} points, "
         f"{sum(t.numel() for t in kernel.named_parameters().values()) + J} hyperparameters, "
         f"{'one search per output' if len(groups) > 1 else 'one search'}"
         + (f"; selection on {len(selection)} other points" if len(selection) else ""))
     start_raw = {name: t.detach().clone() for name, t in kernel.named_parameters().items()}
-    found, results, evaluations = [], [], 0
     with shown:
-        for c, idx in enumerate(subsets):
-            Xs, Ys = X[idx], Y[:, idx]
-            raw = {name: t.clone() for name, t in start_raw.items()}
-            raw_noise_out, nll = raw_noise.clone(), np.zeros(J)
-            kernel.load_parameters(start_raw)
-            for group in groups:
-                part = _output_copy(kernel, group[0]) if len(groups) > 1 else kernel
-                sl = slice(group[0], group[-1] + 1)
-                objective = _Objective(part, Xs, Ys[sl], raw_noise[sl], floor[sl])
-                label = (f"subset {c + 1}: " if len(subsets) > 1 else "") + (f"output {group[0] + 1}: " if len(groups) > 1 else "")
-                result = _lbfgs(objective, options.max_iterations, shown, say, label, start)
-                for name, t in zip(objective.names, objective.unpack(result.x)[:-1]):
-                    raw[name][sl] = t.detach()
-                raw_noise_out[sl] = objective.unpack(result.x)[-1].detach()
-                nll[sl] = objective.last
-                results.append(result)
-                evaluations += objective.evaluations
-            found.append((raw, (torch.exp(raw_noise_out) + floor).numpy(), nll))
-    if len(selection):
-        candidates = []
-        for raw, _, _ in found:
-            kernel.load_parameters(raw)
-            candidates.append(copy.deepcopy(kernel.detach_()))
-        picked = select_candidates(candidates, [f[1] for f in found], X[selection], Y[:, selection].numpy(), floor.numpy(),
-                                   options.select_noise)
-        chosen = picked["chosen"]
-    else:
-        picked, chosen = None, np.zeros(J, dtype=int)
-    raw = {name: torch.stack([found[chosen[j]][0][name][j] for j in range(J)]) for name in start_raw}
-    kernel.load_parameters(raw)
-    kernel.detach_()
-    search_noise = np.array([found[chosen[j]][1][j] for j in range(J)])
-    noise_var = search_noise if picked is None else np.array([picked["noise_var"][chosen[j], j] for j in range(J)])
-    nll = np.array([found[chosen[j]][2][j] for j in range(J)])
+        found = [_search(kernel, X[idx], Y[:, idx], start_raw, raw_noise, floor, groups, options.max_iterations, shown, say,
+                         f"subset {c + 1}: " if len(subsets) > 1 else "", start)
+                 for c, idx in enumerate(subsets)]
+    picked, chosen = _select(kernel, found, X, Y, selection, floor, options.select_noise)
+    noise_var, search_noise, nll = _adopt(kernel, found, chosen, picked)
+    results = [r for search in found for r in search.results]
     iterations = [int(r.nit) for r in results]
+    evaluations = sum(search.evaluations for search in found)
     info = {
         "iterations": max(iterations),
         "iterations_per_search": iterations,
@@ -537,3 +580,29 @@ class GPPosterior:
         with torch.no_grad():
             nll = negative_log_marginal_likelihood(self.kernel, self._Xt, torch.from_numpy(self.Y), torch.from_numpy(self.noise_var))
         return -nll.numpy()
+
+
+#: The noise variance a search starts from, relative to each output's mean square (σ²₀ = 1e-3 · mean(y²)).
+INITIAL_NOISE = 1e-3
+
+
+def train_posterior(kernel: Kernel, X, Y, options: TrainingOptions = TrainingOptions(),
+                    progress: Callable[[str], None] | None = None) -> tuple[GPPosterior, dict]:
+    """The training recipe: ``kernel``'s hyperparameters and the noise by marginal likelihood
+    (:func:`fit_hyperparameters` from ``kernel``'s hyperparameters and σ²₀ = :data:`INITIAL_NOISE` ·
+    mean(y²) per output), then the exact posterior on all N points.
+
+    Parameters
+    ----------
+    kernel : Kernel
+        With its initial hyperparameters; updated in place (detached).
+    X : array [N, D]; Y : array [J, N]
+    options : TrainingOptions
+    progress : callable, optional
+        Receives status lines.
+
+    Returns ``(posterior, info)`` (:func:`fit_hyperparameters`' ``info``).
+    """
+    X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
+    kernel, noise_var, info = fit_hyperparameters(kernel, X, Y, INITIAL_NOISE * np.mean(Y**2, axis=1), options, progress=progress)
+    return GPPosterior(kernel, X, Y, noise_var), info

@@ -3,7 +3,8 @@
 Every kernel serves ``J`` independent GPs at once (one per joint torque): hyperparameters carry a
 leading axis ``[J, ...]`` and ``kernel(X1, X2)`` returns ``[J, N1, N2]`` for inputs ``X1 [N1, D]``,
 ``X2 [N2, D]`` shared by all outputs. Hyperparameters are stored unconstrained (``raw``) and read
-through the positive transform ``exp``; kernels compose with ``+`` and ``*``.
+through the positive transform ``exp``; kernels compose with ``+`` and ``*`` (the GIP model with
+viscous friction is ``GIP(...) + ViscousFriction(...)``).
 
 Input layout of the inverse-dynamics GPs: ``x = (q, q̇, q̈)`` ∈ R^{3n}; kernels act on index subsets.
 """
@@ -389,68 +390,185 @@ class PrismaticFactor(_FeatureFactor):
         return {"type": "PrismaticFactor", "dim": self.dim}
 
 
+def position_dims(n: int) -> list[int]:
+    """Columns of ``q`` in the inputs ``x = (q, q̇, q̈)`` of ``n`` joints."""
+    return list(range(n))
+
+
+def velocity_dims(n: int) -> list[int]:
+    """Columns of ``q̇`` in the inputs ``x = (q, q̇, q̈)`` of ``n`` joints."""
+    return list(range(n, 2 * n))
+
+
+def acceleration_dims(n: int) -> list[int]:
+    """Columns of ``q̈`` in the inputs ``x = (q, q̇, q̈)`` of ``n`` joints."""
+    return list(range(2 * n, 3 * n))
+
+
+#: The joint types a GIP position factor exists for.
+JOINT_TYPES = ("revolute", "prismatic")
+
+
+def position_factor(joint_type: str, dim: int, num_outputs: int) -> Kernel:
+    """GIP's position factor of one joint: :class:`RevoluteFactor` or :class:`PrismaticFactor` on input ``dim``."""
+    if joint_type == "revolute":
+        return RevoluteFactor(dim, num_outputs)
+    if joint_type == "prismatic":
+        return PrismaticFactor(dim, num_outputs)
+    raise ValueError(f"unknown joint type {joint_type!r} ({' or '.join(JOINT_TYPES)})")
+
+
+class ViscousFriction(Linear):
+    """Viscous joint friction, ``τ_f = D q̇``: the linear kernel on the velocities ``dims``,
+
+    ``k(x, x') = Σ_d w_d q̇_d q̇'_d``  (no offset).
+
+    Added to :class:`GIP` (``GIP(...) + ViscousFriction(velocity_dims(n), J)``) outside its
+    position product: a term linear in q̇ and independent of q, which GIP (quadratic in q̇) cannot
+    represent. The plant's joint damping (0.5 N·m·s/rad) is such a term. Hyperparameters:
+    ``weights`` w [J, D].
+    """
+
+    def __init__(self, dims: Sequence[int], num_outputs: int, weights=1.0):
+        super().__init__(dims, num_outputs, weights=weights, offset=False)
+
+    def spec(self):
+        return {"type": "ViscousFriction", "dims": self.dims}
+
+
 class GIP(Kernel):
     """Geometrically Inspired Polynomial kernel (paper eq. 7; Dalla Libera & Carli 2020):
 
-    ``k = (k_acc(q̈, q̈') + k_vel(q̇, q̇')) · Π_i k_pos,i(q_i, q_i') [+ k_fric(q̇, q̇')]``
+    ``k = (k_acc(q̈, q̈') + k_vel(q̇, q̇')) · Π_i k_pos,i(q_i, q_i')``
 
-    - ``k_acc``: :class:`Linear` with offset on q̈ (the offset carries gravity);
-    - ``k_vel``: :class:`Quadratic` on q̇ (Coriolis and centrifugal terms);
-    - ``k_pos,i``: :class:`RevoluteFactor` or :class:`PrismaticFactor` from the joint type;
-    - ``k_fric`` (``friction=True``): :class:`Linear` on q̇, added outside the position product:
-      viscous friction ``D q̇`` is linear in q̇ and independent of q, which the plain GIP kernel
-      (quadratic in q̇) cannot represent. The plant's joint damping (0.5 N·m·s/rad) is such a term.
+    Its parts, each a kernel of its own (by default the paper's):
 
-    The posterior mean is affine in q̈, so B̂, n̂ and ĝ are exact decompositions of it.
+    - ``acceleration`` k_acc: :class:`Linear` with offset on q̈ (the offset carries gravity);
+    - ``velocity`` k_vel: :class:`Quadratic` on q̇ (Coriolis and centrifugal terms);
+    - ``positions`` k_pos,i: one :class:`RevoluteFactor` or :class:`PrismaticFactor` per joint, from
+      its type (:func:`position_factor`); an empty product is 1.
+
+    Viscous friction is a kernel added to it: ``GIP(types, J) + ViscousFriction(velocity_dims(n), J)``.
+    With the default acceleration part the posterior mean is affine in q̈, so M̂, n̂ and ĝ are exact
+    decompositions of it. Hyperparameters: those of the parts, named ``0.`` (acceleration),
+    ``1.`` (velocity), ``2.`` … (the position factors, in order).
+
+    Parameters
+    ----------
+    joint_types : sequence of {"revolute", "prismatic"}
+        One per joint; ``n = len(joint_types)`` sets the input layout ``x = (q, q̇, q̈)`` ∈ R^{3n}.
+    num_outputs : int
+        J, the independent GPs served.
+    acceleration, velocity : Kernel, optional
+        The parts in place of the paper's (e.g. :class:`QuadraticProducts` as ``velocity``).
+    positions : sequence of Kernel, optional
+        The position factors in place of one per joint (e.g. without the first joint's).
     """
 
-    def __init__(self, joint_types: Sequence[str], num_outputs: int, friction: bool = True):
+    def __init__(self, joint_types: Sequence[str], num_outputs: int, acceleration: Kernel | None = None,
+                 velocity: Kernel | None = None, positions: Sequence[Kernel] | None = None):
         super().__init__()
         n = len(joint_types)
         self.joint_types = tuple(joint_types)
         self.num_outputs = J = int(num_outputs)
-        q, v, a = range(n), range(n, 2 * n), range(2 * n, 3 * n)
-        self.acc = Linear(list(a), J, offset=True)
-        self.vel = Quadratic(list(v), J)
-        factors = []
         for i, kind in enumerate(self.joint_types):
-            if kind == "revolute":
-                factors.append(RevoluteFactor(q[i], J))
-            elif kind == "prismatic":
-                factors.append(PrismaticFactor(q[i], J))
-            else:
-                raise ValueError(f"joint {i}: unknown joint type {kind!r} (revolute or prismatic)")
-        self.pos = factors
-        self.friction = Linear(list(v), J) if friction else None
+            if kind not in JOINT_TYPES:
+                raise ValueError(f"joint {i}: unknown joint type {kind!r} ({' or '.join(JOINT_TYPES)})")
+        self.acc = Linear(acceleration_dims(n), J, offset=True) if acceleration is None else acceleration
+        self.vel = Quadratic(velocity_dims(n), J) if velocity is None else velocity
+        if positions is None:
+            positions = [position_factor(kind, i, J) for i, kind in enumerate(self.joint_types)]
+        self.pos = tuple(positions)
+        _check_outputs(self, self.acc, self.vel, *self.pos)
 
     def children(self):
-        return (self.acc, self.vel, *self.pos) + ((self.friction,) if self.friction is not None else ())
+        return (self.acc, self.vel, *self.pos)
 
     def position_kernel(self, X1, X2):
+        """``Π_i k_pos,i(X1, X2)`` [J, N1, N2]."""
+        if not self.pos:
+            return torch.ones(self.num_outputs, X1.shape[0], X2.shape[0], dtype=DTYPE)
         K = self.pos[0].forward(X1, X2)
         for f in self.pos[1:]:
             K = K * f.forward(X1, X2)
         return K
 
     def forward(self, X1, X2):
-        K = (self.acc.forward(X1, X2) + self.vel.forward(X1, X2)) * self.position_kernel(X1, X2)
-        if self.friction is not None:
-            K = K + self.friction.forward(X1, X2)
-        return K
+        return (self.acc.forward(X1, X2) + self.vel.forward(X1, X2)) * self.position_kernel(X1, X2)
 
     def diag(self, X):
-        P = self.pos[0].diag(X)
-        for f in self.pos[1:]:
-            P = P * f.diag(X)
-        d = (self.acc.diag(X) + self.vel.diag(X)) * P
-        return d + self.friction.diag(X) if self.friction is not None else d
+        if self.pos:
+            P = self.pos[0].diag(X)
+            for f in self.pos[1:]:
+                P = P * f.diag(X)
+        else:
+            P = torch.ones(self.num_outputs, _as_tensor(X).shape[0], dtype=DTYPE)
+        return (self.acc.diag(X) + self.vel.diag(X)) * P
 
     def spec(self):
-        return {"type": "GIP", "joint_types": list(self.joint_types), "friction": self.friction is not None}
+        return {"type": "GIP", "joint_types": list(self.joint_types), "acceleration": self.acc.spec(), "velocity": self.vel.spec(),
+                "positions": [f.spec() for f in self.pos]}
+
+
+def gip_terms(kernel: Kernel) -> tuple[GIP, ViscousFriction | None] | None:
+    """``(gip, friction)`` of a kernel that is a :class:`GIP` (``friction`` None) or
+    ``GIP + ViscousFriction``; None for any other kernel."""
+    if isinstance(kernel, GIP):
+        return kernel, None
+    if isinstance(kernel, Sum) and isinstance(kernel.k1, GIP) and isinstance(kernel.k2, ViscousFriction):
+        return kernel.k1, kernel.k2
+    return None
+
+
+def _is_legacy_gip(spec) -> bool:
+    """A GIP spec of the layout before :class:`ViscousFriction` was a kernel of its own:
+    ``{"type": "GIP", "joint_types": [...], "friction": bool}``, the friction term a child of GIP."""
+    return isinstance(spec, dict) and spec.get("type") == "GIP" and "friction" in spec
+
+
+def upgrade_spec(spec: dict, params: dict) -> tuple[dict, dict]:
+    """A kernel spec and its hyperparameters (dotted name → array) in today's layout.
+
+    Model files written before :class:`ViscousFriction` was a kernel of its own hold GIP as
+    ``{"type": "GIP", "joint_types": [...], "friction": bool}``, the friction weights a child of
+    GIP named ``"{2 + n}.weights"``. With ``friction`` false that GIP is today's (same
+    hyperparameter names); with ``friction`` true it is ``GIP + ViscousFriction``: GIP's names get
+    the prefix ``0.``, the friction weights become ``1.weights``. Any other spec (also inside a
+    ``Sum`` or ``Product``) is returned as it is. Neither argument is modified.
+    """
+    params = dict(params)
+
+    def walk(node, prefix: str):
+        if _is_legacy_gip(node):
+            types = list(node.get("joint_types", []))
+            friction = node["friction"]
+            if not isinstance(friction, bool):
+                raise ValueError(f"GIP spec: friction must be true or false, got {friction!r}")
+            gip = {k: v for k, v in node.items() if k != "friction"}
+            if not friction:
+                return gip
+            n = len(types)
+            for name in [k for k in params if k.startswith(prefix)]:
+                rest = name[len(prefix) :]
+                head, _, tail = rest.partition(".")
+                new = f"{prefix}1.{tail}" if head == str(2 + n) else f"{prefix}0.{rest}"
+                params[new] = params.pop(name)
+            return {"type": "Sum", "children": [gip, {"type": "ViscousFriction", "dims": velocity_dims(n)}]}
+        if isinstance(node, dict) and node.get("type") in ("Sum", "Product") and isinstance(node.get("children"), list):
+            return {**node, "children": [walk(child, f"{prefix}{i}.") for i, child in enumerate(node["children"])]}
+        return node
+
+    return walk(spec, ""), params
 
 
 def kernel_from_spec(spec: dict, num_outputs: int) -> Kernel:
-    """Rebuild a kernel (with default hyperparameters) from :meth:`Kernel.spec`."""
+    """Rebuild a kernel (with default hyperparameters) from :meth:`Kernel.spec`.
+
+    A GIP spec of older model files (with a ``"friction"`` entry) is refused unless its friction
+    is false (today's GIP): pass such a spec and its hyperparameters through :func:`upgrade_spec`.
+    """
+    if not isinstance(spec, dict):
+        raise ValueError(f"a kernel spec must be a dict, got {type(spec).__name__}")
     kind = spec.get("type")
     J = num_outputs
     if kind == "Sum":
@@ -463,6 +581,8 @@ def kernel_from_spec(spec: dict, num_outputs: int) -> Kernel:
         return SquaredExponential(spec["dims"], J)
     if kind == "Linear":
         return Linear(spec["dims"], J, offset=bool(spec["offset"]))
+    if kind == "ViscousFriction":
+        return ViscousFriction(spec["dims"], J)
     if kind == "Quadratic":
         return Quadratic(spec["dims"], J)
     if kind == "QuadraticProducts":
@@ -472,5 +592,20 @@ def kernel_from_spec(spec: dict, num_outputs: int) -> Kernel:
     if kind == "PrismaticFactor":
         return PrismaticFactor(spec["dim"], J)
     if kind == "GIP":
-        return GIP(spec["joint_types"], J, friction=bool(spec["friction"]))
+        if _is_legacy_gip(spec):
+            if spec["friction"] is not False:
+                raise ValueError('a GIP spec with "friction": true is the layout of older model files (friction inside GIP); '
+                                 "today it is GIP + ViscousFriction: convert the spec and its hyperparameters with "
+                                 "gpfl_drake.kernels.upgrade_spec")
+            return GIP(spec["joint_types"], J)
+        parts = {}
+        if "acceleration" in spec:
+            parts["acceleration"] = kernel_from_spec(spec["acceleration"], J)
+        if "velocity" in spec:
+            parts["velocity"] = kernel_from_spec(spec["velocity"], J)
+        if "positions" in spec:
+            if not isinstance(spec["positions"], list):
+                raise ValueError(f"GIP spec: positions must be a list of kernel specs, got {spec['positions']!r}")
+            parts["positions"] = [kernel_from_spec(s, J) for s in spec["positions"]]
+        return GIP(spec["joint_types"], J, **parts)
     raise ValueError(f"unknown kernel type {kind!r} in kernel spec")

@@ -1,11 +1,12 @@
 """Tests of gpfl_drake.fastpath: the structured evaluators equal the plain kernel evaluation, alone,
-across threads and in closed loop; the SE evaluator's inertia is closer to extended precision.
+across threads and in closed loop; the SE evaluator's inertia is closer to extended precision; other
+kernels, and a compile that fails, give the plain evaluation (the latter with a warning).
 
 Criterion. The posterior mean is ``f_j(x) = Σ_n α_jn k_j(x, x_n)``; noise-free posteriors have large
 ``α`` with heavy cancellation, so two exact-in-arithmetic evaluation orders can differ by up to about
 ``eps · Σ_n |α_jn k_j(x, x_n)|`` (the floating-point bound of the sum), however small ``f`` is. Each
 difference is checked against ``C · eps · S`` with S computed here from the plain kernel; component
-differences (B̂_ij = f_i(q, 0, 1_j) - ĝ_i) get the sum of the bounds of the two queries.
+differences (M̂_ij = f_i(q, 0, 1_j) - ĝ_i) get the sum of the bounds of the two queries.
 For SE, S also carries the exponent's own rounding (see :func:`cancellation_scale`).
 Measured (5 s of iiwa data, 500 points, default noise floor 1e-8): ``|fast - plain| / (eps S)`` ≤ 0.2
 for SE and GIP, ≤ 1.6 on random hyperparameters, so C = 100 leaves ≥ 60× headroom while a real
@@ -21,10 +22,12 @@ import torch
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.dynamics import component_queries
 from gpfl_drake.experiments import TrackingConfig, run_tracking
-from gpfl_drake.fastpath import GIPEvaluator, PlainEvaluator, SEEvaluator, make_fast_evaluator
+from gpfl_drake import fastpath
+from gpfl_drake.fastpath import CompileError, FastPathWarning, GIPEvaluator, PlainEvaluator, SEEvaluator, make_fast_evaluator
 from gpfl_drake.gp import GPPosterior, TrainingOptions
 from gpfl_drake.gp_model import GPInverseDynamics, train_inverse_dynamics
-from gpfl_drake.kernels import GIP, Linear, SquaredExponential
+from gpfl_drake.kernels import (GIP, Linear, PrismaticFactor, QuadraticProducts, RevoluteFactor, SquaredExponential, ViscousFriction,
+                                gip_terms, velocity_dims)
 from gpfl_drake.systems import ModelBasedController
 from helpers import N, PlainPath, inputs_near_data, randomize
 
@@ -99,12 +102,12 @@ def check_against_plain(model, q, v, a):
             assert d.shape == b.shape
             assert np.all(d <= C * b), (name, d, b)
             worst, max_abs = max(worst, np.max(d / b)), max(max_abs, d.max())
-        # GP-FL-DCE's torque from its own pass: the bounds of B̂'s columns weighted by |a|, and n̂'s
+        # GP-FL-DCE's torque from its own pass: the bounds of M̂'s columns weighted by |a|, and n̂'s
         d = np.abs(fast.components_torque(qi, vi, ai) - (plain.M @ ai + plain.n))
         b = bounds["M"] @ np.abs(ai) + bounds["n"]
         assert np.all(d <= C * b), ("components_torque", d, b)
         worst, max_abs = max(worst, np.max(d / b)), max(max_abs, d.max())
-        if isinstance(model.posterior.kernel, GIP):
+        if gip_terms(model.posterior.kernel) is not None:
             # GIP means are affine in vdot: M̂ vdot + n̂ is the posterior mean itself (SE's are not)
             S_sum = S[1 : n + 1].T @ np.abs(ai) + S[0] * np.abs(ai).sum() + S[n + 1]
             assert np.all(np.abs(comp.torque(ai) - p) <= C * (S_sum + bound)), (comp.torque(ai) - p, S_sum)
@@ -127,7 +130,7 @@ def test_fast_evaluator_equals_plain_evaluation(trained, iiwa_data, kind):
 
 @pytest.mark.parametrize("kind", ["se", "gip"])
 def test_components_torque_is_the_torque_of_the_components(trained, iiwa_data, kind):
-    """The compiled pass's own ``B̂ a + n̂`` (GP-FL-DCE's torque) equals numpy's product of the
+    """The compiled pass's own ``M̂ a + n̂`` (GP-FL-DCE's torque) equals numpy's product of the
     components it gives, to round-off; for GIP it is the posterior mean at ``a`` too."""
     model = trained[kind, 1e-8]
     fast = model.evaluator()
@@ -161,7 +164,7 @@ def test_fast_evaluator_within_1e10_of_torque_scale_with_noise_floor(trained, ii
 def test_model_inverse_dynamics_dispatch(trained, iiwa_data):
     """One point goes through the fast evaluator (bit-identical to calling it), a batch through the
     plain ``predict``; the checked components equal the n + 2 plain kernel queries of eq. 8-10
-    written out here (ĝ = f(q, 0, 0), column j of B̂ = f(q, 0, 1_j) − ĝ, n̂ = f(q, q̇, 0)) within
+    written out here (ĝ = f(q, 0, 0), column j of M̂ = f(q, 0, 1_j) − ĝ, n̂ = f(q, q̇, 0)) within
     C · eps · S."""
     model = trained["gip", 1e-8]
     q, v, a = query_states(iiwa_data, count=4, seed=7)
@@ -188,7 +191,7 @@ def synthetic_model(kernel, types, seed, noise=1e-2):
     X = np.hstack([q, rng.normal(0, 1, (N, n)), rng.normal(0, 2, (N, n))])
     Y = rng.normal(0, 5.0, (n, N))
     post = GPPosterior(kernel, X, Y, np.full(n, noise))
-    return GPInverseDynamics(post, "gip" if isinstance(kernel, GIP) else "se", [f"j{i}" for i in range(n)], types)
+    return GPInverseDynamics(post, "gip" if gip_terms(kernel) is not None else "se", [f"j{i}" for i in range(n)], types)
 
 
 # Joint counts odd and even: the passes take outputs in pairs, an odd last one alone.
@@ -199,7 +202,8 @@ GIP_TYPES = [("prismatic", "revolute", "revolute"), ("revolute", "prismatic"), (
 @pytest.mark.parametrize("types", GIP_TYPES, ids=lambda t: "-".join(x[0] for x in t))
 def test_gip_fast_path_mixed_joints_random_hyperparameters(friction, types):
     n = len(types)
-    model = synthetic_model(randomize(GIP(types, n, friction=friction), 3, 0.5), types, seed=4)
+    kernel = GIP(types, n) + ViscousFriction(velocity_dims(n), n) if friction else GIP(types, n)
+    model = synthetic_model(randomize(kernel, 3, 0.5), types, seed=4)
     assert isinstance(model.evaluator(), GIPEvaluator)
     rng = np.random.default_rng(8)
     q = np.where(np.array(types) == "revolute", rng.uniform(-3, 3, (20, n)), rng.uniform(-1, 1, (20, n)))
@@ -219,14 +223,65 @@ def test_se_fast_path_random_hyperparameters(n):
 
 def test_other_kernels_fall_back_to_plain_evaluation():
     types = ("revolute", "revolute")
-    for kernel in (SquaredExponential([0, 1, 2, 3], 2), SquaredExponential(range(6), 2) + Linear(range(6), 2)):
-        model = synthetic_model(kernel, types, seed=12)
+    others = (SquaredExponential([0, 1, 2, 3], 2), SquaredExponential(range(6), 2) + Linear(range(6), 2),
+              # GIP composed of other parts (the fidelity ablation's), its friction on other inputs, or another sum
+              GIP(types, 2, velocity=QuadraticProducts(velocity_dims(2), 2)) + ViscousFriction(velocity_dims(2), 2),
+              GIP(types, 2, positions=[RevoluteFactor(1, 2)]),
+              GIP(types, 2, positions=[RevoluteFactor(1, 2), RevoluteFactor(0, 2)]),
+              GIP(types, 2, positions=[RevoluteFactor(0, 2), PrismaticFactor(1, 2)]),
+              GIP(types, 2) + ViscousFriction([2], 2),
+              GIP(types, 2) + Linear(velocity_dims(2), 2))
+    for kernel in others:
+        model = synthetic_model(randomize(kernel, 13, 0.3), types, seed=12)
         fast = make_fast_evaluator(model.posterior, model.num_joints, plain=model)
         assert isinstance(fast, PlainEvaluator)
         q, v, a = np.full(2, 0.3), np.full(2, -0.2), np.full(2, 1.0)
         assert np.array_equal(fast.inverse_dynamics(q, v, a), model.predict(q, v, a))
         c, p = fast.components(q, v), model.components_plain(q, v)
         assert np.array_equal(c.M, p.M) and np.array_equal(c.n, p.n) and np.array_equal(c.g, p.g)
+
+
+def _broken(*args, **kwargs):
+    raise RuntimeError("LLVM ERROR: simulated failure of numba's compilation")
+
+
+@pytest.mark.parametrize("where", ["build", "first call"])
+@pytest.mark.parametrize("kind", ["se", "gip"])
+def test_failed_compile_falls_back_to_plain_evaluation_with_a_warning(kind, where, monkeypatch):
+    """A compile that fails (building the passes, or numba failing on their first call) gives the
+    plain evaluation, which is the model's own predict, with a warning that names the cause; the
+    model's evaluator() is then that plain evaluator, and the controller's torque is the plain one."""
+    types = ("revolute", "prismatic")
+    kernel = GIP(types, 2) + ViscousFriction(velocity_dims(2), 2) if kind == "gip" else SquaredExponential(range(6), 2)
+    model = synthetic_model(randomize(kernel, 14, 0.4), types, seed=15)
+    builder = {"gip": "compiled_pass", "se": "compiled_passes"}[kind]
+    if where == "build":
+        monkeypatch.setattr(fastpath, builder, _broken)
+    else:
+        monkeypatch.setattr(fastpath, builder, lambda *args: _broken if kind == "gip" else (_broken,) * 3)
+    with pytest.warns(FastPathWarning, match="RuntimeError: LLVM ERROR: simulated failure") as caught:
+        fast = model.evaluator()
+    assert len(caught) == 1 and "numba" in str(caught[0].message) and "plain" in str(caught[0].message)
+    assert isinstance(fast, PlainEvaluator) and model.evaluator() is fast
+    rng = np.random.default_rng(16)
+    for q, v, a in zip(rng.uniform(-1, 1, (3, 2)), rng.normal(0, 1, (3, 2)), rng.normal(0, 2, (3, 2))):
+        assert np.array_equal(model.inverse_dynamics(q, v, a), model.predict(q, v, a))
+        c, p = model.components(q, v), model.components_plain(q, v)
+        assert np.array_equal(c.M, p.M) and np.array_equal(c.n, p.n) and np.array_equal(c.g, p.g)
+        assert np.array_equal(fast.components_torque(q, v, a), p.M @ a + p.n)
+    # without a plain evaluation to fall back on, the failure is raised, chained to its cause
+    with pytest.raises(CompileError, match="simulated failure") as raised:
+        make_fast_evaluator(model.posterior, model.num_joints)
+    assert isinstance(raised.value.__cause__, RuntimeError)
+
+
+def test_errors_that_are_not_compile_failures_are_not_hidden(monkeypatch):
+    """Bad arguments are refused as before, not turned into a fallback."""
+    model = synthetic_model(randomize(GIP(("revolute",), 1), 17, 0.4), ("revolute",), seed=18)
+    with pytest.raises(ValueError, match="threads"):
+        make_fast_evaluator(model.posterior, model.num_joints, plain=model, threads=3)
+    with pytest.raises(ValueError, match="paper's GIP"):
+        GIPEvaluator(GIP(("revolute",), 1, positions=[]), model.posterior.X, model.posterior.alpha, 1)
 
 
 @pytest.mark.parametrize("kind", ["se", "gip"])
@@ -304,7 +359,7 @@ def test_fast_path_leaves_closed_loop_torques_unchanged(gp_models, kernel, law):
     fast = run_tracking(ModelBasedController(gp_models[kernel], law, kp, kd), config)
     plain = run_tracking(ModelBasedController(PlainPath(gp_models[kernel]), law, kp, kd), config)
     scale = np.abs(plain.tau).max()
-    # SE + DCE: the plain path's B̂ = f(q,0,1_j) − f(q,0,0) subtracts two sums with Σ|αk| ≫ |f| and
+    # SE + DCE: the plain path's M̂ = f(q,0,1_j) − f(q,0,0) subtracts two sums with Σ|αk| ≫ |f| and
     # carries ~1e-7 absolute rounding error (see the extended-precision test below), multiplied by
     # |a| ≈ Kp e0 = 500 rad/s²; the closed loop then agrees to ~1e-7 relative, not 1e-9.
     rtol = 1e-6 if (kernel, law) == ("se", "fl_dce") else 1e-9
@@ -327,7 +382,7 @@ def _se_mean_longdouble(model, Xq):
 
 
 def test_se_fast_inertia_is_more_accurate_than_the_plain_difference(gp_models, rng):
-    """The SE posterior mean is a sum of large cancelling terms (Σ|α k| ≫ |f|); B̂ from two such
+    """The SE posterior mean is a sum of large cancelling terms (Σ|α k| ≫ |f|); M̂ from two such
     sums (plain, eq. 9) loses digits that the structured evaluator's folded weights
     λα E_v(0) E_a(0) (e^{Δ} − 1) keep. Judge both against extended precision."""
     if np.finfo(np.longdouble).eps >= np.finfo(float).eps:

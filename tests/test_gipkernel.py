@@ -51,7 +51,7 @@ def test_blocked_gip_pass_equals_the_unblocked_one():
         module = _kernelcache._run(source, f"test_gip_{group}_{block}_{split}", "<test>", cache=False)
         out = np.zeros((CHUNKS + 1, J, n + 3))
         module.run_1(*args, out)
-        results[group, block, split] = out[CHUNKS]  # B̂, ĝ, n̂, B̂ a + n̂
+        results[group, block, split] = out[CHUNKS]  # M̂, ĝ, n̂, M̂ a + n̂
     for key, res in results.items():
         np.testing.assert_allclose(res, results[2, None, False], rtol=1e-13, atol=1e-14)
     res = results[1, 64, True]

@@ -17,8 +17,9 @@ from gpfl_drake.gp import (
     fit_hyperparameters,
     negative_log_marginal_likelihood,
     select_candidates,
+    train_posterior,
 )
-from gpfl_drake.kernels import GIP, SquaredExponential
+from gpfl_drake.kernels import GIP, SquaredExponential, ViscousFriction
 from helpers import randomize
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
@@ -142,7 +143,7 @@ def test_nll_gradient_matches_central_finite_differences(kind):
         kernel = randomize(SquaredExponential(range(3), 2, lengthscale=1.0), 5, 0.4)
         X = rng.uniform(-2, 2, (n_pts, 3))
     else:
-        kernel = randomize(GIP(("revolute", "prismatic"), 2, friction=True), 6, 0.4)
+        kernel = randomize(GIP(("revolute", "prismatic"), 2) + ViscousFriction([2, 3], 2), 6, 0.4)
         X = np.hstack([rng.uniform(-3, 3, (n_pts, 1)), rng.uniform(-1, 1, (n_pts, 1)), rng.normal(0, 1, (n_pts, 2 * joints))])
     X = torch.as_tensor(X)
     Y = torch.as_tensor(rng.normal(0, 1.0, (2, n_pts)))
@@ -271,6 +272,40 @@ def test_fit_hyperparameters_improves_likelihood_and_recovers_noise():
     # the lengthscale moved to the scale of the signals (true periods ~6 and ~12)
     ell = kernel.value("lengthscale").numpy()[:, 0]
     assert np.all((ell > 0.5) & (ell < 6.0)), ell
+
+
+def _numpy_lml(kernel, X, Y, noise_var) -> np.ndarray:
+    """``log N(y_j | 0, K_j + σ_j² I)`` per output with numpy's Cholesky (kernel values from gpfl_drake)."""
+    with torch.no_grad():
+        K = kernel(X).numpy()
+    out = []
+    for Kj, yj, s2 in zip(K, Y, noise_var):
+        L = np.linalg.cholesky(Kj + s2 * np.eye(len(yj)))
+        z = np.linalg.solve(L, yj)
+        out.append(-0.5 * z @ z - np.log(np.diag(L)).sum() - 0.5 * len(yj) * math.log(2 * math.pi))
+    return np.array(out)
+
+
+def test_train_posterior_improves_on_its_start_and_conditions_on_every_point():
+    """The recipe starts from the kernel's hyperparameters and σ²₀ = 1e-3 mean(y²), searches on a
+    subset and forms the posterior on all N points: its α solves (K + σ²I) α = y (numpy), and its
+    likelihood on all points beats the start's (numpy)."""
+    rng = np.random.default_rng(14)
+    X = rng.uniform(0.0, 6.0, (150, 1))
+    Y = np.stack([np.sin(X[:, 0]), 3.0 * np.cos(0.7 * X[:, 0])]) + rng.normal(0.0, 0.05, (2, 150))
+    start = SquaredExponential([0], 2, lengthscale=3.0, variance=1.0)
+    lml0 = _numpy_lml(start, X, Y, 1e-3 * np.mean(Y**2, axis=1))
+    posterior, info = train_posterior(SquaredExponential([0], 2, lengthscale=3.0, variance=1.0), X, Y,
+                                      TrainingOptions(subset_size=60, max_iterations=15, selection_size=50, verbose=False))
+    assert info["subset_size"] == 60 and info["selection_size"] == 50
+    assert posterior.X.shape == (150, 1) and np.array_equal(posterior.Y, Y)
+    with torch.no_grad():
+        K = posterior.kernel(X).numpy()
+    for Kj, yj, s2, aj in zip(K, Y, posterior.noise_var, posterior.alpha):
+        np.testing.assert_allclose(aj, np.linalg.solve(Kj + s2 * np.eye(150), yj), rtol=1e-7, atol=1e-9 * np.abs(aj).max())
+    assert np.all(_numpy_lml(posterior.kernel, X, Y, posterior.noise_var) > lml0 + 20.0)  # measured: +177, +41
+    ratio = posterior.noise_var / 0.05**2  # the noise drawn (measured 0.71, 1.06)
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), posterior.noise_var
 
 
 def test_fit_hyperparameters_on_subset_is_seeded():

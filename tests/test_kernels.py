@@ -1,6 +1,7 @@
 """Tests of gpfl_drake.kernels against independent ground truth: PSD/symmetry properties, naive
-loop implementations of the paper's formulas, the GIP kernel's explicit feature map, and the
-spec / parameter round trips and their error paths."""
+loop implementations of the paper's formulas, the GIP kernel's explicit feature map, GIP composed
+of other parts, the spec / parameter round trips (with the model files' older GIP layout) and
+their error paths."""
 
 import json
 import math
@@ -19,7 +20,11 @@ from gpfl_drake.kernels import (
     RevoluteFactor,
     SquaredExponential,
     Sum,
+    ViscousFriction,
+    gip_terms,
     kernel_from_spec,
+    upgrade_spec,
+    velocity_dims,
 )
 from helpers import randomize
 
@@ -48,12 +53,17 @@ KERNEL_FACTORIES = {
     "quadratic_products": lambda: QuadraticProducts([3, 4, 5], J),
     "revolute": lambda: RevoluteFactor(0, J),
     "prismatic": lambda: PrismaticFactor(1, J),
-    "gip_friction": lambda: GIP(TYPES, J, friction=True),
-    "gip_nofriction": lambda: GIP(TYPES, J, friction=False),
-    "gip_revolute_only": lambda: GIP(("revolute",) * NJ, J, friction=True),
+    "viscous_friction": lambda: ViscousFriction([3, 4, 5], J),
+    "gip_friction": lambda: GIP(TYPES, J) + ViscousFriction(velocity_dims(NJ), J),
+    "gip_nofriction": lambda: GIP(TYPES, J),
+    "gip_revolute_only": lambda: GIP(("revolute",) * NJ, J) + ViscousFriction(velocity_dims(NJ), J),
+    # GIP composed of other parts: free monomial weights for q̇, no factor for q1 (the ablation's)
+    "gip_products_without_q1": lambda: GIP(TYPES, J, velocity=QuadraticProducts(velocity_dims(NJ), J),
+                                           positions=[PrismaticFactor(1, J), RevoluteFactor(2, J)]) + ViscousFriction(velocity_dims(NJ), J),
+    "gip_no_positions": lambda: GIP(TYPES, J, positions=[]),
     "sum": lambda: Sum(SquaredExponential(range(D), J), Linear([6, 7, 8], J, offset=True)),
     "product": lambda: Product(RevoluteFactor(0, J), Quadratic([3, 4, 5], J)),
-    "nested": lambda: SquaredExponential([0, 1], J) * Linear([6], J) + GIP(TYPES, J, friction=False),
+    "nested": lambda: SquaredExponential([0, 1], J) * Linear([6], J) + GIP(TYPES, J),
 }
 
 
@@ -135,13 +145,11 @@ def naive_prismatic(k, x, y, j):
 
 
 def naive_gip(k, x, y, j):
+    """Paper eq. 7: (k_acc + k_vel) · Π_i k_pos,i, whatever the parts."""
     pos = 1.0
     for f in k.pos:
         pos *= naive(f, x, y, j)
-    out = (naive_linear(k.acc, x, y, j) + naive_quadratic(k.vel, x, y, j)) * pos
-    if k.friction is not None:
-        out += naive_linear(k.friction, x, y, j)
-    return out
+    return (naive(k.acc, x, y, j) + naive(k.vel, x, y, j)) * pos
 
 
 def naive(k, x, y, j):
@@ -152,6 +160,7 @@ def naive(k, x, y, j):
     return {
         SquaredExponential: naive_se,
         Linear: naive_linear,
+        ViscousFriction: naive_linear,
         Quadratic: naive_quadratic,
         QuadraticProducts: naive_quadratic_products,
         RevoluteFactor: naive_revolute,
@@ -181,17 +190,18 @@ def test_se_known_values():
 
 
 # -- the GIP kernel's explicit feature map -------------------------------------------------------------
-def gip_features(k: GIP, X: np.ndarray, j: int) -> np.ndarray:
-    """phi(x) with the weights folded in, for 2 joints (revolute, prismatic), friction on:
+def gip_features(k: Sum, X: np.ndarray, j: int) -> np.ndarray:
+    """phi(x) with the weights folded in, for GIP + ViscousFriction on 2 joints (revolute, prismatic):
 
     [ (sqrt(wa) * vdot, sqrt(sigma0))  ⊕  (sqrt(w1_a w2_b) v_a v_b)_{a,b} ]  ⊗  phi_rev(q1) ⊗ phi_pri(q2)
     ⊕ sqrt(wf) * v.
     """
-    wa, s0 = v(k.acc, "weights")[j], v(k.acc, "offset")[j]
-    w1, w2 = v(k.vel, "w1")[j], v(k.vel, "w2")[j]
-    (a_s, a_c, a0), (b_s, b_c), (d_s, d_c) = (v(k.pos[0], n)[j] for n in "abd")
-    (p_q, p0), (pb,), (pd,) = (v(k.pos[1], n)[j] for n in "abd")
-    wf = v(k.friction, "weights")[j]
+    gip, friction = k.k1, k.k2
+    wa, s0 = v(gip.acc, "weights")[j], v(gip.acc, "offset")[j]
+    w1, w2 = v(gip.vel, "w1")[j], v(gip.vel, "w2")[j]
+    (a_s, a_c, a0), (b_s, b_c), (d_s, d_c) = (v(gip.pos[0], n)[j] for n in "abd")
+    (p_q, p0), (pb,), (pd,) = (v(gip.pos[1], n)[j] for n in "abd")
+    wf = v(friction, "weights")[j]
     rows = []
     for x in X:
         q, vel, acc = x[0:2], x[2:4], x[4:6]
@@ -209,7 +219,7 @@ def gip_features(k: GIP, X: np.ndarray, j: int) -> np.ndarray:
 
 
 def test_gip_equals_inner_product_of_explicit_feature_map():
-    k = randomize(GIP(("revolute", "prismatic"), 2, friction=True), seed=11, scale=0.6)
+    k = randomize(GIP(("revolute", "prismatic"), 2) + ViscousFriction([2, 3], 2), seed=11, scale=0.6)
     types = ("revolute", "prismatic")
     X1, X2 = random_inputs(25, seed=12, joint_types=types), random_inputs(17, seed=13, joint_types=types)
     K = k(X1, X2).numpy()
@@ -258,18 +268,18 @@ def test_spec_round_trip_gives_same_kernel(any_kernel):
 
 
 def test_named_parameters_round_trip_and_independence():
-    k = randomize(GIP(TYPES, J), seed=31, scale=0.6)
+    k = randomize(GIP(TYPES, J) + ViscousFriction(velocity_dims(NJ), J), seed=31, scale=0.6)
     X = random_inputs(15, seed=32)
     K = k(X).clone()
     saved = {n: t.clone() for n, t in k.named_parameters().items()}
-    # dotted names address children: acc, vel, one factor per joint, friction
-    assert {"0.weights", "0.offset", "1.w1", "1.w2", "2.a", "3.b", "4.d", "5.weights"} <= set(saved)
+    # dotted names address children: GIP (acc, vel, one factor per joint), then the friction term
+    assert {"0.0.weights", "0.0.offset", "0.1.w1", "0.1.w2", "0.2.a", "0.3.b", "0.4.d", "1.weights"} <= set(saved)
     randomize(k, seed=33, scale=0.6)
     assert not torch.allclose(k(X), K)
     k.load_parameters(saved)
     assert torch.equal(k(X), K)
     # loading copies: mutating the source afterwards does not change the kernel
-    saved["0.offset"].add_(5.0)
+    saved["0.0.offset"].add_(5.0)
     assert torch.equal(k(X), K)
 
 
@@ -311,6 +321,97 @@ def test_non_positive_init_raises(make):
 def test_gip_unknown_joint_type_raises():
     with pytest.raises(ValueError, match="ball"):
         GIP(("revolute", "ball"), 1)
+    with pytest.raises(ValueError, match="ball"):
+        GIP(("revolute", "ball"), 1, positions=[RevoluteFactor(0, 1)])
+
+
+def test_gip_parts_serving_other_outputs_raise():
+    with pytest.raises(ValueError, match="outputs"):
+        GIP(TYPES, 2, velocity=Quadratic(velocity_dims(NJ), 3))
+    with pytest.raises(ValueError, match="outputs"):
+        GIP(TYPES, 2, positions=[RevoluteFactor(0, 2), RevoluteFactor(2, 1)])
+
+
+# -- GIP + ViscousFriction: the order of the hyperparameters, the terms, the older file layout ----------
+def test_friction_is_the_last_hyperparameter_after_gips_own():
+    """The search flattens ``named_parameters()`` in order: GIP's acc, vel, position factors, then the
+    friction weights — the order of the kernel that held friction as its last child."""
+    k = GIP(("revolute", "prismatic"), 2) + ViscousFriction([2, 3], 2)
+    assert list(k.named_parameters()) == ["0.0.weights", "0.0.offset", "0.1.w1", "0.1.w2", "0.2.a", "0.2.b", "0.2.d",
+                                          "0.3.a", "0.3.b", "0.3.d", "1.weights"]
+    assert list(GIP(("revolute",), 1).named_parameters()) == ["0.weights", "0.offset", "1.w1", "1.w2", "2.a", "2.b", "2.d"]
+
+
+def test_gip_terms_finds_gip_and_its_friction_only():
+    gip, friction = GIP(TYPES, J), ViscousFriction(velocity_dims(NJ), J)
+    assert gip_terms(gip) == (gip, None)
+    both = gip + friction
+    assert gip_terms(both) == (gip, friction)
+    for other in (friction + gip, gip + Linear(velocity_dims(NJ), J), gip * friction, SquaredExponential(range(D), J), gip + friction + friction):
+        assert gip_terms(other) is None
+
+
+def legacy_gip_reference(params: dict, x, y, j) -> float:
+    """The older model files' GIP with friction, read from their hyperparameter names alone
+    (``0.`` acc, ``1.`` vel, ``2.``–``4.`` position factors of TYPES, ``5.weights`` friction):
+    ``(Σ wa q̈ q̈' + σ0 + (Σ w1 q̇ q̇')(Σ w2 q̇ q̇')) · Π_i k_i(q_i, q_i') + Σ wf q̇ q̇'``."""
+    e = {name: np.exp(t.numpy())[j] for name, t in params.items()}
+    q, vel, acc = (x[:NJ], y[:NJ]), (x[NJ : 2 * NJ], y[NJ : 2 * NJ]), (x[2 * NJ :], y[2 * NJ :])
+    pos = 1.0
+    for i, kind in enumerate(TYPES):
+        (a, b, d), (u, w) = (e[f"{2 + i}.{n}"] for n in "abd"), (q[0][i], q[1][i])
+        if kind == "revolute":
+            s, c = math.sin(u) * math.sin(w), math.cos(u) * math.cos(w)
+            pos *= a[0] * s + a[1] * c + a[2] + (b[0] * s + b[1] * c) * (d[0] * s + d[1] * c)
+        else:
+            pos *= a[0] * u * w + a[1] + (b[0] * u * w) * (d[0] * u * w)
+    k_acc = float(np.sum(e["0.weights"] * acc[0] * acc[1])) + float(e["0.offset"])
+    k_vel = float(np.sum(e["1.w1"] * vel[0] * vel[1])) * float(np.sum(e["1.w2"] * vel[0] * vel[1]))
+    return (k_acc + k_vel) * pos + float(np.sum(e["5.weights"] * vel[0] * vel[1]))
+
+
+def test_older_gip_with_friction_upgrades_to_gip_plus_viscous_friction():
+    rng = np.random.default_rng(51)
+    shapes = {"0.weights": (J, NJ), "0.offset": (J,), "1.w1": (J, NJ), "1.w2": (J, NJ), "5.weights": (J, NJ)}
+    for i, kind in enumerate(TYPES):
+        ka = 2 if kind == "revolute" else 1
+        shapes.update({f"{2 + i}.a": (J, ka + 1), f"{2 + i}.b": (J, ka), f"{2 + i}.d": (J, ka)})
+    params = {name: torch.as_tensor(rng.normal(0.0, 0.6, shape)) for name, shape in shapes.items()}
+    legacy = {"type": "GIP", "joint_types": list(TYPES), "friction": True}
+    with pytest.raises(ValueError, match="upgrade_spec"):
+        kernel_from_spec(legacy, J)
+    spec, renamed = upgrade_spec(legacy, params)
+    assert legacy == {"type": "GIP", "joint_types": list(TYPES), "friction": True} and "5.weights" in params  # not modified
+    assert spec == {"type": "Sum", "children": [{"type": "GIP", "joint_types": list(TYPES)}, {"type": "ViscousFriction", "dims": [3, 4, 5]}]}
+    k = kernel_from_spec(spec, J)
+    assert set(renamed) == set(k.named_parameters())
+    k.load_parameters(renamed)
+    X1, X2 = random_inputs(6, seed=52), random_inputs(5, seed=53)
+    ref = np.array([[[legacy_gip_reference(params, x, y, j) for y in X2] for x in X1] for j in range(J)])
+    np.testing.assert_allclose(k(X1, X2).numpy(), ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max())
+    # the same inside a Sum: the prefix of the GIP's names is kept
+    outer, outer_params = upgrade_spec({"type": "Sum", "children": [{"type": "Linear", "dims": [0], "offset": False}, legacy]},
+                                       {"0.weights": torch.zeros(J, 1), **{f"1.{n}": t for n, t in params.items()}})
+    assert set(outer_params) == set(kernel_from_spec(outer, J).named_parameters())
+    assert torch.equal(outer_params["1.1.weights"], params["5.weights"]) and torch.equal(outer_params["1.0.2.a"], params["2.a"])
+
+
+def test_older_gip_without_friction_is_todays_gip():
+    legacy = {"type": "GIP", "joint_types": list(TYPES), "friction": False}
+    params = {n: t.clone() for n, t in randomize(GIP(TYPES, J), seed=54, scale=0.6).named_parameters().items()}
+    spec, same = upgrade_spec(legacy, params)
+    assert spec == {"type": "GIP", "joint_types": list(TYPES)} and same.keys() == params.keys()
+    for k in (kernel_from_spec(legacy, J), kernel_from_spec(spec, J)):
+        assert type(k) is GIP and k.spec() == GIP(TYPES, J).spec()
+        k.load_parameters(params)
+    X = random_inputs(5, seed=55)
+    ref = np.array([[[naive(k, x, y, j) for y in X] for x in X] for j in range(J)])
+    np.testing.assert_allclose(k(X).numpy(), ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max())
+    # today's specs pass through unchanged
+    today = (GIP(TYPES, J) + ViscousFriction(velocity_dims(NJ), J)).spec()
+    assert upgrade_spec(today, {})[0] == today
+    with pytest.raises(ValueError, match="friction"):
+        upgrade_spec({"type": "GIP", "joint_types": list(TYPES), "friction": "yes"}, {})
 
 
 def test_kernel_from_spec_unknown_type_raises():

@@ -117,7 +117,7 @@ def test_blocked_dce_pass_equals_the_unblocked_one():
     """GP-FL-DCE over blocks of training points (every output per block, sums added per block) gives
     the unblocked sums to round-off, for blocks that divide the span, do not, and exceed it; its
     torque pass (two sums per output, the weights combined with the acceleration per point) gives
-    numpy's ``B̂ a + n̂`` of those sums, for the folded and the general constants."""
+    numpy's ``M̂ a + n̂`` of those sums, for the folded and the general constants."""
     n, J, N = 2, 2, 11
     rng = np.random.default_rng(3)
     U, H, Pn = rng.normal(0, 1, (3 * n, N)), rng.normal(0, 1, (J, n + 1, N)), rng.normal(0, 1, (J, N))

@@ -1,12 +1,15 @@
 """Tests of gpfl_drake.sweep.spec: the spec files load, and a bad spec is refused by name before any work."""
 
 import copy
-import tomllib
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
 from pathlib import Path
 
 import pytest
 
-from gpfl_drake.paper.learning import LearningConfig
+from gpfl_drake.app.learning import LearningConfig
 from gpfl_drake.sweep.spec import AXES, CONTROLLERS, Grid, SpecError, load_spec, parse_spec
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"

@@ -1,7 +1,10 @@
 """Tests of gpfl_drake.sweep.tasks: expansion into tasks, stable ids, rows of a run and of a failure."""
 
 import copy
-import tomllib
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
 from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace

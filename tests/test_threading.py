@@ -14,7 +14,7 @@ from gpfl_drake.fastpath import GIPEvaluator, PlainEvaluator, SEEvaluator, make_
 from gpfl_drake.fastpath.threads import ThreadedModel, configure_control_thread, with_threads
 from gpfl_drake.gp import GPPosterior
 from gpfl_drake.gp_model import GPInverseDynamics
-from gpfl_drake.kernels import GIP, Linear, SquaredExponential
+from gpfl_drake.kernels import GIP, Linear, SquaredExponential, ViscousFriction, gip_terms, velocity_dims
 from gpfl_drake.systems import ModelBasedController
 
 
@@ -28,7 +28,7 @@ def synthetic(kernel, types, seed=4, N=120, log_lengthscale=0.0):
     revolute = np.array(types) == "revolute"
     X = np.hstack([np.where(revolute, rng.uniform(-3, 3, (N, n)), rng.uniform(-1, 1, (N, n))), rng.normal(0, 1, (N, n)), rng.normal(0, 2, (N, n))])
     post = GPPosterior(kernel, X, rng.normal(0, 5.0, (n, N)), np.full(n, 1e-2))
-    return GPInverseDynamics(post, "gip" if isinstance(kernel, GIP) else "se", [f"j{i}" for i in range(n)], types)
+    return GPInverseDynamics(post, "gip" if gip_terms(kernel) is not None else "se", [f"j{i}" for i in range(n)], types)
 
 
 # joint counts odd and even (the passes take outputs in pairs), every joint kind
@@ -36,8 +36,8 @@ MODELS = {
     "se-1": lambda: synthetic(SquaredExponential(range(3), 1), ("revolute",)),
     "se-2": lambda: synthetic(SquaredExponential(range(6), 2), ("revolute", "revolute")),
     "se-2-short": lambda: synthetic(SquaredExponential(range(6), 2), ("revolute", "revolute"), log_lengthscale=-2.5),
-    "gip-pr": lambda: synthetic(GIP(("prismatic", "revolute"), 2, friction=True), ("prismatic", "revolute")),
-    "gip-prr": lambda: synthetic(GIP(("prismatic", "revolute", "revolute"), 3, friction=False), ("prismatic", "revolute", "revolute")),
+    "gip-pr": lambda: synthetic(GIP(("prismatic", "revolute"), 2) + ViscousFriction(velocity_dims(2), 2), ("prismatic", "revolute")),
+    "gip-prr": lambda: synthetic(GIP(("prismatic", "revolute", "revolute"), 3), ("prismatic", "revolute", "revolute")),
 }
 
 

@@ -5,7 +5,7 @@ The controllers query the posterior mean at points that share structure:
 - GP-FL-DCE needs ``f̂`` at ``(q, 0, 0)``, ``(q, 0, 1_j)`` and ``(q, q̇, 0)``: all share ``q``.
   The SE kernel factors over the input groups, ``k = λ E_q E_q̇ E_q̈``, so ``E_q`` is computed once
   per step and the ``q̇ = 0``, ``q̈ ∈ {0, 1_j}`` factors are constants of the training set.
-- The GIP posterior mean is affine in ``q̈`` and its velocity part is a quadratic form, so ĝ, B̂
+- The GIP posterior mean is affine in ``q̈`` and its velocity part is a quadratic form, so ĝ, M̂
   and n̂ come from one pass over the training points.
 
 Nothing here is approximate: results equal the plain kernel evaluation to round-off. Training
@@ -20,25 +20,70 @@ Each call allocates its own (small) output arrays, so an evaluator holds no per-
 be used from several threads at once (for ``threads=2`` with numba's ``omp`` or ``tbb`` threading
 layer, the default where either is installed; its ``workqueue`` fallback refuses concurrent
 parallel calls).
+
+The passes are generated for numba and use llvmlite for a few LLVM attributes and options
+(:mod:`gpfl_drake.fastpath._codegen`); pyproject.toml caps both at the versions tested
+(:data:`TESTED`). Where compiling fails all the same (another numba or llvmlite, say),
+:func:`make_fast_evaluator` warns (:class:`FastPathWarning`, naming the cause) and returns the plain
+evaluator: the same posterior mean, slower.
 """
 
 from __future__ import annotations
 
 import copy
+import warnings
+from contextlib import contextmanager
 
 import numpy as np
 import torch
 
-from gpfl_drake.fastpath._codegen import CHUNKS, THREADS, check_threads
+from gpfl_drake.fastpath._codegen import CHUNKS, check_threads
 from gpfl_drake.fastpath._gipkernel import compiled_pass
 from gpfl_drake.fastpath._sekernel import compiled_passes, foldable
-from gpfl_drake.dynamics import DynamicsComponents, estimate_components
-from gpfl_drake.kernels import GIP, SquaredExponential
+from gpfl_drake.dynamics import DynamicsComponents, StepEvaluator, estimate_components
+from gpfl_drake.kernels import (Linear, PrismaticFactor, Quadratic, RevoluteFactor, SquaredExponential, ViscousFriction,
+                                acceleration_dims, gip_terms, velocity_dims)
 
 
 #: Byte alignment of the training constants: a 512-bit vector load that straddles two cache lines
 #: costs more (measured: SE passes ~5 % slower with the constants 8 bytes off a 64-byte boundary).
 ALIGNMENT = 64
+
+
+#: The numba and llvmlite versions the compiled passes are tested with (pyproject.toml's bounds).
+TESTED = "numba 0.61 to 0.68 with llvmlite 0.44 to 0.50"
+
+
+class CompileError(RuntimeError):
+    """The compiled passes of an evaluator could not be built or run (numba or llvmlite failed);
+    ``__cause__`` is the original exception."""
+
+
+class FastPathWarning(RuntimeWarning):
+    """The compiled fast path is unavailable and the plain (slower) evaluation is used instead."""
+
+
+@contextmanager
+def _compiling(what: str):
+    """Raise any failure inside the block (building or first calling ``what``'s compiled passes) as
+    :class:`CompileError`, chained to its cause."""
+    try:
+        yield
+    except Exception as exc:
+        raise CompileError(f"{what}: {type(exc).__name__}: {exc}") from exc
+
+
+def _versions() -> str:
+    """The installed numba and llvmlite, as the fallback warning names them."""
+    from importlib import metadata
+
+    found = []
+    for name in ("numba", "llvmlite"):
+        try:
+            found.append(f"{name} {metadata.version(name)}")
+        except metadata.PackageNotFoundError:
+            found.append(f"no {name}")
+    return ", ".join(found)
 
 
 def _contiguous(x) -> np.ndarray:
@@ -59,7 +104,7 @@ def _aligned(array) -> np.ndarray:
     return out
 
 
-class PlainEvaluator:
+class PlainEvaluator(StepEvaluator):
     """Fallback for kernels without a structured path: the plain batched evaluation of ``model``."""
 
     def __init__(self, model):
@@ -79,17 +124,17 @@ class PlainEvaluator:
         return self
 
 
-class SEEvaluator:
+class SEEvaluator(StepEvaluator):
     """Posterior mean of SE GPs over ``x = (q, q̇, q̈)``, factored by input group.
 
     ``f_i(x) = Σ_n λ_i α_in exp(−½ Σ_d (x_d − X_nd)² / ℓ_id²)``. With ``u = x − μ`` and
     ``U = X − μ`` (μ the training mean) the exponent is ``C_in − ½ Σ_d W_di u_d² + Σ_d W_di u_d U_nd``,
     ``W = 1/ℓ²``, with the training constant ``C_in = −½ Σ_d W_di U_nd²`` (:mod:`gpfl_drake.fastpath._sekernel`).
     GP-FL-DCE shares the position factor across its n + 2 queries; the ``q̇ = 0`` and
-    ``q̈ ∈ {0, 1_j}`` factors are training-set constants folded into one weight tensor ``H``, so ĝ, B̂
-    and n̂ come from two exponent rows per output and one weighted pass. B̂ uses ``expm1`` of the
+    ``q̈ ∈ {0, 1_j}`` factors are training-set constants folded into one weight tensor ``H``, so ĝ, M̂
+    and n̂ come from two exponent rows per output and one weighted pass. M̂ uses ``expm1`` of the
     exact exponent change, not a difference of two posterior means. GP-FL-DCE's torque
-    (:meth:`components_torque`) has a pass of its own, with B̂'s weights combined with the
+    (:meth:`components_torque`) has a pass of its own, with M̂'s weights combined with the
     acceleration per training point.
     """
 
@@ -119,7 +164,7 @@ class SEEvaluator:
         P0 = lam_alpha * np.exp(log_v0 + log_a0)  # ĝ weights (with E_q)
         Pn = lam_alpha * np.exp(log_a0)  # n̂ weights (with E_q E_v)
         # f_i(q, 0, 1_j): the q̈ exponent changes by −½ W_a,ij (1 − 2 A_nj).
-        # B̂ weights P0 (e^shift − 1) [J, n, N]: expm1 keeps the digits of a small shift; a large one
+        # M̂ weights P0 (e^shift − 1) [J, n, N]: expm1 keeps the digits of a small shift; a large one
         # (short q̈ lengthscales) would overflow it, so there e^{log_a0 + shift} − e^{log_a0} (≤ 1
         # each: the exponent of the point (q̈ = 1_j) itself, and nothing cancels when e^shift > e).
         shift = -0.5 * Wa[:, :, None] * (1.0 - 2.0 * Aq.T[None, :, :])  # [J, n, N]
@@ -140,10 +185,11 @@ class SEEvaluator:
             self._fl_constants = (self.UT, c(C_fl), c(lam_alpha))
             self._dce_constants = (self.UT, c(C_dce), c(H), c(Pn))
         self._threads = threads
-        self._passes = compiled_passes(n, threads, self.folded)  # loads (or compiles) every variant now, not in a control step
-        self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # and with the arguments' own types
-        self.components(np.zeros(n), np.zeros(n))
-        self.components_torque(np.zeros(n), np.zeros(n), np.zeros(n))
+        with _compiling(f"the SE passes for {n} joints"):
+            self._passes = compiled_passes(n, threads, self.folded)  # loads (or compiles) every variant now, not in a control step
+            self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # and with the arguments' own types
+            self.components(np.zeros(n), np.zeros(n))
+            self.components_torque(np.zeros(n), np.zeros(n), np.zeros(n))
 
     threads = property(lambda self: self._threads, doc="Threads each pass runs on (1 or 2; the results do not depend on it).")
 
@@ -176,20 +222,46 @@ class SEEvaluator:
         return out[CHUNKS, :, 0]
 
 
-class GIPEvaluator:
+def _fast_gip_terms(kernel, n: int):
+    """``(gip, friction)`` (:func:`~gpfl_drake.kernels.gip_terms`) where ``kernel`` is the paper's GIP
+    for ``n`` joints, with or without ``+ ViscousFriction`` on the velocities: a :class:`Linear` with
+    offset on q̈, a :class:`Quadratic` on q̇ and one position factor per joint, in joint order, of
+    that joint's type. None for any other kernel (a GIP composed of other parts included)."""
+    terms = gip_terms(kernel)
+    if terms is None:
+        return None
+    gip, friction = terms
+    factor_type = {"revolute": RevoluteFactor, "prismatic": PrismaticFactor}
+    standard = (
+        len(gip.joint_types) == n
+        and type(gip.acc) is Linear and gip.acc.has_offset and gip.acc.dims == acceleration_dims(n)
+        and type(gip.vel) is Quadratic and gip.vel.dims == velocity_dims(n)
+        and len(gip.pos) == n
+        and all(type(f) is factor_type[kind] and f.dim == i for i, (f, kind) in enumerate(zip(gip.pos, gip.joint_types)))
+        and (friction is None or (type(friction) is ViscousFriction and friction.dims == velocity_dims(n)))
+    )
+    return terms if standard else None
+
+
+class GIPEvaluator(StepEvaluator):
     """Posterior mean of GIP GPs, using its polynomial structure.
 
     ``f_i = Σ_n α_in [(σ0_i + Σ_j wa_ij q̈_j A_nj + (V_n·(w1_i∘q̇))(V_n·(w2_i∘q̇))) P_in(q) + V_n·(wf_i∘q̇)]``
     with ``P_in(q) = Π_j φ(q_j)ᵀ diag(W_ij) φ(Q_nj)``, so with ``R = α ∘ P``:
-    ``ĝ = σ0 Σ_n R``, ``B̂ = wa ∘ (R A)``, ``n̂ = ĝ + Σ_n R (V w1 q̇)(V w2 q̇) + F q̇`` and
-    ``f̂ = n̂ + B̂ q̈``: one pass over the training points serves ĝ, B̂, n̂ and f̂ alike. The pass is
+    ``ĝ = σ0 Σ_n R``, ``M̂ = wa ∘ (R A)``, ``n̂ = ĝ + Σ_n R (V w1 q̇)(V w2 q̇) + F q̇`` and
+    ``f̂ = n̂ + M̂ q̈``: one pass over the training points serves ĝ, M̂, n̂ and f̂ alike. The pass is
     one compiled loop (:mod:`gpfl_drake.fastpath._gipkernel`) that builds the training points' features in
-    registers and keeps no intermediate arrays; F is a constant. Each call allocates its own small
-    output, so one evaluator may serve several threads.
+    registers and keeps no intermediate arrays; F is a constant (zero for ``kernel`` a GIP alone,
+    ``wf`` the weights of its :class:`~gpfl_drake.kernels.ViscousFriction` for ``GIP + ViscousFriction``).
+    Each call allocates its own small output, so one evaluator may serve several threads.
     """
 
-    def __init__(self, kernel: GIP, X: np.ndarray, alpha: np.ndarray, n: int, threads: int = 1):
+    def __init__(self, kernel, X: np.ndarray, alpha: np.ndarray, n: int, threads: int = 1):
         threads = check_threads(threads)
+        terms = _fast_gip_terms(kernel, n)
+        if terms is None:
+            raise ValueError(f"GIPEvaluator needs the paper's GIP for {n} joints, alone or + ViscousFriction on the velocities")
+        kernel, friction = terms
         J, N = alpha.shape
         self.n, self.J = n, J
         Q, V, A = X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]
@@ -213,15 +285,16 @@ class GIPEvaluator:
             W[j, :, : feats.shape[1]] = factor.feature_weights().numpy()
         self.S, self.Cc, self.W = _aligned(S), _aligned(Cc), W
         self.kinds = tuple(kinds)
-        if kernel.friction is not None:
-            wf = kernel.friction.value("weights").numpy()  # [J, n]
+        if friction is not None:
+            wf = friction.value("weights").numpy()  # [J, n]
             self.Fmat = np.ascontiguousarray(wf * (alpha @ V))  # [J, n]
         else:
             self.Fmat = np.zeros((J, n))
         self._no_acceleration = np.zeros(n)  # read only: the torque column of components() is n̂
         self._threads = threads
-        self._pass = compiled_pass(self.kinds, threads)  # loads (or compiles) every variant now, not in a control step
-        self.components(np.zeros(n), np.zeros(n))  # and with the arguments' own types
+        with _compiling(f"the GIP pass for joints {''.join(kind[0] for kind in self.kinds)}"):
+            self._pass = compiled_pass(self.kinds, threads)  # loads (or compiles) every variant now, not in a control step
+            self.components(np.zeros(n), np.zeros(n))  # and with the arguments' own types
 
     threads = property(lambda self: self._threads, doc="Threads the pass runs on (1 or 2; the results do not depend on it).")
 
@@ -233,7 +306,7 @@ class GIPEvaluator:
         return other
 
     def _run(self, q, v, a) -> np.ndarray:
-        """``[B̂ | ĝ | n̂ | B̂ a + n̂]`` [J, n + 3] at ``(q, q̇)`` and the acceleration ``a`` (one pass)."""
+        """``[M̂ | ĝ | n̂ | M̂ a + n̂]`` [J, n + 3] at ``(q, q̇)`` and the acceleration ``a`` (one pass)."""
         out = np.zeros((CHUNKS + 1, self.J, self.n + 3))  # per call: no state shared between calls
         self._pass(_contiguous(q), _contiguous(v), a, self.W, self.S, self.Cc, self.AT, self.VT, self.alpha, self.w1, self.w2,
                    self.sigma0, self.wa, self.Fmat, out)
@@ -245,7 +318,7 @@ class GIPEvaluator:
         return DynamicsComponents(M=res[:, :n], n=res[:, n + 1], g=res[:, n])
 
     def inverse_dynamics(self, q, v, vdot):
-        """``B̂ vdot + n̂``, formed inside the compiled pass (the GIP posterior mean is affine in q̈)."""
+        """``M̂ vdot + n̂``, formed inside the compiled pass (the GIP posterior mean is affine in q̈)."""
         return self._run(q, v, _contiguous(vdot))[:, self.n + 2]
 
     components_torque = inverse_dynamics  # components(q, v).torque(vdot): the same sums
@@ -253,19 +326,31 @@ class GIPEvaluator:
 
 def make_fast_evaluator(posterior, num_joints: int, plain=None, threads: int = 1):
     """The structured evaluator of ``posterior`` (a :class:`~gpfl_drake.gp.GPPosterior` over
-    ``x = (q, q̇, q̈)`` of ``num_joints`` joints): :class:`GIPEvaluator` for a GIP kernel,
-    :class:`SEEvaluator` for an SE kernel over all inputs, else :class:`PlainEvaluator` over
-    ``plain`` (an object with ``predict(q, v, vdot)``, the model's plain batched evaluation).
+    ``x = (q, q̇, q̈)`` of ``num_joints`` joints): :class:`GIPEvaluator` for the paper's GIP (alone or
+    ``+ ViscousFriction``), :class:`SEEvaluator` for an SE kernel over all inputs, else
+    :class:`PlainEvaluator` over ``plain`` (an object with ``predict(q, v, vdot)``, the model's plain
+    batched evaluation).
+
+    Where the compiled passes fail to build (:class:`CompileError`: another numba or llvmlite than
+    those tested, say), a :class:`FastPathWarning` names the cause and the result is the
+    :class:`PlainEvaluator` over ``plain``; without ``plain`` the :class:`CompileError` is raised.
 
     ``threads``: 1 (default) runs each pass on the calling thread; 2 splits it over numba's
     threads (:mod:`gpfl_drake.fastpath.threads` says when that pays). The results are the same bits.
     """
     kernel, X, alpha, n = posterior.kernel, posterior.X, posterior.alpha, num_joints
     threads = check_threads(threads)
-    if isinstance(kernel, GIP):
-        return GIPEvaluator(kernel, X, alpha, n, threads)
-    if isinstance(kernel, SquaredExponential) and kernel.dims == list(range(3 * n)):
-        return SEEvaluator(kernel, X, alpha, n, threads)
+    try:
+        if _fast_gip_terms(kernel, n) is not None:
+            return GIPEvaluator(kernel, X, alpha, n, threads)
+        if isinstance(kernel, SquaredExponential) and kernel.dims == list(range(3 * n)):
+            return SEEvaluator(kernel, X, alpha, n, threads)
+    except CompileError as exc:
+        if plain is None:
+            raise
+        warnings.warn(f"gpfl_drake: the compiled fast path is unavailable ({exc}; installed: {_versions()}; tested: {TESTED}); "
+                      "using the plain evaluation, the same posterior mean, slower", FastPathWarning, stacklevel=2)
+        return PlainEvaluator(plain)
     if plain is None:
         raise TypeError(f"no structured evaluator for a {type(kernel).__name__} kernel, and no plain evaluation given")
     return PlainEvaluator(plain)

@@ -9,7 +9,7 @@ with the position features of the training point generated in registers from ``s
 as :meth:`~gpfl_drake.kernels.RevoluteFactor.features` forms them (a revolute factor with
 ``c² = 1 − s²`` folded into its weights: four FMAs), and accumulates
 
-    acc[j, d]     = Σ_k P_jk A_kd          (d < n; B̂ before the weights ``wa``)
+    acc[j, d]     = Σ_k P_jk A_kd          (d < n; M̂ before the weights ``wa``)
     acc[j, n]     = Σ_k P_jk               (ĝ before the offset ``σ0``)
     acc[j, n + 1] = Σ_k P_jk ((w1_j∘q̇)·V_k)((w2_j∘q̇)·V_k)    (the velocity part of n̂)
 
@@ -192,8 +192,8 @@ CHUNKS = {chunks}
 {span}
 {wrappers}'''
 
-#: After the chunk sums, in place in ``total`` [J, n + 3]: B̂ over the first n columns, then ĝ, n̂
-#: and the torque ``τ = B̂ a + n̂`` (the written-out sums cost less than numpy's or BLAS's calls on
+#: After the chunk sums, in place in ``total`` [J, n + 3]: M̂ over the first n columns, then ĝ, n̂
+#: and the torque ``τ = M̂ a + n̂`` (the written-out sums cost less than numpy's or BLAS's calls on
 #: arrays this small, and nothing is allocated).
 _FINISH = '''    J, n = wa.shape
     for j in range(J):

@@ -8,10 +8,10 @@ One pass over the training points forms each exponent, its exponential and the w
 with no intermediate arrays:
 
 - GP-FL: ``f̂_j = Σ_k e^{…} λα_jk`` over all 3n inputs;
-- GP-FL-DCE: two exponents per point, over the positions alone (ĝ and B̂, against the weights
+- GP-FL-DCE: two exponents per point, over the positions alone (ĝ and M̂, against the weights
   ``H`` of the training-set constants at ``q̇ = 0``, ``q̈ ∈ {0, 1_j}``) and over positions and
   velocities (n̂, against ``Pn``);
-- GP-FL-DCE's torque ``B̂ a + n̂`` alone: the same two exponents, B̂'s weights combined with the
+- GP-FL-DCE's torque ``M̂ a + n̂`` alone: the same two exponents, M̂'s weights combined with the
   acceleration per point (``H_k · a``), two running sums per output instead of n + 2 (ĝ's weights
   not read) — the components pass's nine sums per output, with four vector iterations in flight,
   do not fit the registers and spill.
@@ -214,7 +214,7 @@ def dce_source(n: int, folded: bool = False, block: int | None = DCE_BLOCK, torq
     output over each ``block`` training points before the next (None: each output over all).
 
     ``torque``: ``span(z, c, U, [C,] H, Pn, a, lo, hi, acc)`` with only the torque's two sums,
-    ``acc[j, 0] = Σ_k exp(e_q) Σ_i a_i H[j, 1 + i, k]`` (``B̂ a``: the weights combined per point
+    ``acc[j, 0] = Σ_k exp(e_q) Σ_i a_i H[j, 1 + i, k]`` (``M̂ a``: the weights combined per point
     first) and ``acc[j, 1] = Σ_k exp(e_qv) Pn[j, k]`` (``n̂``): two running sums per output
     instead of n + 2, ĝ's weights not read."""
     args = f"z, c, U, {'' if folded else 'C, '}H, Pn, {'a, ' if torque else ''}lo, hi, acc"
@@ -310,7 +310,7 @@ def _wrappers(n: int, folded: bool) -> str:
                         prologue=_prologue(n, 2, one_sum=False))
         text += chunked(f"dce_torque_{threads}", "dce_torque_span", f"x0, x1, x2, mu, W, U, {C}H, Pn", threads,
                         span_args=f"z, c, U, {C}H, Pn, x2", prologue=_prologue(n, 2, one_sum=False),
-                        finish="    for j in range(total.shape[0]):\n        total[j, 0] += total[j, 1]  # B̂ a + n̂\n")
+                        finish="    for j in range(total.shape[0]):\n        total[j, 0] += total[j, 1]  # M̂ a + n̂\n")
     return text
 
 
@@ -348,9 +348,9 @@ def compiled_passes(n: int, threads: int = 1, folded: bool = False):
     - ``fl(q [n], v [n], q̈ [n], mu [3n], W [J, 3n], U [3n, N], C [J, N], la [J, N], out [CHUNKS + 1, J])``:
       ``f̂ [J]`` into ``out[CHUNKS]``
     - ``dce(q [n], v [n], mu [3n], W [J, 3n], U [≥2n, N], C [2, J, N], H [J, n + 1, N], Pn [J, N],
-      out [CHUNKS + 1, J, n + 2])``: ``[J, n + 2]`` (ĝ, B̂ columns, n̂) into ``out[CHUNKS]``
+      out [CHUNKS + 1, J, n + 2])``: ``[J, n + 2]`` (ĝ, M̂ columns, n̂) into ``out[CHUNKS]``
     - ``dce_torque(q [n], v [n], a [n], mu, W, U, C, H, Pn, out [CHUNKS + 1, J, 2])``: GP-FL-DCE's
-      torque ``B̂ a + n̂`` [J] into ``out[CHUNKS, :, 0]`` (two running sums per output, :func:`dce_source`)
+      torque ``M̂ a + n̂`` [J] into ``out[CHUNKS, :, 0]`` (two running sums per output, :func:`dce_source`)
 
     (``μ`` the training mean, ``W = 1/ℓ²``; each forms its ``z`` and ``c`` inside; ``out[:CHUNKS]``
     receives the chunks' sums, :func:`~gpfl_drake.fastpath._codegen.chunked`; nothing is returned.)

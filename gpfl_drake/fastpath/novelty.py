@@ -9,12 +9,12 @@ acceleration inputs,
 - ``out[0] = min_k d_q + d_v + d_a``: the GP-FL query ``(q, q̇, a)``;
 - ``out[1] = min_k d_q + V0_k + A0_k``: the ĝ query ``(q, 0, 0)`` (``V0_k``, ``A0_k`` are the
   training point's own distances from ``q̇ = 0`` and ``q̈ = 0``, constants of the training set);
-- ``out[1 + j] = min_k d_q + V0_k + A0_k + c_j + m_j Z_k,2n+j`` (j = 1..n): the B̂ queries
+- ``out[1 + j] = min_k d_q + V0_k + A0_k + c_j + m_j Z_k,2n+j`` (j = 1..n): the M̂ queries
   ``(q, 0, 1_j)``, the exact change of the acceleration distance from ``0`` to ``1_j``
   (``c_j = s_j² + 2 s_j z0_j``, ``m_j = −2 s_j``, with ``z0 = −s ∘ μ`` the scaled zero);
 - ``out[n + 2] = min_k d_q + d_v + A0_k``: the n̂ query ``(q, q̇, 0)``.
 
-That is ``3n`` subtractions and ``3n`` fused multiply-adds, ``n`` more for the B̂ queries and
+That is ``3n`` subtractions and ``3n`` fused multiply-adds, ``n`` more for the M̂ queries and
 ``n + 3`` running minima per training point: no exponential, no intermediate arrays. The distances
 are differences, never expanded into ``|z|² − 2 z·Z + |Z|²``, so nothing cancels; the pass runs in
 float32 (half the memory traffic and twice the SIMD width of float64; a score needs 7 digits, not

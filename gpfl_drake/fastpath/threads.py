@@ -25,12 +25,13 @@ from __future__ import annotations
 
 import os
 
+from gpfl_drake.dynamics import InverseDynamicsModel
 from gpfl_drake.fastpath._codegen import THREADS, check_threads
 
 __all__ = ["THREADS", "ThreadedModel", "with_threads", "configure_control_thread"]
 
 
-class ThreadedModel:
+class ThreadedModel(InverseDynamicsModel):
     """A view of ``model`` whose step evaluator runs on ``threads`` threads; everything else is ``model``'s.
 
     Give it to a controller in place of the model (``ModelBasedController(with_threads(model, 2),
@@ -50,6 +51,16 @@ class ThreadedModel:
     def evaluator(self):
         """The model's step evaluator on :attr:`threads` threads (built once, here)."""
         return self._evaluator
+
+    # The model's own methods, named here so that the contract's defaults do not hide them.
+    def inverse_dynamics(self, q, v, vdot):
+        return self._model.inverse_dynamics(q, v, vdot)
+
+    def components(self, q, v):
+        return self._model.components(q, v)
+
+    def components_torque(self, q, v, vdot):
+        return self._model.components_torque(q, v, vdot)
 
     def __getattr__(self, name):  # only for names not found on the view itself
         if name.startswith("__") or name in ("_model", "_evaluator"):  # a half-built copy or unpickled view

@@ -1,5 +1,5 @@
 """Fidelity on wide-excitation data: what sets GIP's accuracy (an ablation), and the nMSE table of
-the library's defaults beside the paper's numbers and the peers' (issue #12).
+the library's defaults beside the paper's numbers and the peers'.
 
 The data: the paper's protocol (:class:`~gpfl_drake.collection.CollectionConfig`) with each joint's
 reference scaled to a standard deviation of 0.3 rad, kept 0.25 rad inside the limits
@@ -7,9 +7,11 @@ reference scaled to a standard deviation of 0.3 rad, kept 0.25 rad inside the li
 
 An ablation row changes one thing against the library's previous GIP default (the paper's MPK
 velocity kernel, 200 L-BFGS iterations on a 500-point subset): the search (iterations, subset
-size, subset seed, restarts), the kernel's velocity part, the friction term. Each row is trained
-on the wide training set and scored on the wide test set (nMSE per joint, the wall and CPU seconds
-of its training); rows are cached as JSON in the cache folder, keyed by everything that makes them.
+size, subset seed, restarts), the kernel's velocity part, the friction term. A row's kernel is
+composed from the library's parts (:func:`variant_kernel`) and trained by the library's recipe
+(:func:`~gpfl_drake.gp.train_posterior`) on the wide training set, then scored on the wide test set
+(nMSE per joint, the wall and CPU seconds of its training); rows are cached as JSON in the cache
+folder, keyed by everything that makes them.
 """
 
 from __future__ import annotations
@@ -18,26 +20,27 @@ import hashlib
 import json
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from gpfl_drake import __version__
+from gpfl_drake.app.learning import LearningConfig, load_or_collect, run_learning
 from gpfl_drake.data import InverseDynamicsDataset
-from gpfl_drake.gp import SEARCH_REVISION, GPPosterior, TrainingOptions, fit_hyperparameters
+from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions, train_posterior
 from gpfl_drake.gp_model import make_kernel
-from gpfl_drake.kernels import GIP, QuadraticProducts
+from gpfl_drake.kernels import GIP, Kernel, QuadraticProducts, gip_terms, velocity_dims
 from gpfl_drake.metrics import nmse_percent
-from gpfl_drake.paper.learning import LearningConfig, load_or_collect
+from gpfl_drake.paper.numbers import PAPER_NMSE
 from gpfl_drake.progress import bar
 from gpfl_drake.validation import integer
 
 
 @dataclass(frozen=True)
 class WideData:
-    """The wide-excitation data sets (the issue's protocol) and their seeds.
+    """The wide-excitation data sets and their seeds.
 
     Attributes
     ----------
@@ -63,7 +66,7 @@ class WideData:
                               amplitude_measure="std", limit_margin=self.limit_margin, duration=self.duration)
 
 
-#: The issue's wide data, on the seeds this page reports.
+#: The wide data on the seeds docs/fidelity.md reports.
 WIDE = WideData()
 
 
@@ -85,10 +88,10 @@ class Variant:
         What differs from the baseline, in words.
     kernel : {"gip", "se"}
     velocity : {"mpk", "products"}
-        GIP's velocity kernel: the paper's MPK (:class:`~gpfl_drake.kernels.GIP`) or a free weight
-        per monomial (:class:`~gpfl_drake.kernels.QuadraticProducts`).
+        GIP's velocity part: the paper's MPK (:class:`~gpfl_drake.kernels.Quadratic`) or a free
+        weight per monomial (:class:`~gpfl_drake.kernels.QuadraticProducts`).
     friction : bool
-        GIP's linear viscous-friction term.
+        GIP ``+`` :class:`~gpfl_drake.kernels.ViscousFriction`.
     subset_size, max_iterations, seed, per_output, noise_floor, candidates, selection_size, select_noise
         The search (:class:`~gpfl_drake.gp.TrainingOptions`); the defaults here are the previous
         default's single search (one candidate, no selection step).
@@ -173,36 +176,33 @@ def _spread_variants() -> tuple[Variant, ...]:
 SPREAD = _spread_variants()
 
 
-class _GIPFreeVelocityWeights(GIP):
-    """The ablation's GIP whose velocity part is :class:`~gpfl_drake.kernels.QuadraticProducts` (a
-    free weight per monomial ``q̇_d q̇_e``) instead of the paper's MPK; never saved or evaluated
-    by the fast path (its structure is not the library's GIP)."""
-
-    def __init__(self, base: GIP, X: np.ndarray, Y: np.ndarray):
-        super().__init__(base.joint_types, base.num_outputs, friction=base.friction is not None)
-        n = len(base.joint_types)
-        self.load_parameters(base.named_parameters())
-        self.vel = QuadraticProducts(list(range(n, 2 * n)), base.num_outputs)
-        p2 = self.vel.features(torch.as_tensor(X)).square().mean(0).numpy() + 1e-12  # each monomial's share,
-        share = np.mean(Y**2, axis=1)[:, None] / 3.0 / (p2.size * p2)  # as make_kernel gives the MPK
-        self.vel.load_parameters({"weights": torch.as_tensor(np.log(share))})
-
-    def spec(self):
-        raise NotImplementedError("the ablation's GIP variant is not a library kernel and is not saved")
+def free_velocity_weights(n: int, X: np.ndarray, Y: np.ndarray) -> QuadraticProducts:
+    """GIP's velocity part with a free weight per monomial ``q̇_d q̇_e`` (:class:`~gpfl_drake.kernels.QuadraticProducts`
+    on the velocities of ``n`` joints), each weight initialized to an equal share of what
+    :func:`~gpfl_drake.gp_model.make_kernel` gives the MPK: ``mean(y²) / 3`` over the monomials,
+    divided by each monomial's mean square on ``X``."""
+    velocity = QuadraticProducts(velocity_dims(n), Y.shape[0])
+    p2 = velocity.features(torch.as_tensor(X)).square().mean(0).numpy() + 1e-12  # each monomial's mean square
+    share = np.mean(Y**2, axis=1)[:, None] / 3.0 / (p2.size * p2)
+    velocity.load_parameters({"weights": torch.as_tensor(np.log(share))})
+    return velocity
 
 
-class _GIPWithoutQ1(GIP):
-    """The ablation's GIP whose position product leaves out joint 1 (a constant factor instead);
-    never saved or evaluated by the fast path."""
-
-    def __init__(self, base: GIP):
-        super().__init__(base.joint_types, base.num_outputs, friction=base.friction is not None)
-        self.load_parameters(base.named_parameters())
-        self.acc, self.vel, self.friction = base.acc, base.vel, base.friction
-        self.pos = base.pos[1:]
-
-    def spec(self):
-        raise NotImplementedError("the ablation's GIP variant is not a library kernel and is not saved")
+def variant_kernel(variant: Variant, joint_types, X: np.ndarray, Y: np.ndarray) -> Kernel:
+    """The kernel of an ablation row, with its initial hyperparameters: the library's
+    (:func:`~gpfl_drake.gp_model.make_kernel`) for SE and for GIP's defaults, else a
+    :class:`~gpfl_drake.kernels.GIP` composed from the library's parts with the row's velocity
+    part (:func:`free_velocity_weights`) or without joint 1's position factor, plus the friction term."""
+    if variant.velocity not in ("mpk", "products"):
+        raise ValueError(f"Variant.velocity must be 'mpk' or 'products', got {variant.velocity!r}")
+    kernel = make_kernel(variant.kernel, joint_types, X, Y, friction=variant.friction)
+    if variant.kernel != "gip" or (variant.velocity == "mpk" and not variant.without_q1):
+        return kernel
+    gip, friction = gip_terms(kernel)
+    velocity = free_velocity_weights(len(joint_types), X, Y) if variant.velocity == "products" else gip.vel
+    positions = gip.pos[1:] if variant.without_q1 else gip.pos
+    composed = GIP(gip.joint_types, gip.num_outputs, acceleration=gip.acc, velocity=velocity, positions=positions)
+    return composed if friction is None else composed + friction
 
 
 def _digest(obj) -> str:
@@ -231,15 +231,9 @@ def run_variant(variant: Variant, train: InverseDynamicsDataset, test: InverseDy
 
 def _run_variant(variant: Variant, train: InverseDynamicsDataset, test: InverseDynamicsDataset) -> dict:
     X, Y = train.X, train.tau.T
-    types = tuple(train.meta.get("joint_types", ("revolute",) * train.num_joints))
+    types = tuple(train.joint_types or ("revolute",) * train.num_joints)
     wall, cpu = time.perf_counter(), time.process_time()
-    kernel = make_kernel(variant.kernel, types, X, Y, friction=variant.friction)
-    if variant.velocity == "products":
-        kernel = _GIPFreeVelocityWeights(kernel, X, Y)
-    if variant.without_q1:
-        kernel = _GIPWithoutQ1(kernel)
-    kernel, noise_var, info = fit_hyperparameters(kernel, X, Y, 1e-3 * np.mean(Y**2, axis=1), variant.options())
-    posterior = GPPosterior(kernel, X, Y, noise_var)
+    posterior, info = train_posterior(variant_kernel(variant, types, X, Y), X, Y, variant.options())
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     prediction = posterior.mean(test.X)
     return {"variant": asdict(variant), "nmse": nmse_percent(prediction, test.tau).tolist(), "wall_s": wall, "cpu_s": cpu,
@@ -281,8 +275,9 @@ AUTHORS_GIP_WIDE: dict | None = {
                 "sigma_n_num 1e-4; posterior on all 5,000 training points",
 }
 
-#: The issue's table (its own seeds of wide data, not :data:`WIDE`'s): the targets it states.
-ISSUE_TARGETS = {
+#: The fidelity study's targets, nMSE [%] per joint: the authors' GIP with friction and GPyTorch's
+#: SE-ARD as tabulated on other seeds of wide-excitation data (not :data:`WIDE`'s).
+FIDELITY_TARGETS = {
     "authors' GIP with friction": (0.022, 0.016, 0.025, 0.065, 0.014, 0.025, 0.002),
     "GPyTorch SE-ARD": (0.677, 0.409, 0.480, 0.764, 0.346, 0.408, 0.200),
 }
@@ -348,9 +343,6 @@ def run_fidelity(data: WideData = WIDE, cache_dir: Path | None = None, progress:
     Returns a JSON-able dict: ``rows`` (label → nMSE [%] per joint), ``seconds`` (label → training
     wall and CPU seconds), ``data`` and ``training`` settings.
     """
-    from gpfl_drake.paper.learning import run_learning
-    from gpfl_drake.paper.numbers import PAPER_NMSE
-
     config = replace(data.learning_config(), **(training or {}))
     with _one_torch_thread():
         models, evaluations, train = run_learning(config, ("se", "gip"), cache_dir, progress)
@@ -375,7 +367,7 @@ def run_fidelity(data: WideData = WIDE, cache_dir: Path | None = None, progress:
             seconds["GPyTorch SE-ARD (trained here)"] = {"wall_s": peer["wall_s"], "cpu_s": peer["cpu_s"]}
     rows.update({f"paper, {k.upper()} (PyBullet iiwa, other data)": list(v) for k, v in PAPER_NMSE.items()})
     return {"rows": rows, "seconds": seconds, "data": asdict(data), "training": {k: getattr(config, k) for k in ("subset_size", "max_iterations", "friction")},
-            "targets": {k: list(v) for k, v in ISSUE_TARGETS.items()}}
+            "targets": {k: list(v) for k, v in FIDELITY_TARGETS.items()}}
 
 
 def nmse_markdown(rows: dict, precision: int = 4) -> str:
