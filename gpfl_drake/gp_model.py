@@ -1,8 +1,10 @@
 """GP inverse-dynamics models: one GP per joint torque on ``x = (q, q̇, q̈)`` (no pydrake).
 
 :func:`train_inverse_dynamics` fits SE or GIP models by marginal likelihood;
-:class:`GPInverseDynamics` is the fitted model (an :class:`~gpfl_drake.dynamics.InverseDynamicsModel`)
-with safe model files (npz, ``allow_pickle=False``: loading never executes code).
+:class:`GPInverseDynamics` is the fitted model (an :class:`~gpfl_drake.dynamics.InverseDynamicsModel`
+with a posterior and training data: :class:`~gpfl_drake.dynamics.ProbabilisticInverseDynamicsModel`,
+:class:`~gpfl_drake.dynamics.LearnedInverseDynamicsModel`) with safe model files (npz,
+``allow_pickle=False``: loading never executes code).
 """
 
 from __future__ import annotations
@@ -15,14 +17,23 @@ import torch
 
 from gpfl_drake import __version__, npzfile
 from gpfl_drake.data import InverseDynamicsDataset
-from gpfl_drake.dynamics import DynamicsComponents, IncompatibleModelError, check_compatible, check_vector, estimate_components
-from gpfl_drake.gp import GPPosterior, TrainingOptions, fit_hyperparameters
-from gpfl_drake.kernels import GIP, Kernel, SquaredExponential, kernel_from_spec
+from gpfl_drake.dynamics import (
+    DynamicsComponents,
+    IncompatibleModelError,
+    LearnedInverseDynamicsModel,
+    ProbabilisticInverseDynamicsModel,
+    check_compatible,
+    check_vector,
+    estimate_components,
+)
+from gpfl_drake.fastpath import make_fast_evaluator
+from gpfl_drake.gp import GPPosterior, TrainingOptions, train_posterior
+from gpfl_drake.kernels import GIP, Kernel, SquaredExponential, ViscousFriction, gip_terms, kernel_from_spec, upgrade_spec, velocity_dims
 from gpfl_drake.validation import boolean
 
 INPUT_ORDER = ("q", "v", "vdot")
 FORMAT = "gpfl_drake.gp_model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 KERNELS = ("se", "gip")
 
 
@@ -34,8 +45,9 @@ def make_kernel(name: str, joint_types, X: np.ndarray, Y: np.ndarray, friction: 
     """A kernel for ``len(joint_types)`` joints with hyperparameters initialized from the data.
 
     ``"se"``: lengthscale ``ℓ_d = std(x_d) √D / 2`` (so the typical exponent is O(1), not O(D)),
-    variance ``mean(y²)``. ``"gip"``: weights scaled so each term of ``k(x, x)`` is of the order
-    of ``mean(y²)``, position factors ≈ 1.
+    variance ``mean(y²)``. ``"gip"``: :class:`~gpfl_drake.kernels.GIP` with weights scaled so each
+    term of ``k(x, x)`` is of the order of ``mean(y²)``, position factors ≈ 1; with ``friction``,
+    ``+`` :class:`~gpfl_drake.kernels.ViscousFriction` at a tenth of that scale.
     """
     n = len(joint_types)
     J = Y.shape[0]
@@ -49,26 +61,21 @@ def make_kernel(name: str, joint_types, X: np.ndarray, Y: np.ndarray, friction: 
         ell = np.tile(std * np.sqrt(X.shape[1]) / 2.0, (J, 1))
         return SquaredExponential(range(3 * n), J, lengthscale=ell, variance=y2)
     if name == "gip":
-        k = GIP(joint_types, J, friction=friction)
         a2 = np.mean(X[:, 2 * n :] ** 2, axis=0) + 1e-12
         v2 = np.mean(X[:, n : 2 * n] ** 2, axis=0) + 1e-12
         s = y2[:, None] / 3.0
-        params = {
-            "0.weights": np.log(s / (n * a2)),
-            "0.offset": np.log(y2 / 3.0),
-            "1.w1": np.log(np.sqrt(s) / (n * v2)),
-            "1.w2": np.log(np.sqrt(s) / (n * v2)),
-        }
-        for i in range(n):
-            base = f"{2 + i}."
-            ka = 2 if joint_types[i] == "revolute" else 1
-            params[base + "a"] = np.log(np.full((J, ka + 1), 0.4 if ka == 2 else 0.5))
-            params[base + "b"] = np.log(np.full((J, ka), 0.45))
-            params[base + "d"] = np.log(np.full((J, ka), 0.45))
-        if friction:
-            params[f"{2 + n}.weights"] = np.log(0.1 * y2[:, None] / (n * v2))
-        k.load_parameters({key: torch.as_tensor(val) for key, val in params.items()})
-        return k
+        k = GIP(joint_types, J)  # each part's raw (log) hyperparameters set from numpy's logs
+        k.acc.load_parameters({"weights": np.log(s / (n * a2)), "offset": np.log(y2 / 3.0)})
+        k.vel.load_parameters({"w1": np.log(np.sqrt(s) / (n * v2)), "w2": np.log(np.sqrt(s) / (n * v2))})
+        for kind, factor in zip(joint_types, k.pos):
+            ka = 2 if kind == "revolute" else 1
+            factor.load_parameters({"a": np.log(np.full((J, ka + 1), 0.4 if ka == 2 else 0.5)),
+                                    "b": np.log(np.full((J, ka), 0.45)), "d": np.log(np.full((J, ka), 0.45))})
+        if not friction:
+            return k
+        damping = ViscousFriction(velocity_dims(n), J)
+        damping.load_parameters({"weights": np.log(0.1 * y2[:, None] / (n * v2))})
+        return k + damping
     raise ValueError(f"unknown kernel {name!r}; choose one of {KERNELS}")
 
 
@@ -101,7 +108,7 @@ def _check_reproduces_targets(posterior: GPPosterior, path) -> None:
                              f"{CHECK_RTOL * scale[j, m]:.3g}); α, X or Y was altered or belongs to another model")
 
 
-class GPInverseDynamics:
+class GPInverseDynamics(LearnedInverseDynamicsModel, ProbabilisticInverseDynamicsModel):
     """A fitted GP model of ``τ = f(q, q̇, q̈)``, one GP per joint.
 
     Attributes
@@ -188,8 +195,6 @@ class GPInverseDynamics:
         """The step evaluator for the control loop (:mod:`gpfl_drake.fastpath`; built and compiled
         once, on first call): the exact structured posterior mean, unchecked inputs."""
         if self._fast is None:
-            from gpfl_drake.fastpath import make_fast_evaluator
-
             self._fast = make_fast_evaluator(self.posterior, self.num_joints, plain=self)
         return self._fast
 
@@ -201,12 +206,17 @@ class GPInverseDynamics:
         return self.predict(q, v, vdot)
 
     def components(self, q, v) -> DynamicsComponents:
-        """ĝ, B̂, n̂ of eq. 8-10 at ``(q, q̇)`` through the step evaluator."""
+        """ĝ, M̂, n̂ of eq. 8-10 at ``(q, q̇)`` [n] each, through the step evaluator."""
         n = self.num_joints
         return self.evaluator().components(check_vector(q, n, "q"), check_vector(v, n, "v"))
 
+    def components_torque(self, q, v, vdot) -> np.ndarray:
+        """``M̂(q) vdot + n̂(q, q̇)`` [n] (GP-FL-DCE's torque) through the step evaluator's own pass."""
+        n = self.num_joints
+        return self.evaluator().components_torque(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
+
     def components_plain(self, q, v) -> DynamicsComponents:
-        """ĝ, B̂, n̂ from the n + 2 plain GP queries of eq. 8-10."""
+        """ĝ, M̂, n̂ from the n + 2 plain GP queries of eq. 8-10."""
         n = self.num_joints
         return estimate_components(self.predict, check_vector(q, n, "q"), check_vector(v, n, "v"))
 
@@ -254,17 +264,18 @@ class GPInverseDynamics:
             if X.ndim != 2 or X.shape[1] != 3 * len(names):
                 raise ModelFileError(f"{path}: inputs X of shape {X.shape} do not fit {len(names)} joints (3 inputs per joint)")
             J = Y.shape[0]
-            kernel = kernel_from_spec(header["kernel_spec"], J)
-            expected_type = {"se": "SquaredExponential", "gip": "GIP"}.get(header["kernel_name"])
-            if expected_type is not None and header["kernel_spec"].get("type") != expected_type:
-                raise ModelFileError(f"{path}: kernel name {header['kernel_name']!r} does not match its structure {header['kernel_spec'].get('type')!r}")
             params = {k[len("param:") :]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("param:")}
+            spec, params = upgrade_spec(header["kernel_spec"], params)  # format 1: GIP's friction term inside GIP
+            kernel = kernel_from_spec(spec, J)
+            gip = gip_terms(kernel)
+            if (header["kernel_name"] == "se" and not isinstance(kernel, SquaredExponential)) or (header["kernel_name"] == "gip" and gip is None):
+                raise ModelFileError(f"{path}: kernel name {header['kernel_name']!r} does not match its structure {spec.get('type')!r}")
             unknown = sorted(set(params) - set(kernel.named_parameters()))
             if unknown:
-                raise ModelFileError(f"{path}: hyperparameters {unknown} do not belong to the kernel {header['kernel_spec'].get('type')}")
+                raise ModelFileError(f"{path}: hyperparameters {unknown} do not belong to the kernel {spec.get('type')}")
             kernel.load_parameters(params)
-            if isinstance(kernel, GIP) and tuple(kernel.joint_types) != tuple(types):
-                raise ModelFileError(f"{path}: the kernel's joint types {list(kernel.joint_types)} differ from the header's {types}")
+            if gip is not None and tuple(gip[0].joint_types) != tuple(types):
+                raise ModelFileError(f"{path}: the kernel's joint types {list(gip[0].joint_types)} differ from the header's {types}")
             posterior = GPPosterior(kernel, X, Y, noise_var, alpha=alpha)
             posterior.jitter = jitter
             model = cls(posterior, header["kernel_name"], header["joint_names"], header["joint_types"], header.get("fingerprint", ""), header.get("info"))
@@ -304,7 +315,8 @@ def train_inverse_dynamics(
     ----------
     kernel : "se" or "gip"
     joint_types : sequence of "revolute"/"prismatic"
-        Needed by GIP; default: from the data set's metadata, else all revolute.
+        Needed by GIP; default the data set's :attr:`~gpfl_drake.data.InverseDynamicsDataset.joint_types`,
+        else (None there) all revolute.
     friction : bool
         GIP only: add the linear viscous-friction term (see :class:`~gpfl_drake.kernels.GIP`).
     """
@@ -321,16 +333,13 @@ def train_inverse_dynamics(
         raise ValueError("every torque in the data set is zero: there is nothing to learn (wrong column?)")
     n = dataset.num_joints
     if joint_types is None:
-        joint_types = dataset.meta.get("joint_types", ("revolute",) * n)
+        joint_types = dataset.joint_types if dataset.joint_types is not None else ("revolute",) * n
     joint_types = tuple(joint_types)
     if len(joint_types) != n:
         raise ValueError(f"{len(joint_types)} joint types for {n} joints")
     X, Y = dataset.X, dataset.tau.T
     wall, cpu = time.perf_counter(), time.process_time()
-    k = make_kernel(kernel, joint_types, X, Y, friction=friction)
-    noise0 = 1e-3 * np.mean(Y**2, axis=1)
-    k, noise_var, info = fit_hyperparameters(k, X, Y, noise0, options, progress=progress)
-    posterior = GPPosterior(k, X, Y, noise_var)
-    info.update({"num_points": int(X.shape[0]), "options": {k_: v for k_, v in vars(options).items()}, "dataset_meta": dataset.meta,
+    posterior, info = train_posterior(make_kernel(kernel, joint_types, X, Y, friction=friction), X, Y, options, progress=progress)
+    info.update({"num_points": int(X.shape[0]), "options": dict(vars(options)), "dataset_meta": dataset.meta,
                  "train_wall_seconds": time.perf_counter() - wall, "train_cpu_seconds": time.process_time() - cpu})
-    return GPInverseDynamics(posterior, kernel, dataset.joint_names, joint_types, dataset.meta.get("plant_fingerprint", ""), info)
+    return GPInverseDynamics(posterior, kernel, dataset.joint_names, joint_types, dataset.plant_fingerprint or "", info)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpfl_drake.dynamics import component_queries, components_torque
+from gpfl_drake.dynamics import component_queries
 from gpfl_drake.validation import integer, real
 
 
@@ -55,14 +55,14 @@ def positive_definite(M: np.ndarray, floor: float) -> np.ndarray:
 
 
 class FeedbackLinearizationDCE:
-    """GP-FL-DCE (paper eq. 12): ``τ = B̂(q) a + n̂(q, q̇)`` with the estimated components (eq. 8-10).
+    """GP-FL-DCE (paper eq. 12): ``τ = M̂(q) a + n̂(q, q̇)`` with the estimated components (eq. 8-10).
 
     Parameters
     ----------
     pd_floor : float, optional
-        Make ``B̂`` positive definite before use (:func:`positive_definite`), with eigenvalues at
+        Make ``M̂`` positive definite before use (:func:`positive_definite`), with eigenvalues at
         least ``pd_floor`` times the largest (e.g. 0.01): an inertia estimate gone indefinite then
-        cannot push a direction the wrong way. None (default) uses ``B̂`` as estimated, as the paper.
+        cannot push a direction the wrong way. None (default) uses ``M̂`` as estimated, as the paper.
     """
 
     name = "FL-DCE"
@@ -77,13 +77,13 @@ class FeedbackLinearizationDCE:
     def torque(self, evaluator, q, v, r, rd, rdd, kp, kd):
         a = commanded_acceleration(q, v, r, rd, rdd, kp, kd)
         if self.pd_floor is None:
-            return components_torque(evaluator, q, v, a)
+            return evaluator.components_torque(q, v, a)
         c = evaluator.components(q, v)
         return positive_definite(c.M, self.pd_floor) @ a + c.n
 
     @staticmethod
     def weights(a) -> np.ndarray:
-        """The torque ``B̂ a + n̂ = Σ_j a_j (f(q,0,1_j) − f(q,0,0)) + f(q,q̇,0)`` as ``wᵀ f`` over the
+        """The torque ``M̂ a + n̂ = Σ_j a_j (f(q,0,1_j) − f(q,0,0)) + f(q,q̇,0)`` as ``wᵀ f`` over the
         ``n + 2`` component queries of :func:`~gpfl_drake.dynamics.component_queries`:
         ``w = (−Σ_j a_j, a_1, …, a_n, 1)``."""
         a = np.asarray(a, dtype=float)

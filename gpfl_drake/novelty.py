@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gpfl_drake.dynamics import LearnedInverseDynamicsModel, check_protocol
+from gpfl_drake.fastpath.novelty import compiled_scores
 from gpfl_drake.validation import integer, real
 
 #: Score channels, in the order :meth:`NoveltyScore.scores` returns them.
@@ -103,7 +105,7 @@ class NoveltyScore:
     Parameters
     ----------
     X : ndarray [N, 3n]
-        Training inputs ``(q, q̇, q̈)`` (a model's :attr:`~gpfl_drake.gp_model.GPInverseDynamics.training_inputs`).
+        Training inputs ``(q, q̇, q̈)`` (a model's ``training_inputs``: :class:`~gpfl_drake.dynamics.LearnedInverseDynamicsModel`).
     num_joints : int
         ``n``.
     weights : array_like [3n], optional
@@ -134,15 +136,18 @@ class NoveltyScore:
         sa = self.s[2 * n :]
         self._c = (sa**2 + 2.0 * sa * z0[2 * n :]).astype(np.float32)
         self._m = (-2.0 * sa).astype(np.float32)
-        from gpfl_drake.fastpath.novelty import compiled_scores
-
         self._pass, self._monitor = compiled_scores(n)  # loads (or compiles) now, not in a control step
         self._constants = (self.mu, self.s, self._ZT, self._V0, self._A0, self._c, self._m)
         self.scores(np.zeros(n), np.zeros(n), np.zeros(n))
 
     @classmethod
     def from_model(cls, model, weights=None) -> "NoveltyScore":
-        """The scorer of ``model``'s training inputs (``weights``: as in the constructor)."""
+        """The scorer of ``model``'s training inputs (``weights``: as in the constructor).
+
+        ``model`` is a :class:`~gpfl_drake.dynamics.LearnedInverseDynamicsModel`; another model is
+        refused with a TypeError naming what it lacks.
+        """
+        check_protocol(model, LearnedInverseDynamicsModel, "the model of a novelty score")
         return cls(model.training_inputs, model.num_joints, weights)
 
     @property

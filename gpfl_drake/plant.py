@@ -26,7 +26,7 @@ from pydrake.multibody.tree import MultibodyForces
 from pydrake.multibody.tree import JointActuatorIndex, JointIndex, PrismaticJoint, RevoluteJoint
 from pydrake.systems.framework import DiagramBuilder
 
-from gpfl_drake.dynamics import DynamicsComponents, check_vector
+from gpfl_drake.dynamics import DynamicsComponents, InverseDynamicsModel, StepEvaluator, check_vector
 from gpfl_drake.validation import real
 
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
@@ -211,57 +211,65 @@ def plant_fingerprint(plant: MultibodyPlant) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-class ExactInverseDynamics:
-    """Drake's exact rigid-body inverse dynamics, as an :class:`InverseDynamicsModel`.
+class ExactInverseDynamics(InverseDynamicsModel):
+    """Drake's exact rigid-body inverse dynamics, as an :class:`~gpfl_drake.dynamics.InverseDynamicsModel`.
 
     ``τ = M(q) q̈ + C(q, q̇) q̇ − τ_g(q) + D q̇`` (damping and gravity from the plant's force
     elements). Owns its plant reference and one context, reused across calls, so one instance
     serves one thread; its :meth:`evaluator` shares that context.
+
+    Parameters
+    ----------
+    plant : MultibodyPlant
+        Finalized, continuous or discrete, with ``num_positions() == num_velocities()``.
     """
 
     def __init__(self, plant: MultibodyPlant):
         if plant.num_positions() != plant.num_velocities():
             raise ValueError("ExactInverseDynamics needs a plant with num_positions == num_velocities")
         self.plant = plant  # keeps the plant alive as long as this model
-        self._context = plant.CreateDefaultContext()
-        self._forces = MultibodyForces(plant)
         self.joint_names = joint_names(plant)
         self.num_joints = plant.num_velocities()
         self.fingerprint = plant_fingerprint(plant)
-        self._zeros = np.zeros(self.num_joints)
+        self._step = ExactInverseDynamics._Step(plant)
 
     def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
-        """τ for one state ``q, v, vdot`` (each [n]) or a batch (each [B, n])."""
+        """τ [n] for one state ``q, v, vdot`` (each [n]), or τ [B, n] for a batch (each [B, n])."""
         q, v, vdot = (np.asarray(x, dtype=float) for x in (q, v, vdot))
         n = self.num_joints
         if q.ndim == 2:
             if not (q.shape == v.shape == vdot.shape and q.shape[1] == n):
                 raise ValueError(f"batched q, v, vdot must share shape (B, {n}); got {q.shape}, {v.shape}, {vdot.shape}")
             return np.stack([self.inverse_dynamics(*row) for row in zip(q, v, vdot)])
-        return self._tau(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
+        return self._step.inverse_dynamics(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
 
     def components(self, q, v) -> DynamicsComponents:
-        """Exact ``M(q)``, ``n(q, q̇) = C q̇ − τ_g + D q̇`` and ``g(q) = −τ_g``."""
+        """Exact ``M(q)`` [n, n], ``n(q, q̇) = C q̇ − τ_g + D q̇`` [n] and ``g(q) = −τ_g`` [n]."""
         n = self.num_joints
-        return self._components(check_vector(q, n, "q"), check_vector(v, n, "v"))
+        return self._step.components(check_vector(q, n, "q"), check_vector(v, n, "v"))
 
     def evaluator(self) -> "ExactInverseDynamics._Step":
-        """The unchecked step evaluator (inputs checked by the caller, once per step)."""
-        return ExactInverseDynamics._Step(self)
+        """The unchecked step evaluator (inputs checked by the caller, once per step); it shares this model's context."""
+        return self._step
 
-    def _tau(self, q, v, vdot):
-        self.plant.SetPositions(self._context, q)
-        self.plant.SetVelocities(self._context, v)
-        self.plant.CalcForceElementsContribution(self._context, self._forces)
-        return self.plant.CalcInverseDynamics(self._context, vdot, self._forces)
+    class _Step(StepEvaluator):
+        """Drake's inverse dynamics and components on one plant context (inputs unchecked)."""
 
-    def _components(self, q, v):
-        n = self._tau(q, v, self._zeros)  # also sets the state for the two calls below
-        M = self.plant.CalcMassMatrix(self._context)
-        g = -self.plant.CalcGravityGeneralizedForces(self._context)
-        return DynamicsComponents(M=M, n=n, g=g)
+        def __init__(self, plant: MultibodyPlant):
+            self._plant = plant
+            self._context = plant.CreateDefaultContext()
+            self._forces = MultibodyForces(plant)
+            self._zeros = np.zeros(plant.num_velocities())
 
-    class _Step:
-        def __init__(self, model: "ExactInverseDynamics"):
-            self.inverse_dynamics = model._tau
-            self.components = model._components
+        def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
+            plant, context = self._plant, self._context
+            plant.SetPositions(context, q)
+            plant.SetVelocities(context, v)
+            plant.CalcForceElementsContribution(context, self._forces)
+            return plant.CalcInverseDynamics(context, vdot, self._forces)
+
+        def components(self, q, v) -> DynamicsComponents:
+            n = self.inverse_dynamics(q, v, self._zeros)  # also sets the state for the two calls below
+            M = self._plant.CalcMassMatrix(self._context)
+            g = -self._plant.CalcGravityGeneralizedForces(self._context)
+            return DynamicsComponents(M=M, n=n, g=g)

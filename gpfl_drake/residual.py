@@ -4,20 +4,33 @@
 URDF's exact inverse dynamics, :class:`~gpfl_drake.plant.ExactInverseDynamics`) and a GP trained
 on what it misses, ``τ − τ_nom(q, q̇, q̈)`` (:func:`residual_dataset`, :func:`train_residual`).
 Both laws work with it: its components are the sums of the two models' components, so with a GP
-residual ``B̂ = B_nom + B̂_res``, ``n̂ = n_nom + n̂_res``, ``ĝ = g_nom + ĝ_res`` (eq. 8-10 applied
+residual ``M̂ = M_nom + M̂_res``, ``n̂ = n_nom + n̂_res``, ``ĝ = g_nom + ĝ_res`` (eq. 8-10 applied
 to the residual GP). Its step evaluator adds the two models' evaluators (the GP's is the
-compiled fast path of :mod:`gpfl_drake.fastpath`).
+compiled fast path of :mod:`gpfl_drake.fastpath`). With a learned residual the sum is a
+:class:`~gpfl_drake.dynamics.LearnedInverseDynamicsModel` too: its training inputs are the
+residual GP's, so the novelty score and the supervisor work with it.
 
 The same composition serves the oracle of :mod:`gpfl_drake.mismatch`: the true robot's exact
-rigid-body model plus its analytic joint friction.
+rigid-body model plus its analytic joint friction (:class:`~gpfl_drake.mismatch.friction.JointFrictionModel`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from gpfl_drake.data import InverseDynamicsDataset
-from gpfl_drake.dynamics import DynamicsComponents, IncompatibleModelError, InverseDynamicsModel, check_vector, components_torque
+from gpfl_drake.dynamics import (
+    DynamicsComponents,
+    IncompatibleModelError,
+    InverseDynamicsModel,
+    LearnedInverseDynamicsModel,
+    StepEvaluator,
+    check_protocol,
+    check_vector,
+)
+from gpfl_drake.gp_model import train_inverse_dynamics
 
 
 def nominal_fingerprint_of(residual) -> str | None:
@@ -32,7 +45,7 @@ def nominal_fingerprint_of(residual) -> str | None:
     return recorded or None
 
 
-class ResidualInverseDynamics:
+class ResidualInverseDynamics(InverseDynamicsModel):
     """``f = f_nom + f_res``, an :class:`~gpfl_drake.dynamics.InverseDynamicsModel`.
 
     Parameters
@@ -46,14 +59,17 @@ class ResidualInverseDynamics:
 
     Attributes
     ----------
-    kernel_name : str or None
-        The residual's kernel (``"se"``, ``"gip"``), None for a residual without one.
+    training_inputs : ndarray [N, 3n]
+        The residual's training inputs, when the residual is a
+        :class:`~gpfl_drake.dynamics.LearnedInverseDynamicsModel`; otherwise (an analytic residual)
+        there is no such attribute, and the sum is not a learned model.
+    kernel_name : str
+        The residual's kernel (``"se"``, ``"gip"``), likewise only for a learned residual.
     """
 
     def __init__(self, nominal: InverseDynamicsModel, residual: InverseDynamicsModel, fingerprint: str | None = None):
-        for what, model in (("nominal", nominal), ("residual", residual)):
-            if not isinstance(model, InverseDynamicsModel):
-                raise TypeError(f"the {what} model must be an InverseDynamicsModel (gpfl_drake.dynamics), got {type(model).__name__}")
+        check_protocol(nominal, InverseDynamicsModel, "the nominal model")
+        check_protocol(residual, InverseDynamicsModel, "the residual model")
         if tuple(nominal.joint_names) != tuple(residual.joint_names):
             raise IncompatibleModelError(f"the residual's joints {tuple(residual.joint_names)} differ from the nominal model's "
                                          f"{tuple(nominal.joint_names)}")
@@ -65,7 +81,22 @@ class ResidualInverseDynamics:
         self.joint_names = tuple(nominal.joint_names)
         self.num_joints = nominal.num_joints
         self.fingerprint = residual.fingerprint if fingerprint is None else fingerprint
-        self.kernel_name = getattr(residual, "kernel_name", None)
+        self._learned = isinstance(residual, LearnedInverseDynamicsModel)
+
+    def _learned_residual(self, name: str) -> LearnedInverseDynamicsModel:
+        if not self._learned:
+            raise AttributeError(f"{name}: the residual {type(self.residual).__name__} is not learned from data")
+        return self.residual
+
+    @property
+    def training_inputs(self) -> np.ndarray:
+        """The residual's training inputs ``X = [q, q̇, q̈]`` [N, 3n] (AttributeError for an analytic residual)."""
+        return self._learned_residual("training_inputs").training_inputs
+
+    @property
+    def kernel_name(self) -> str:
+        """The residual's kernel name (AttributeError for an analytic residual)."""
+        return self._learned_residual("kernel_name").kernel_name
 
     def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
         """``τ_nom + τ_res`` for one state ``[n]`` or a batch ``[B, n]``."""
@@ -77,6 +108,10 @@ class ResidualInverseDynamics:
         q, v = check_vector(q, n, "q"), check_vector(v, n, "v")
         return _add(self.nominal.components(q, v), self.residual.components(q, v))
 
+    def components_torque(self, q, v, vdot) -> np.ndarray:
+        """``M̂ vdot + n̂`` [n]: the sum of the two models' own ``components_torque``."""
+        return self.nominal.components_torque(q, v, vdot) + self.residual.components_torque(q, v, vdot)
+
     def evaluator(self) -> "_SumStep":
         """The step evaluator: the nominal's plus the residual's (built once, here)."""
         return _SumStep(self.nominal.evaluator(), self.residual.evaluator())
@@ -86,10 +121,10 @@ def _add(a: DynamicsComponents, b: DynamicsComponents) -> DynamicsComponents:
     return DynamicsComponents(M=a.M + b.M, n=a.n + b.n, g=a.g + b.g)
 
 
-class _SumStep:
+class _SumStep(StepEvaluator):
     """Two step evaluators added (inputs unchecked, as every step evaluator)."""
 
-    def __init__(self, a, b):
+    def __init__(self, a: StepEvaluator, b: StepEvaluator):
         self._a, self._b = a, b
 
     def inverse_dynamics(self, q, v, vdot):
@@ -99,26 +134,25 @@ class _SumStep:
         return _add(self._a.components(q, v), self._b.components(q, v))
 
     def components_torque(self, q, v, vdot):
-        return components_torque(self._a, q, v, vdot) + components_torque(self._b, q, v, vdot)
+        return self._a.components_torque(q, v, vdot) + self._b.components_torque(q, v, vdot)
 
 
 def residual_dataset(data: InverseDynamicsDataset, nominal: InverseDynamicsModel) -> InverseDynamicsDataset:
     """``data`` with ``tau`` replaced by the residual ``τ − τ_nom(q, q̇, q̈)``.
 
     The metadata records the nominal model's fingerprint (``nominal_fingerprint``) and
-    ``target = "residual"``; the robot's ``plant_fingerprint`` is kept (the residual is of that robot).
+    ``target = "residual"``; the robot's ``plant_fingerprint`` and ``joint_types`` are kept (the
+    residual is of that robot).
     """
     if tuple(data.joint_names) != tuple(nominal.joint_names):
         raise IncompatibleModelError(f"the data's joints {tuple(data.joint_names)} differ from the nominal model's "
                                      f"{tuple(nominal.joint_names)}")
     tau_nominal = np.asarray(nominal.inverse_dynamics(data.q, data.v, data.vdot), dtype=float)
     meta = dict(data.meta, target="residual", nominal_fingerprint=nominal.fingerprint)
-    return InverseDynamicsDataset(data.q, data.v, data.vdot, data.tau - tau_nominal, data.dt, data.joint_names, meta)
+    return dataclasses.replace(data, tau=data.tau - tau_nominal, meta=meta)
 
 
 def train_residual(data: InverseDynamicsDataset, nominal: InverseDynamicsModel, kernel: str = "gip", **training) -> ResidualInverseDynamics:
     """The nominal model plus a GP trained on the residual of ``data`` (:func:`gpfl_drake.gp_model.train_inverse_dynamics`
     with ``training``: ``joint_types``, ``options``, ``friction``, ``progress``)."""
-    from gpfl_drake.gp_model import train_inverse_dynamics
-
     return ResidualInverseDynamics(nominal, train_inverse_dynamics(residual_dataset(data, nominal), kernel, **training))

@@ -6,7 +6,7 @@ plus ``mode`` (the active mode's index) and ``novelty`` (the scores of :mod:`gpf
 so it drops into the same diagrams and :func:`~gpfl_drake.experiments.run_tracking`. Inside:
 
 - one :class:`~gpfl_drake.systems.ModelBasedController` per mode (a chain of laws, most model-reliant
-  first: by default GP-FL → GP-FL-DCE with a positive-definite B̂, :func:`default_modes`; or with a
+  first: by default GP-FL → GP-FL-DCE with a positive-definite M̂, :func:`default_modes`; or with a
   model-light ĝ + joint PD last, :func:`safe_modes`);
 - :class:`NoveltyMonitor`, beside them on the same inputs: the ``fl`` and ``dce`` novelty scores,
   every step;
@@ -35,7 +35,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem, ValueProducer
 
-from gpfl_drake.dynamics import all_finite
+from gpfl_drake.dynamics import LearnedInverseDynamicsModel, all_finite, check_protocol
 from gpfl_drake.laws import FeedbackLinearizationDCE, make_law, resolve_gains
 from gpfl_drake.novelty import CHANNELS, Hysteresis, NoveltyScore
 from gpfl_drake.systems import ModelBasedController
@@ -66,9 +66,20 @@ class GravityCompensationPD:
 
 
 def training_pd_floor(model, points: int = 500, seed: int = 0) -> float:
-    """The least ``λ_min / max|λ|`` of the symmetric part of B̂ over ``points`` training states of
+    """The least ``λ_min / max|λ|`` of the symmetric part of M̂ over ``points`` training states of
     ``model`` (seeded draw): a :class:`~gpfl_drake.laws.FeedbackLinearizationDCE` ``pd_floor`` that
-    leaves B̂ unchanged wherever it is no worse conditioned than at the model's own data."""
+    leaves M̂ unchanged wherever it is no worse conditioned than at the model's own data.
+
+    Parameters
+    ----------
+    model : LearnedInverseDynamicsModel
+        A model with training inputs ``[N, 3n]`` (:class:`~gpfl_drake.dynamics.LearnedInverseDynamicsModel`).
+    points : int
+        Training states drawn (all of them when there are fewer).
+    seed : int
+        Seed of the draw.
+    """
+    check_protocol(model, LearnedInverseDynamicsModel, "the model of training_pd_floor")
     points = integer(points, "points", minimum=1)
     X, n = model.training_inputs, model.num_joints
     rows = np.random.default_rng(integer(seed, "seed", minimum=0)).choice(len(X), min(points, len(X)), replace=False)
@@ -79,7 +90,7 @@ def training_pd_floor(model, points: int = 500, seed: int = 0) -> float:
         ratios.append(lam[0] / max(abs(lam[0]), abs(lam[-1])))
     floor = float(min(ratios))
     if not 0.0 < floor < 1.0:
-        raise ValueError(f"the model's B̂ is not positive definite at its own training states (least eigenvalue ratio {floor:.3g}); "
+        raise ValueError(f"the model's M̂ is not positive definite at its own training states (least eigenvalue ratio {floor:.3g}); "
                          "no floor can be taken from the data")
     return floor
 
@@ -95,7 +106,7 @@ class Mode:
         As for :class:`~gpfl_drake.systems.ModelBasedController` (``"fl"``, ``"fl_dce"``, a law object).
     watch : "fl", "dce" or None
         The novelty score that says when this mode's queries leave the data: ``"fl"`` for a law that
-        queries ``f̂(q, q̇, a)``, ``"dce"`` for one built on ĝ, B̂, n̂. Every mode but the last needs one.
+        queries ``f̂(q, q̇, a)``, ``"dce"`` for one built on ĝ, M̂, n̂. Every mode but the last needs one.
     thresholds : Hysteresis, optional
         On the watched score; default from the training data (:meth:`~gpfl_drake.novelty.NoveltyScore.thresholds`).
     kp, kd : optional
@@ -120,9 +131,9 @@ class Mode:
 
 
 def default_modes(model) -> list[Mode]:
-    """GP-FL, watched at its query ``(q, q̇, a)`` → GP-FL-DCE with B̂ floored at
+    """GP-FL, watched at its query ``(q, q̇, a)`` → GP-FL-DCE with M̂ floored at
     :func:`training_pd_floor` (its queries never hold the commanded acceleration)."""
-    return [Mode("GP-FL", "fl", watch="fl"), Mode("GP-FL-DCE (PD B̂)", FeedbackLinearizationDCE(pd_floor=training_pd_floor(model)))]
+    return [Mode("GP-FL", "fl", watch="fl"), Mode("GP-FL-DCE (PD M̂)", FeedbackLinearizationDCE(pd_floor=training_pd_floor(model)))]
 
 
 def safe_modes(model) -> list[Mode]:
@@ -340,10 +351,12 @@ class Supervisor(Diagram):
 
     Parameters
     ----------
-    model : GPInverseDynamics
-        A model with training inputs (the novelty scores are distances to them).
+    model : LearnedInverseDynamicsModel
+        A model with training inputs (the novelty scores are distances to them): a
+        :class:`~gpfl_drake.gp_model.GPInverseDynamics` or a :class:`~gpfl_drake.residual.ResidualInverseDynamics`
+        with a learned residual; another model is refused with a TypeError naming what it lacks.
     modes : sequence of Mode, optional
-        Default :func:`default_modes` (GP-FL → GP-FL-DCE with PD B̂).
+        Default :func:`default_modes` (GP-FL → GP-FL-DCE with PD M̂).
     kp, kd : FL gains (default ω = 100, ζ = 2), used by modes without their own and by the monitor.
     dwell : float
         Seconds of calm before a return (default :data:`DWELL`).
@@ -361,6 +374,7 @@ class Supervisor(Diagram):
                  quantile: float = QUANTILE, margin: float = MARGIN, folds: int = FOLDS, joint_names=None,
                  plant_fingerprint=None, name: str = "supervisor"):
         super().__init__()
+        check_protocol(model, LearnedInverseDynamicsModel, "the supervisor's model")
         real(dwell, "dwell", positive=True)  # refused before any calibration work
         modes = list(default_modes(model) if modes is None else modes)
         if not all(isinstance(m, Mode) for m in modes):

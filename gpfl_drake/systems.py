@@ -15,7 +15,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from gpfl_drake.dynamics import InverseDynamicsModel, ProbabilisticInverseDynamicsModel, all_finite, check_compatible
+from gpfl_drake.dynamics import (InverseDynamicsModel, ProbabilisticInverseDynamicsModel, StepEvaluator, all_finite, check_compatible,
+                                 check_protocol, missing_members)
 from gpfl_drake.laws import make_law, resolve_gains
 from gpfl_drake.validation import integer, real
 
@@ -27,7 +28,9 @@ class ModelBasedController(LeafSystem):
     ----------
     model : InverseDynamicsModel
         A fitted GP, Drake's exact dynamics, or any :class:`~gpfl_drake.dynamics.InverseDynamicsModel`;
-        the controller takes its step evaluator (``model.evaluator()``) once, here.
+        the controller takes its step evaluator (``model.evaluator()``, a
+        :class:`~gpfl_drake.dynamics.StepEvaluator`) once, here. A model or evaluator that lacks a
+        member of its protocol is refused here, naming the members.
     law : str or law object
         ``"fl"`` (GP-FL / exact FL), ``"fl_dce"`` (GP-FL-DCE) or ``"ff_pd"`` (:mod:`gpfl_drake.laws`).
     kp, kd : float or array_like [n]
@@ -44,22 +47,22 @@ class ModelBasedController(LeafSystem):
 
     The system holds only configuration. The GP models keep no per-call state (their fast
     evaluators allocate their own small outputs), so one GP controller may serve several contexts
-    and threads (see :mod:`gpfl_drake.fastpath` for the one numba condition); Drake's exact model (:class:`gpfl_drake.plant.ExactInverseDynamics`) reuses one
-    plant context, so give each thread its own exact-model controller.
+    and threads (see :mod:`gpfl_drake.fastpath` for the one numba condition); Drake's exact model
+    (:class:`gpfl_drake.plant.ExactInverseDynamics`) reuses one plant context, so give each thread
+    its own exact-model controller.
     """
 
     def __init__(self, model: InverseDynamicsModel, law="fl", kp=None, kd=None, joint_names=None, name=None,
                  plant_fingerprint=None):
         super().__init__()
-        if not isinstance(model, InverseDynamicsModel):
-            raise TypeError(f"model must provide inverse_dynamics(), components(), evaluator(), num_joints, joint_names "
-                            f"and fingerprint (gpfl_drake.dynamics.InverseDynamicsModel); got {type(model).__name__}")
+        check_protocol(model, InverseDynamicsModel, "model")
         n = model.num_joints
         check_compatible(model, joint_names, plant_fingerprint)
         self._law = make_law(law)
         self._kp, self._kd = resolve_gains(kp, kd, n)
         self._model = model
         self._evaluator = model.evaluator()  # built (and compiled) now, not inside the first step
+        check_protocol(self._evaluator, StepEvaluator, f"the step evaluator of {type(model).__name__}")
         self._n = n
         self.set_name(name or f"{self._law.name} controller")
         self._x = self.DeclareVectorInputPort("estimated_state", 2 * n)
@@ -144,7 +147,7 @@ class TorqueUncertainty(LeafSystem):
 
     Same inputs as :class:`ModelBasedController`; output ``torque_std`` [n] holds the posterior
     standard deviation of the torque that ``law`` commands (GP-FL: of ``f̂(q, q̇, a)``; GP-FL-DCE:
-    of ``B̂(q) a + n̂(q, q̇)`` with the joint covariance of its ``n + 2`` GP values; FF-PD: of
+    of ``M̂(q) a + n̂(q, q̇)`` with the joint covariance of its ``n + 2`` GP values; FF-PD: of
     ``f̂(r, ṙ, r̈)``). It is recomputed by a periodic discrete update every ``period`` seconds and
     held in between (zero before the first update at t = 0), so it never runs inside the
     controller's output evaluation. Each update costs O(N²) per joint (see the README); the O(N³)
@@ -159,9 +162,10 @@ class TorqueUncertainty(LeafSystem):
         self._law = make_law(law)
         if not callable(getattr(self._law, "torque_std", None)):
             raise TypeError(f"law {self._law.name} has no torque_std(); it cannot report an uncertainty")
-        if not isinstance(model, ProbabilisticInverseDynamicsModel):
-            raise TypeError(f"{type(model).__name__} has no predictive uncertainty (torque_std, joint_covariance, "
-                            f"prepare_uncertainty: gpfl_drake.dynamics.ProbabilisticInverseDynamicsModel); it needs a GP model")
+        missing = missing_members(model, ProbabilisticInverseDynamicsModel)
+        if missing:
+            raise TypeError(f"{type(model).__name__} has no predictive uncertainty (it has no {', '.join(missing)} of "
+                            f"gpfl_drake.dynamics.ProbabilisticInverseDynamicsModel); it needs a GP model")
         real(period, "period", positive=True)
         n = model.num_joints
         check_compatible(model, joint_names, plant_fingerprint)

@@ -1,13 +1,18 @@
 """Tests of gpfl_drake.data: central differences, the InverseDynamicsDataset and its files (round
-trip, every kind of bad file, bad content, bad metadata)."""
+trip, every kind of bad file, bad content, bad metadata), its typed joint types and plant
+fingerprint (checked, saved, and read from the metadata of files of the first format)."""
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
+from gpfl_drake import npzfile
 from gpfl_drake.data import DataFileError, InverseDynamicsDataset, central_difference
-from helpers import BAD_FILES, load_bad_file, newer_version, npz_arrays
+from helpers import BAD_FILES, N, load_bad_file, newer_version, npz_arrays
+
+FINGERPRINT = "0123456789abcdef" * 4
 
 
 def test_central_difference_exact_on_quadratic():
@@ -34,7 +39,8 @@ def test_central_difference_second_order_accuracy():
 # -- data-set files ---------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def dataset_file(tiny_dataset, tmp_path_factory):
-    return tiny_dataset, tiny_dataset.save(tmp_path_factory.mktemp("data") / "data.npz")
+    ds = dataclasses.replace(tiny_dataset, joint_types=("revolute",) * (N - 1) + ("prismatic",), plant_fingerprint=FINGERPRINT)
+    return ds, ds.save(tmp_path_factory.mktemp("data") / "data.npz")
 
 
 def test_dataset_round_trip(dataset_file):
@@ -43,7 +49,56 @@ def test_dataset_round_trip(dataset_file):
     for k in ("q", "v", "vdot", "tau"):
         assert np.array_equal(getattr(back, k), getattr(ds, k))
     assert back.dt == ds.dt and back.joint_names == ds.joint_names and back.meta == ds.meta
+    assert back.joint_types == ("revolute",) * (N - 1) + ("prismatic",) and back.plant_fingerprint == FINGERPRINT
     assert np.array_equal(back.X, np.hstack([ds.q, ds.v, ds.vdot]))
+    part = back.subset(slice(0, 10))
+    assert len(part) == 10 and (part.joint_types, part.plant_fingerprint) == (back.joint_types, FINGERPRINT)
+
+
+def test_a_file_of_the_first_format_with_its_fields_in_meta_loads(dataset_file, tmp_path):
+    """Format 1 kept the joint types and the fingerprint in ``meta``: they are read from there."""
+    ds, path = dataset_file
+    arrays = npz_arrays(path)
+    header = json.loads(str(arrays.pop("header")))
+    meta = dict(header.pop("meta"), joint_types=header.pop("joint_types"), plant_fingerprint=header.pop("plant_fingerprint"))
+    old = tmp_path / "format1.npz"
+    npzfile.write(old, dict(header, format_version=1, meta=meta), arrays)
+    back = InverseDynamicsDataset.load(old)
+    assert back.joint_types == ds.joint_types and back.plant_fingerprint == FINGERPRINT and back.meta == ds.meta
+    without = tmp_path / "format1_bare.npz"  # a format-1 file that recorded neither
+    npzfile.write(without, dict(header, format_version=1, meta=ds.meta), arrays)
+    assert (InverseDynamicsDataset.load(without).joint_types, InverseDynamicsDataset.load(without).plant_fingerprint) == (None, None)
+    bad = tmp_path / "format1_bad.npz"
+    npzfile.write(bad, dict(header, format_version=1, meta=dict(meta, joint_types=["revolute"] * (N - 1) + ["hinge"])), arrays)
+    with pytest.raises(DataFileError, match="joint_types must name one of"):
+        InverseDynamicsDataset.load(bad)
+
+
+def test_a_current_file_with_the_fields_in_meta_is_refused(dataset_file, tmp_path):
+    _, path = dataset_file
+    arrays = npz_arrays(path)
+    header = json.loads(str(arrays.pop("header")))
+    bad = tmp_path / "meta.npz"
+    npzfile.write(bad, dict(header, meta=dict(header["meta"], plant_fingerprint=FINGERPRINT)), arrays)
+    with pytest.raises(DataFileError, match=r"meta\['plant_fingerprint'\] is not metadata but a field"):
+        InverseDynamicsDataset.load(bad)
+
+
+def test_typed_fields_are_checked():
+    a = np.zeros((3, 2))
+    ds = InverseDynamicsDataset(a, a, a, a, 0.01, ("a", "b"), joint_types=["prismatic", "revolute"], plant_fingerprint=FINGERPRINT)
+    assert ds.joint_types == ("prismatic", "revolute")  # stored as a tuple
+    assert InverseDynamicsDataset(a, a, a, a, 0.01, ("a", "b")).joint_types is None
+    for types, message in ((("revolute",), "1 joint types for 2 joints"), (("revolute", "hinge"), "joint_types must name one of"),
+                           ("revolute", "joint_types must name one of"), (("revolute", 1), "joint_types must name one of")):
+        with pytest.raises(ValueError, match=message):
+            InverseDynamicsDataset(a, a, a, a, 0.01, ("a", "b"), joint_types=types)
+    for fingerprint in ("", 12, b"ab"):
+        with pytest.raises(TypeError, match="plant_fingerprint must be a non-empty str"):
+            InverseDynamicsDataset(a, a, a, a, 0.01, ("a", "b"), plant_fingerprint=fingerprint)
+    for key in ("joint_types", "plant_fingerprint"):
+        with pytest.raises(ValueError, match=f"meta\\['{key}'\\] is not metadata but a field of the data set: pass {key}="):
+            InverseDynamicsDataset(a, a, a, a, 0.01, ("a", "b"), meta={key: "x"})
 
 
 @pytest.mark.parametrize("make_bad", BAD_FILES, ids=[f.__name__ for f in BAD_FILES])

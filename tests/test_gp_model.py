@@ -83,8 +83,8 @@ def build_case(name):
     rng = np.random.default_rng({"acrobot": 101, "cart_pole": 202}[name])
     q, v, a = sample_states(types, N_TRAIN + N_TEST, rng)
     tau = np.array([truth.tau(*row) for row in zip(q, v, a)])
-    meta = {"joint_types": list(types), "plant_fingerprint": plant_fingerprint(plant)}
-    train = InverseDynamicsDataset(q[:N_TRAIN], v[:N_TRAIN], a[:N_TRAIN], tau[:N_TRAIN], 0.01, joint_names(plant), meta)
+    train = InverseDynamicsDataset(q[:N_TRAIN], v[:N_TRAIN], a[:N_TRAIN], tau[:N_TRAIN], 0.01, joint_names(plant),
+                                   joint_types=types, plant_fingerprint=plant_fingerprint(plant))
     test = tuple(x[N_TRAIN:] for x in (q, v, a, tau))
     models = {k: train_inverse_dynamics(train, k, options=OPTIONS) for k in ("gip", "se")}
     scores = {k: nmse(m.predict(*test[:3]), test[3]) for k, m in models.items()}
@@ -137,7 +137,7 @@ def test_se_is_weaker_than_gip(small_plant):
 
 
 def test_gip_components_match_drake(small_plant):
-    """ĝ, B̂, n̂ (fast path and plain queries) equal Drake's M, g, n.
+    """ĝ, M̂, n̂ (fast path and plain queries) equal Drake's M, g, n.
 
     Tolerance per joint i: 100 × the rms held-out torque error of that joint's GP (from its nMSE)
     plus 1e-8 of the torque std. The component queries (q, 0, 0), (q, 0, 1_j), (q, v, 0) lie in the

@@ -1,11 +1,11 @@
 """Tests of gpfl_drake.laws: GP-FL, GP-FL-DCE and FF-PD with fitted GP models against their
 formulas, the GIP identity between the two FL laws, the torque std of each law against a numpy
-posterior (helpers.NumpyPosterior), the positive-definite floor of B̂, and the PD gains."""
+posterior (helpers.NumpyPosterior), the positive-definite floor of M̂, and the PD gains."""
 
 import numpy as np
 import pytest
 
-from gpfl_drake.dynamics import DynamicsComponents
+from gpfl_drake.dynamics import DynamicsComponents, StepEvaluator
 from gpfl_drake.laws import FeedbackLinearization, FeedbackLinearizationDCE, FeedforwardPD, pd_gains, positive_definite
 from helpers import N, PlainPath, inputs_near_data
 
@@ -13,16 +13,16 @@ pytestmark = pytest.mark.usefixtures("single_thread_math")
 
 
 def dce_std(model, q, v, a):
-    """Std of ``B̂ a + n̂`` through GP-FL-DCE's law, with r = q, ṙ = q̇ so that it commands ``a``."""
+    """Std of ``M̂ a + n̂`` through GP-FL-DCE's law, with r = q, ṙ = q̇ so that it commands ``a``."""
     return FeedbackLinearizationDCE().torque_std(model, q, v, q, v, a, 0.0, 0.0)
 
 
 def test_gip_fl_and_fl_dce_agree_to_round_off(gp_models, rng):
-    """The GIP mean is affine in q̈, so f̂(q, q̇, a) = B̂ a + n̂: GP-FL and GP-FL-DCE are one law.
+    """The GIP mean is affine in q̈, so f̂(q, q̇, a) = M̂ a + n̂: GP-FL and GP-FL-DCE are one law.
 
     Checked through independent code paths: GP-FL by one plain kernel evaluation at (q, q̇, a),
     GP-FL-DCE by the n + 2 plain queries of eq. 8-10 (and the fast GP-FL against the latter). The
-    fast evaluator alone would not do: its GP-FL is B̂ a + n̂ by construction.
+    fast evaluator alone would not do: its GP-FL is M̂ a + n̂ by construction.
     """
     model = gp_models["gip"]
     plain, fast = PlainPath(model), model.evaluator()
@@ -38,7 +38,7 @@ def test_gip_fl_and_fl_dce_agree_to_round_off(gp_models, rng):
 
 
 def test_se_fl_and_fl_dce_differ(gp_models, rng):
-    """For SE, B̂ is a unit-step finite difference, so the laws differ (a check that can fail)."""
+    """For SE, M̂ is a unit-step finite difference, so the laws differ (a check that can fail)."""
     evaluator = gp_models["se"].evaluator()
     q, v, r, rd, rdd = inputs_near_data(rng)
     r = r + 0.05  # a sizeable commanded acceleration
@@ -64,8 +64,8 @@ def test_laws_follow_their_formulas(gp_models, rng):
 
 
 def test_se_dce_law_follows_its_formula(gp_models, rng):
-    """GP-FL-DCE's torque from the SE fast path's compiled ``B̂ a + n̂`` equals the plain
-    components' (eq. 8-10 by the plain kernel evaluation) ``B̂ a + n̂``."""
+    """GP-FL-DCE's torque from the SE fast path's compiled ``M̂ a + n̂`` equals the plain
+    components' (eq. 8-10 by the plain kernel evaluation) ``M̂ a + n̂``."""
     model = gp_models["se"]
     kp, kd = pd_gains(100.0, 2.0)
     q, v, r, rd, rdd = inputs_near_data(rng)
@@ -73,14 +73,14 @@ def test_se_dce_law_follows_its_formula(gp_models, rng):
     comps = model.components_plain(q, v)
     want = comps.M @ a + comps.n
     got = FeedbackLinearizationDCE().torque(model.evaluator(), q, v, r, rd, rdd, kp, kd)
-    # the plain B̂ differences two cancelling posterior means: ~1e-7 of the torque apart here
+    # the plain M̂ differences two cancelling posterior means: ~1e-7 of the torque apart here
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
 
 
 def test_gip_dce_torque_std_equals_the_point_std(gp_models, gip_posterior, rng):
     """GP-FL-DCE's std against a numpy posterior written out in helpers.NumpyPosterior (its own
     Cholesky factor, the n + 2 queries and the weights w = (−Σa, a, 1) written there), and the
-    closed form: every GIP sample function is affine in q̈ with no q̇-q̈ cross terms, so ``B̂ a + n̂``
+    closed form: every GIP sample function is affine in q̈ with no q̇-q̈ cross terms, so ``M̂ a + n̂``
     equals ``f(q, q̇, a)`` sample by sample and its std is the point std of ``f(q, q̇, a)``.
 
     Each variance is a prior variance minus the explained part, through the Cholesky factor of a
@@ -113,7 +113,7 @@ def test_dce_std_check_catches_a_wrong_weight(gp_models, gip_posterior, rng):
 
 
 def test_se_dce_torque_std_differs_from_the_point_std(gp_models, rng):
-    """For SE the identity above does not hold (B̂ is a finite difference): a check that can fail."""
+    """For SE the identity above does not hold (M̂ is a finite difference): a check that can fail."""
     model = gp_models["se"]
     q, v, _, _, _ = inputs_near_data(rng)
     a = rng.normal(0, 5, N)
@@ -149,11 +149,14 @@ def test_positive_definite_floors_only_the_eigenvalues_below_the_floor(rng):
     np.testing.assert_allclose(np.linalg.eigvalsh(P), np.sort(np.maximum(lam, 0.05 * 5.0)), rtol=1e-12, atol=1e-12)
 
 
-class FixedComponents:
-    """An evaluator whose components are given (B̂ indefinite, as a poor estimate can be)."""
+class FixedComponents(StepEvaluator):
+    """An evaluator of ``f = M̂ q̈ + n̂`` with given components (M̂ indefinite, as a poor estimate can be)."""
 
     def __init__(self, M, n):
         self.c = DynamicsComponents(M=M, n=n, g=np.zeros_like(n))
+
+    def inverse_dynamics(self, q, v, vdot):
+        return self.c.M @ vdot + self.c.n
 
     def components(self, q, v):
         return self.c

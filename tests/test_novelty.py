@@ -1,6 +1,6 @@
 """Tests of gpfl_drake.novelty and its compiled pass (gpfl_drake.fastpath.novelty): the pass against
 a plain numpy nearest-neighbour search, the scores' closed forms, thresholds from held-out folds,
-refusals by name, and the signal's quality — ROC AUC (scikit-learn's) on in-distribution states
+refusals by name (a model without training data among them), and the signal's quality — ROC AUC (scikit-learn's) on in-distribution states
 against larger excursions and failing states, and its rank correlation with the exact posterior std."""
 
 import numpy as np
@@ -16,7 +16,8 @@ from gpfl_drake.novelty import (Hysteresis, NoveltyScore, component_query_inputs
                                 nearest_squared_distance)
 from gpfl_drake.paper.study import gp_controller
 from gpfl_drake.plant import NOMINAL_Q0
-from helpers import N
+from gpfl_drake.residual import ResidualInverseDynamics
+from helpers import NARROW, N
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
@@ -48,7 +49,7 @@ def test_compiled_pass_equals_a_plain_nearest_neighbour_search(random_scorer, gp
 
 
 def test_scores_in_closed_form(random_scorer):
-    X, w = random_scorer.X, random_scorer.weights
+    X = random_scorer.X
     k = 17
     q, v, a = X[k, :N], X[k, N : 2 * N], X[k, 2 * N :]
     assert random_scorer.scores(q, v, a)[0] == pytest.approx(0.0, abs=1e-4)  # a training point is its own nearest neighbour
@@ -139,6 +140,15 @@ def test_bad_scorer_inputs_are_refused_by_name(random_scorer, change, message):
         NoveltyScore(X, N, w)
 
 
+def test_a_scorer_is_made_from_the_training_data_of_a_learned_model_only(gp_models, exact_model):
+    gp = gp_models["se"]
+    residual = ResidualInverseDynamics(exact_model, gp)  # what the sum means does not matter here, only whose data it has
+    assert np.array_equal(NoveltyScore.from_model(residual).X, gp.posterior.X)
+    with pytest.raises(TypeError, match="the model of a novelty score must be a LearnedInverseDynamicsModel .*"
+                                        "ExactInverseDynamics has no training_inputs, kernel_name$"):
+        NoveltyScore.from_model(exact_model)
+
+
 # -- quality ------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def quality_sets(gp_models):
@@ -146,8 +156,8 @@ def quality_sets(gp_models):
     excursions (±0.6 rad, the points beyond the training positions' range), and the states of an
     unsupervised SE GP-FL run in the 0.1 s before it fails (experiment 2)."""
     train = gp_models["se"].training_inputs
-    inside = collect_dataset(CollectionConfig(duration=3.0, seed=6), progress=False).X
-    wide = collect_dataset(CollectionConfig(duration=3.0, seed=7, amplitude=0.6), progress=False).X
+    inside = collect_dataset(CollectionConfig(duration=3.0, seed=6, **NARROW), progress=False).X
+    wide = collect_dataset(CollectionConfig(duration=3.0, seed=7, **dict(NARROW, amplitude=0.6)), progress=False).X
     reach = np.abs(train[:, :N] - NOMINAL_Q0).max()
     outside = wide[np.abs(wide[:, :N] - NOMINAL_Q0).max(axis=1) > reach]
     config = TrackingConfig(duration=0.4, initial_error=0.1)

@@ -2,6 +2,8 @@
 the sums of components; the residual's data, fingerprints and refusals; on noise-free data from a
 robot with a payload the residual model beats the nominal model."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -11,11 +13,11 @@ from gpfl_drake.gp import GPPosterior, TrainingOptions
 from gpfl_drake.gp_model import GPInverseDynamics
 from gpfl_drake.metrics import nmse_percent
 from gpfl_drake.mismatch.options import Payload, TrueRobot
-from gpfl_drake.mismatch.world import nominal_model
+from gpfl_drake.mismatch.world import TrueWorld, nominal_model
 from gpfl_drake.plant import PlantOptions, joint_types
 from gpfl_drake.residual import ResidualInverseDynamics, residual_dataset, train_residual
 from gpfl_drake.systems import ModelBasedController
-from helpers import controller_torque, inputs_near_data
+from helpers import NARROW, N, controller_torque, inputs_near_data
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
@@ -44,7 +46,7 @@ def test_a_zero_gp_residual_is_the_nominal_model_exactly(gp_models, nominal, ker
         assert np.array_equal(c.M, cn.M) and np.array_equal(c.n, cn.n) and np.array_equal(c.g, cn.g)
         fl = [controller_torque(ModelBasedController(m, "fl"), q, v, r, rd, rdd) for m in (model, nominal)]
         assert np.array_equal(*fl)
-        # GP-FL-DCE's B̂ a is a BLAS product, whose rounding may follow the arrays' memory alignment:
+        # GP-FL-DCE's M̂ a is a BLAS product, whose rounding may follow the arrays' memory alignment:
         # equal components, torques equal to a few ulp
         dce = [controller_torque(ModelBasedController(m, "fl_dce"), q, v, r, rd, rdd) for m in (model, nominal)]
         assert np.allclose(*dce, rtol=1e-14, atol=1e-12)
@@ -69,11 +71,12 @@ def test_components_are_the_sums_of_the_nominal_and_the_gp_components(gp_models,
 
 
 def test_residual_dataset_holds_the_residual_and_records_the_nominal(tiny_dataset, nominal):
-    res = residual_dataset(tiny_dataset, nominal)
-    assert np.allclose(res.tau + nominal.inverse_dynamics(res.q, res.v, res.vdot), tiny_dataset.tau, rtol=1e-12, atol=1e-9)
+    data = dataclasses.replace(tiny_dataset, joint_types=joint_types(nominal.plant), plant_fingerprint="ab" * 32)
+    res = residual_dataset(data, nominal)
+    assert np.allclose(res.tau + nominal.inverse_dynamics(res.q, res.v, res.vdot), data.tau, rtol=1e-12, atol=1e-9)
     assert res.meta["nominal_fingerprint"] == nominal.fingerprint and res.meta["target"] == "residual"
-    assert res.meta["plant_fingerprint"] == tiny_dataset.meta["plant_fingerprint"]
-    assert "target" not in tiny_dataset.meta  # the original is untouched
+    assert (res.plant_fingerprint, res.joint_types) == ("ab" * 32, ("revolute",) * N)  # the robot's, kept
+    assert "target" not in data.meta  # the original is untouched
 
 
 def test_a_residual_learned_against_another_nominal_model_is_refused(tiny_dataset, nominal):
@@ -82,7 +85,7 @@ def test_a_residual_learned_against_another_nominal_model_is_refused(tiny_datase
     ResidualInverseDynamics(nominal_model(), model.residual)  # the same URDF and options: accepted
     with pytest.raises(IncompatibleModelError, match="learned against another nominal model"):
         ResidualInverseDynamics(nominal_model(PlantOptions(joint_damping=0.1)), model.residual)
-    with pytest.raises(TypeError, match="must be an InverseDynamicsModel"):
+    with pytest.raises(TypeError, match="the residual model must be an InverseDynamicsModel .*object has no joint_names"):
         ResidualInverseDynamics(nominal, object())
 
 
@@ -90,8 +93,7 @@ def test_on_noise_free_data_the_residual_model_beats_the_nominal_model(nominal):
     robot = TrueRobot(payload=Payload.solid_cylinder(6.0, 0.05, 0.15, com=(0.0, 0.0, 0.12)))
     data = {}
     for which, seed, duration in (("train", 11, 3.0), ("test", 12, 1.5)):
-        data[which] = collect_dataset(CollectionConfig(duration=duration, seed=seed), progress=False, robot=robot)
-        data[which].meta["joint_types"] = list(joint_types(nominal.plant))
+        data[which] = collect_dataset(CollectionConfig(duration=duration, seed=seed, **NARROW), progress=False, world=TrueWorld(robot))
     model = train_residual(data["train"], nominal, "gip", options=TrainingOptions(subset_size=100, max_iterations=15, verbose=False))
     test = data["test"]
     ours = nmse_percent(model.inverse_dynamics(test.q, test.v, test.vdot), test.tau)

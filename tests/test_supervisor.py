@@ -2,8 +2,9 @@
 calm, idempotent), the mode switch in a Drake simulation with scripted scores that cross the
 thresholds back and forth (no chatter; every switch logged in the Context), the supervisor's ports
 against the controllers it wraps, a short closed-loop run (it switches before the unsupervised run
-fails, and does not fail; its replay reproduces the logged torques), the safe mode against Drake's
-gravity, and every bad setting refused by name."""
+fails, and does not fail; its replay reproduces the logged torques), a residual model (Drake's plus
+a GP) supervised on its GP's data, the safe mode against Drake's gravity, and every bad setting
+(a model without training data among them) refused by name."""
 
 import numpy as np
 import pytest
@@ -12,10 +13,13 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from gpfl_drake.experiments import TrackingConfig, run_tracking
+from gpfl_drake.gp import TrainingOptions
 from gpfl_drake.laws import FeedbackLinearizationDCE, pd_gains
 from gpfl_drake.metrics import tracking_metrics
 from gpfl_drake.novelty import Hysteresis
 from gpfl_drake.paper.study import gp_controller
+from gpfl_drake.plant import ExactInverseDynamics
+from gpfl_drake.residual import train_residual
 from gpfl_drake.supervisor import (GravityCompensationPD, Mode, ModeSwitch, Supervisor, Switch, decide, default_modes, safe_modes,
                                    training_pd_floor)
 from gpfl_drake.systems import ModelBasedController
@@ -115,8 +119,8 @@ def se_supervisor(gp_models):
 
 def test_supervisor_has_the_controller_ports_and_switches_on_its_inputs(gp_models, se_supervisor, rng):
     model = gp_models["se"]
-    for port in ("estimated_state", "desired_state", "desired_acceleration"):
-        assert se_supervisor.GetInputPort(port).size() == se_supervisor.GetInputPort(port).size() > 0
+    for port, size in (("estimated_state", 2 * N), ("desired_state", 2 * N), ("desired_acceleration", N)):
+        assert se_supervisor.GetInputPort(port).size() == size
     assert [se_supervisor.GetOutputPort(p).size() for p in ("generalized_force", "mode", "novelty")] == [N, 1, 2]
     kp, kd = pd_gains(num_joints=N)
     plain = ModelBasedController(model, "fl", kp, kd)
@@ -181,6 +185,39 @@ def test_a_run_inside_the_data_never_leaves_the_primary(gp_models, se_supervisor
     np.testing.assert_array_equal(run.tau, plain.tau)
 
 
+def test_a_residual_model_is_supervised_on_its_gps_training_data(controller_plant, tiny_dataset):
+    """The nominal exact model plus a GP on its residual: the supervisor scores against the GP's
+    training states (the data set's own), runs GP-FL on them and switches to GP-FL-DCE with PD M̂
+    (through the sum's components) 0.1 rad off them."""
+    nominal = ExactInverseDynamics(controller_plant)
+    model = train_residual(tiny_dataset, nominal, "gip", options=TrainingOptions(subset_size=40, max_iterations=3, verbose=False))
+    supervisor = Supervisor(model)
+    assert np.array_equal(supervisor.scorer.X, tiny_dataset.X)
+    kp, kd = pd_gains(num_joints=N)
+    fallback = ModelBasedController(model, FeedbackLinearizationDCE(pd_floor=training_pd_floor(model)), kp, kd)
+    q, v, a = tiny_dataset.q[50], tiny_dataset.v[50], tiny_dataset.vdot[50]  # a training state: r = q, ṙ = q̇, r̈ = q̈
+    simulator = Simulator(supervisor)
+    context = simulator.get_mutable_context()
+    fix_inputs(supervisor, context, q, v, q, v, a)
+    simulator.AdvanceTo(0.003)
+    assert supervisor.committed_mode(context) == 0 and supervisor.switches(context) == ()
+    gp = model.residual
+    want = nominal.inverse_dynamics(q, v, a) + gp.predict(q, v, a)  # GP-FL: Drake's τ plus the plain GP mean
+    np.testing.assert_allclose(supervisor.GetOutputPort("generalized_force").Eval(context), want, rtol=1e-9, atol=1e-9)
+    fix_inputs(supervisor, context, q, v, q + 0.1, v, a)
+    assert supervisor.GetOutputPort("mode").Eval(context)[0] == 1
+    np.testing.assert_array_equal(supervisor.GetOutputPort("generalized_force").Eval(context),
+                                  controller_torque(fallback, q, v, q + 0.1, v, a))
+
+
+def test_a_model_without_training_data_is_refused_naming_what_it_lacks(exact_model):
+    with pytest.raises(TypeError, match="the supervisor's model must be a LearnedInverseDynamicsModel .*"
+                                        "ExactInverseDynamics has no training_inputs, kernel_name"):
+        Supervisor(exact_model)
+    with pytest.raises(TypeError, match="ExactInverseDynamics has no training_inputs, kernel_name"):
+        training_pd_floor(exact_model)
+
+
 def test_the_safe_mode_is_gravity_compensation_plus_joint_pd(exact_model, controller_plant, rng):
     from helpers import random_inputs
 
@@ -199,7 +236,7 @@ def test_mode_chains(gp_models):
     safe = safe_modes(model)
     assert [m.watch for m in safe] == ["fl", "dce", None] and isinstance(safe[2].law, GravityCompensationPD)
     supervisor = Supervisor(model, safe)
-    assert supervisor.mode_names == ("GP-FL", "GP-FL-DCE (PD B̂)", "ĝ+PD") and supervisor.thresholds[2] is None
+    assert supervisor.mode_names == ("GP-FL", "GP-FL-DCE (PD M̂)", "ĝ+PD") and supervisor.thresholds[2] is None
     floor = training_pd_floor(model)
     assert 0.05 < floor < 0.5  # the iiwa's inertia: λmin/λmax ≈ 0.14-0.16 near q0
 

@@ -10,6 +10,7 @@ from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
+from gpfl_drake.dynamics import InverseDynamicsModel, ProbabilisticInverseDynamicsModel
 from gpfl_drake.experiments import TrackingConfig
 from gpfl_drake.laws import pd_gains
 from gpfl_drake.plant import NOMINAL_Q0, ExactInverseDynamics, PlantOptions, add_iiwa, joint_names, make_controller_plant, plant_fingerprint
@@ -136,7 +137,7 @@ def test_non_finite_computed_torque_raises(bad, exact_model):
     """A model that returns a non-finite torque (a GP far outside its data can overflow) stops the
     simulation with an error naming the controller and the time, instead of driving the plant."""
 
-    class Overflowing:
+    class Overflowing(InverseDynamicsModel):
         num_joints, joint_names, fingerprint = exact_model.num_joints, exact_model.joint_names, ""
 
         def inverse_dynamics(self, q, v, vdot):
@@ -146,9 +147,6 @@ def test_non_finite_computed_torque_raises(bad, exact_model):
 
         def components(self, q, v):
             return exact_model.components(q, v)
-
-        def evaluator(self):
-            return self
 
     controller = ModelBasedController(Overflowing(), "fl", name="overflowing FL")
     context = controller.CreateDefaultContext()
@@ -188,9 +186,34 @@ def test_only_one_gain_raises(exact_model):
         ModelBasedController(exact_model, "fl", kd=KD)
 
 
-def test_model_without_the_protocol_raises():
-    with pytest.raises(TypeError):
+def test_a_model_or_evaluator_without_the_protocol_is_refused_naming_what_it_lacks(exact_model):
+    with pytest.raises(TypeError, match="model must be an InverseDynamicsModel .*object has no joint_names, num_joints"):
         ModelBasedController(object(), "fl")
+
+    class DuckTyped:  # the members of an older contract: no components_torque
+        num_joints, joint_names, fingerprint = exact_model.num_joints, exact_model.joint_names, ""
+
+        def inverse_dynamics(self, q, v, vdot):
+            return exact_model.inverse_dynamics(q, v, vdot)
+
+        def components(self, q, v):
+            return exact_model.components(q, v)
+
+        def evaluator(self):
+            return self
+
+    with pytest.raises(TypeError, match="DuckTyped has no components_torque$"):
+        ModelBasedController(DuckTyped(), "fl_dce")
+
+    class OldEvaluator(InverseDynamicsModel):  # a model of the contract whose evaluator is not
+        num_joints, joint_names, fingerprint = exact_model.num_joints, exact_model.joint_names, ""
+        inverse_dynamics, components = DuckTyped.inverse_dynamics, DuckTyped.components
+
+        def evaluator(self):
+            return DuckTyped()
+
+    with pytest.raises(TypeError, match="the step evaluator of OldEvaluator must be a StepEvaluator .*DuckTyped has no components_torque"):
+        ModelBasedController(OldEvaluator(), "fl")
 
 
 def test_custom_law_object(controller_plant, exact_model, rng):
@@ -372,13 +395,10 @@ def test_a_non_finite_torque_std_raises_naming_time_and_inputs(gp_models):
     simulation with an error, instead of holding NaN on the port."""
     model = gp_models["gip"]
 
-    class BrokenStd:
+    class BrokenStd(ProbabilisticInverseDynamicsModel):
         def __init__(self, inner):
             self._m = inner
             self.joint_names, self.num_joints, self.fingerprint = inner.joint_names, inner.num_joints, inner.fingerprint
-
-        def __getattr__(self, name):
-            return getattr(self._m, name)
 
         def joint_covariance(self, Q, V, A):
             return np.full((N, len(Q), len(Q)), np.nan)
@@ -388,9 +408,6 @@ def test_a_non_finite_torque_std_raises_naming_time_and_inputs(gp_models):
 
         def components(self, q, v):
             return self._m.components(q, v)
-
-        def evaluator(self):
-            return self._m.evaluator()
 
         def torque_std(self, q, v, vdot):
             return self._m.torque_std(q, v, vdot)
@@ -410,7 +427,7 @@ def test_an_evaluator_overflow_raises_naming_time_and_inputs(exact_model):
     """An evaluator that overflows on a finite but extreme input (FloatingPointError) is reported by
     the controller with its name, the time and the inputs."""
 
-    class Overflows:
+    class Overflows(InverseDynamicsModel):
         num_joints, joint_names, fingerprint = exact_model.num_joints, exact_model.joint_names, ""
 
         def inverse_dynamics(self, q, v, vdot):
@@ -418,9 +435,6 @@ def test_an_evaluator_overflow_raises_naming_time_and_inputs(exact_model):
 
         def components(self, q, v):
             raise FloatingPointError("exponent overflow")
-
-        def evaluator(self):
-            return self
 
     controller = ModelBasedController(Overflows(), "fl", name="overflowing FL")
     context = controller.CreateDefaultContext()
