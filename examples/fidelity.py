@@ -1,4 +1,4 @@
-"""Fidelity on wide-excitation data (issue #12): the nMSE table of SE and GIP trained with the
+"""Fidelity on wide-excitation data: the nMSE table of SE and GIP trained with the
 library's defaults, beside the paper's numbers and the peers' (the authors' GIP with friction,
 measured on the same data; GPyTorch's SE-ARD, trained here when GPyTorch is installed), and the
 ablation that shows what sets GIP's accuracy.
@@ -14,8 +14,18 @@ import sys
 import time
 from pathlib import Path
 
-from gpfl_drake.paper.fidelity import (ABLATION, SPREAD, WideData, ablation_markdown, nmse_markdown, run_ablation, run_fidelity,
-                                       spread_markdown, write_fidelity_report)
+from gpfl_drake.app.cli import configure_logging
+from gpfl_drake.paper.fidelity import (
+    ABLATION,
+    SPREAD,
+    WideData,
+    ablation_markdown,
+    nmse_markdown,
+    run_ablation,
+    run_fidelity,
+    spread_markdown,
+    write_fidelity_report,
+)
 from gpfl_drake.validation import writable_folder
 
 
@@ -35,6 +45,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("out/fidelity"))
     p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
     args = p.parse_args(argv)
+    configure_logging(args.quiet)
     try:
         data = WideData(train_seed=args.train_seed, test_seed=args.test_seed)
         data.learning_config()  # checks the seeds by name

@@ -11,7 +11,8 @@ import sys
 import time
 from pathlib import Path
 
-from gpfl_drake.paper.learning import add_learning_arguments, learning_from_args, run_learning
+from gpfl_drake.app.cli import configure_logging
+from gpfl_drake.app.learning import add_learning_arguments, learning_from_args, run_learning
 from gpfl_drake.paper.report import nmse_table, write_learning_report
 from gpfl_drake.paper.study import coverage_report
 from gpfl_drake.validation import writable_folder
@@ -27,6 +28,7 @@ def main(argv=None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
     p.add_argument("--coverage", action="store_true", help="print how the training data cover the study's references, and stop")
     args = p.parse_args(argv)
+    configure_logging(args.quiet)
     try:  # every setting checked before any work: a bad value is a usage error, named
         config = learning_from_args(args)
         writable_folder(args.out, "--out")

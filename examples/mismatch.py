@@ -1,4 +1,4 @@
-"""GP control when the nominal model is wrong (issue #13): the study of docs/mismatch.md.
+"""GP control when the nominal model is wrong: the study of docs/mismatch.md.
 
 On a true iiwa14 that differs from its URDF (a 5 kg payload, joint friction, link masses ±15 %,
 noisy sensors: gpfl_drake.mismatch.default_robot) collects data, fits SE and GIP models black-box
@@ -8,7 +8,7 @@ writes mismatch.json and steady_state_vs_omega.png to --out.
 
     python examples/mismatch.py
     python examples/mismatch.py --payload-sweep     # also: against payload mass, 0 to 14 kg (longer)
-    python examples/mismatch.py --ablation --targets  # issue #16: the levers one at a time; the chosen model on both scenarios
+    python examples/mismatch.py --ablation --targets  # the levers one at a time; the chosen model on both scenarios
 """
 
 import argparse
@@ -17,6 +17,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from gpfl_drake.app.cli import configure_logging
 from gpfl_drake.mismatch.ablation import run_ablation, run_targets
 from gpfl_drake.mismatch.options import default_robot
 from gpfl_drake.mismatch.report import write_ablation_report, write_payload_report, write_study_report, write_target_report
@@ -38,12 +39,13 @@ def main(argv=None) -> int:
     p.add_argument("--horizon", type=float, default=5.0, help="tracking horizon [s]")
     p.add_argument("--payload-sweep", action="store_true", help="also sweep the payload mass (0, 3.5, 7, 10.5, 14 kg)")
     p.add_argument("--masses", type=float, nargs="+", default=[0.0, 3.5, 7.0, 10.5, 14.0])
-    p.add_argument("--ablation", action="store_true", help="only the ablation of issue #16 (ablation.json, mismatch_ablation.png)")
+    p.add_argument("--ablation", action="store_true", help="only the ablation of the levers (ablation.json, mismatch_ablation.png)")
     p.add_argument("--targets", action="store_true", help="only the chosen model against nominal FL on both scenarios (targets.json)")
     p.add_argument("--cache", type=Path, default=Path("cache/mismatch"), help="data sets and models of --ablation/--targets")
     p.add_argument("--out", type=Path, default=Path("out/mismatch"))
     p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
     args = p.parse_args(argv)
+    configure_logging(args.quiet)
     progress = False if args.quiet else None
     start = time.perf_counter()
     try:  # every setting checked before any work: a bad value is a usage error, named
@@ -54,7 +56,7 @@ def main(argv=None) -> int:
         writable_folder(args.out, "--out")
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
-    if args.ablation or args.targets:  # issue #16's runs, resumed from --out and --cache
+    if args.ablation or args.targets:  # the ablation's and targets' runs, resumed from --out and --cache
         if args.ablation:
             print(write_ablation_report(run_ablation(args.out, args.cache, progress=progress), args.out))
         if args.targets:

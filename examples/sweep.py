@@ -14,6 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from gpfl_drake.app.cli import configure_logging
 from gpfl_drake.sweep import BACKENDS, Engine, SpecError, SweepStopped, load_spec, run_sweep
 from gpfl_drake.sweep.summary import per_seed_table, rates_table
 from gpfl_drake.validation import writable_folder
@@ -31,6 +32,7 @@ def main(argv=None) -> int:
     p.add_argument("--per-seed", action="store_true", help="print the per-seed table too")
     p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
     args = p.parse_args(argv)
+    configure_logging(args.quiet)
     try:  # the spec, the engine and the folders checked before any work
         spec = load_spec(args.spec)
         backend = args.backend or ("dask" if args.scheduler else "joblib")

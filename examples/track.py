@@ -18,12 +18,14 @@ from pathlib import Path
 
 from pydrake.geometry import StartMeshcat
 
+from gpfl_drake.app.cli import configure_logging
+from gpfl_drake.app.controllers import EXPERIMENTS, GP_CONTROLLERS, OPT_IN_CONTROLLERS
+from gpfl_drake.app.learning import add_learning_arguments, learning_from_args, load_or_collect, load_or_train
 from gpfl_drake.experiments import TrackingConfig, check_fits_in_memory
-from gpfl_drake.paper.learning import add_learning_arguments, learning_from_args, load_or_collect, load_or_train
 from gpfl_drake.paper.report import write_tracking_report
-from gpfl_drake.paper.study import EXPERIMENTS, GP_CONTROLLERS, OPT_IN_CONTROLLERS, data_coverage, run_study
-from gpfl_drake.validation import writable_folder
+from gpfl_drake.paper.study import data_coverage, run_study
 from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
+from gpfl_drake.validation import writable_folder
 
 
 def main(argv=None) -> int:
@@ -43,6 +45,7 @@ def main(argv=None) -> int:
     p.add_argument("--meshcat", action="store_true", help="show the runs live in Meshcat, save each as HTML in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
     args = p.parse_args(argv)
+    configure_logging(args.quiet)
     progress = False if args.quiet else None
     start = time.perf_counter()
     try:  # every setting checked before any work: a bad value is a usage error, named

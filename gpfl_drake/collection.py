@@ -23,15 +23,25 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from gpfl_drake.data import InverseDynamicsDataset, central_difference
+from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, joint_limits, joint_names, joint_types
 from gpfl_drake.progress import advance
-from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, add_iiwa, joint_limits, joint_names, make_controller_plant, plant_fingerprint
 from gpfl_drake.trajectories import SampledTrajectory, filtered_noise_reference
 from gpfl_drake.validation import integer, real, real_vector
+from gpfl_drake.world import NominalWorld, WorldFactory, check_world
+
+#: Gains of the hand-tuned decentralized PD controller that collects the data [N·m/rad], [N·m·s/rad].
+COLLECTION_PD_GAINS = (1500.0, 80.0)
 
 
 @dataclass(frozen=True)
 class CollectionConfig:
-    """Settings of one data-collection run (defaults: the paper's protocol).
+    """Settings of one data-collection run.
+
+    The defaults are the project's data protocol (:class:`gpfl_drake.app.learning.LearningConfig`
+    reads them from here): the paper's (PD 1500/80 on 1 Hz low-pass noise, 50 s at 1 kHz, every
+    10th sample), with the excitation's size, which the paper does not state, 1.1 rad peak and
+    0.1 rad clear of the limits: the smallest that covers the positions the paper's reference
+    visits (docs/results.md). The narrow ±0.3 rad data are ``amplitude=0.3, limit_margin=0.2``.
 
     Attributes
     ----------
@@ -65,12 +75,12 @@ class CollectionConfig:
     duration: float = 50.0
     seed: int = 0
     center: np.ndarray = field(default_factory=lambda: NOMINAL_Q0.copy())
-    amplitude: float = 0.3
+    amplitude: float = 1.1
     amplitude_measure: str = "peak"
-    limit_margin: float = 0.2
+    limit_margin: float = 0.1
     cutoff_hz: float = 1.0
-    kp: float = 1500.0
-    kd: float = 80.0
+    kp: float = COLLECTION_PD_GAINS[0]
+    kd: float = COLLECTION_PD_GAINS[1]
     downsample: int = 10
     torque_noise_std: float = 0.0
     plant: PlantOptions = PlantOptions()
@@ -112,7 +122,8 @@ class CollectionConfig:
         return d
 
 
-def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: bool | None = None, robot=None) -> InverseDynamicsDataset:
+def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: bool | None = None,
+                    world: WorldFactory = NominalWorld()) -> InverseDynamicsDataset:
     """Run the PD data-collection experiment and return the down-sampled data set.
 
     ``progress``: a bar over simulated time (None: on a terminal only).
@@ -121,26 +132,21 @@ def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: boo
     (the plant does not clamp it unless ``config.plant.enforce_effort_limits``; then the logged
     value is clipped the same way).
 
-    ``robot``: a :class:`gpfl_drake.mismatch.TrueRobot` to collect on instead of the nominal iiwa
-    (payload, friction, scaled links: :func:`gpfl_drake.mismatch.world.add_true_robot`). Its sensor
-    noise is in the data: the PD controller sees and the logs record the noisy ``q, q̇`` (so the
-    accelerations are central differences of noisy velocities), and the logged torques carry its
-    torque noise (then ``config.torque_noise_std`` must be 0). The metadata's ``plant_fingerprint``
-    is the true robot's, ``nominal_fingerprint`` the nominal plant's, ``robot`` its options.
+    ``world``: the robot to collect on (:mod:`gpfl_drake.world`; default the nominal robot), e.g.
+    :class:`gpfl_drake.mismatch.world.TrueWorld`. The PD controller sees and the logs record the
+    world's ``measured_state`` (with sensor noise, the accelerations are central differences of
+    noisy velocities), the logged torques carry the world's torque noise (then
+    ``config.torque_noise_std`` must be 0), the data set's ``plant_fingerprint`` is the world's
+    and its ``joint_types`` the plant's; the world's ``description`` goes into the metadata.
     """
+    world = check_world(world)
     dt = config.plant.time_step
     builder = DiagramBuilder()
-    if robot is None:
-        plant, _, _ = add_iiwa(builder, config.plant)
-        measured, fingerprint = plant.get_state_output_port(), None
-    else:
-        from gpfl_drake.mismatch.world import add_true_robot
-
-        if config.torque_noise_std > 0 and robot.noise.torque_std > 0:
-            raise ValueError("torque noise is given twice (CollectionConfig.torque_noise_std and the robot's "
-                             "SensorNoise.torque_std); give it in one place")
-        world = add_true_robot(builder, robot, config.plant, run_seed=config.seed, duration=config.duration)
-        plant, measured, fingerprint = world.plant, world.measured_state, world.fingerprint
+    added = world(builder, config.plant, run_seed=config.seed, duration=config.duration)
+    if config.torque_noise_std > 0 and added.torque_noise is not None:
+        raise ValueError("torque noise is given twice (CollectionConfig.torque_noise_std and the world's torque sensor); "
+                         "give it in one place")
+    plant = added.plant
     n = plant.num_positions()
     if config.center.shape != (n,):
         raise ValueError(f"CollectionConfig.center must have shape ({n},) for this plant, got {config.center.shape}")
@@ -148,47 +154,59 @@ def collect_dataset(config: CollectionConfig = CollectionConfig(), progress: boo
         raise ValueError(f"CollectionConfig.duration {config.duration} s is too short for one sample "
                          f"(downsample {config.downsample} × time step {dt} s, and central differences)")
     ref = config.excitation(*joint_limits(plant), dt)
+    x, tau = _simulate_pd(builder, added, ref, config, progress)
+    if config.plant.enforce_effort_limits:
+        limit = plant.GetEffortUpperLimits()
+        tau = np.clip(tau, -limit, limit)
+    q, v, vdot, tau = logged_samples(x, tau, dt, config.downsample)
+    if config.torque_noise_std > 0:
+        tau = tau + np.random.default_rng([config.seed, 1]).normal(0.0, config.torque_noise_std, tau.shape)
+    if added.torque_noise is not None:
+        tau = tau + added.torque_noise(config.seed, tau.shape)
+    meta = {
+        "source": "gpfl_drake.collection.collect_dataset",
+        "config": config.to_meta(),
+        "acceleration": "central difference of logged velocities",
+        "raw_dt": dt,
+        "max_abs_tracking_error": float(np.max(np.abs(ref.r[: x.shape[0]] - x[:, :n]))),
+        **added.description,
+    }
+    return InverseDynamicsDataset(q, v, vdot, tau, dt * config.downsample, joint_names(plant), meta,
+                                  joint_types=joint_types(plant), plant_fingerprint=added.fingerprint)
+
+
+def _simulate_pd(builder: DiagramBuilder, world, ref: SampledTrajectory, config: CollectionConfig, progress):
+    """Drake's ``PidController`` (no integral term) tracking ``ref`` on ``world``; the logged
+    measured state ``x`` [T, 2n] and commanded torque ``tau`` [T, n], every plant step."""
+    dt = config.plant.time_step
+    plant = world.plant
+    n = plant.num_positions()
     t_grid = np.arange(ref.r.shape[0]) * dt
     traj = PiecewisePolynomial.FirstOrderHold(t_grid, np.vstack([ref.r.T, ref.rd.T]))
     source = builder.AddSystem(TrajectorySource(traj))
     pid = builder.AddSystem(PidController(np.full(n, config.kp), np.zeros(n), np.full(n, config.kd)))
     pid.set_name("pd")
-    builder.Connect(measured, pid.get_input_port_estimated_state())
+    builder.Connect(world.measured_state, pid.get_input_port_estimated_state())
     builder.Connect(source.get_output_port(), pid.get_input_port_desired_state())
-    builder.Connect(pid.get_output_port_control(), plant.get_actuation_input_port())
-    x_log = LogVectorOutput(measured, builder, dt)
+    builder.Connect(pid.get_output_port_control(), world.actuation)
+    x_log = LogVectorOutput(world.measured_state, builder, dt)
     u_log = LogVectorOutput(pid.get_output_port_control(), builder, dt)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
+    simulator = Simulator(builder.Build())
     context = simulator.get_mutable_context()
     plant_context = plant.GetMyMutableContextFromRoot(context)
     plant.SetPositions(plant_context, ref.r[0])
     plant.SetVelocities(plant_context, ref.rd[0])
     simulator.Initialize()
     advance(simulator, config.duration, f"collecting (seed {config.seed})", progress, steps=min(50, round(config.duration / dt)))
-    x = x_log.FindLog(context).data().T
-    tau = u_log.FindLog(context).data().T
-    if config.plant.enforce_effort_limits:
-        limit = plant.GetEffortUpperLimits()
-        tau = np.clip(tau, -limit, limit)
-    q, v = x[:, :n], x[:, n:]
-    vdot = central_difference(v, dt)  # aligned with samples 1 .. T-2
-    q, v, tau = q[1:-1], v[1:-1], tau[1:-1]
-    keep = slice(0, None, config.downsample)
-    q, v, vdot, tau = q[keep], v[keep], vdot[keep], tau[keep]
-    if config.torque_noise_std > 0:
-        tau = tau + np.random.default_rng([config.seed, 1]).normal(0.0, config.torque_noise_std, tau.shape)
-    meta = {
-        "source": "gpfl_drake.collection.collect_dataset",
-        "config": config.to_meta(),
-        "acceleration": "central difference of logged velocities",
-        "raw_dt": dt,
-        "plant_fingerprint": plant_fingerprint(plant) if fingerprint is None else fingerprint,
-        "max_abs_tracking_error": float(np.max(np.abs(ref.r[: x.shape[0]] - x[:, :n]))),
-    }
-    if robot is not None:
-        if robot.noise.torque_std > 0:
-            tau = tau + robot.noise.torque_noise(config.seed, tau.shape)
-        meta["robot"] = robot.to_dict()
-        meta["nominal_fingerprint"] = plant_fingerprint(make_controller_plant(config.plant))
-    return InverseDynamicsDataset(q, v, vdot, tau, dt * config.downsample, joint_names(plant), meta)
+    return x_log.FindLog(context).data().T, u_log.FindLog(context).data().T
+
+
+def logged_samples(x: np.ndarray, tau: np.ndarray, dt: float, downsample: int):
+    """``(q, v, vdot, tau)`` of a 1 kHz log: the state ``x = [q, q̇]`` [T, 2n] and the torque ``tau``
+    [T, n] of each step, accelerations by central differences of the logged velocities (samples
+    1 .. T-2, :func:`~gpfl_drake.data.central_difference`), every ``downsample``-th sample kept."""
+    n = tau.shape[1]
+    q, v = x[1:-1, :n], x[1:-1, n:]
+    vdot = central_difference(x[:, n:], dt)  # aligned with samples 1 .. T-2
+    keep = slice(0, None, downsample)
+    return q[keep], v[keep], vdot[keep], tau[1:-1][keep]

@@ -1,11 +1,11 @@
 """Do training data cover the states a tracking reference visits? (numpy, no pydrake)
 
 A GP model of the inverse dynamics is trustworthy near its training inputs; a controller that
-follows a reference into positions the data never reached runs on extrapolation (the GIP's ``B̂``
+follows a reference into positions the data never reached runs on extrapolation (the GIP's ``M̂``
 turns indefinite there, docs/results.md). :func:`coverage` compares, joint by joint, the positions
 (and speeds) that a set of reference trajectories visits with those of a data set, and
 :func:`smallest_covering` finds the smallest excitation that covers them: the rule by which the
-study's default data protocol is chosen (:class:`~gpfl_drake.paper.learning.LearningConfig`).
+study's default data protocol is chosen (:class:`~gpfl_drake.app.learning.LearningConfig`).
 
 Positions are the criterion; speeds are reported beside them. A data-collection excitation
 filtered at 1 Hz reaches a few rad/s, the paper's reference up to 13 rad/s (reference seed 3), and

@@ -17,11 +17,12 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from gpfl_drake.laws import pd_gains
-from gpfl_drake.plant import NOMINAL_Q0, ExactInverseDynamics, PlantOptions, add_iiwa, joint_limits, joint_names, make_controller_plant
+from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, joint_limits, joint_names
 from gpfl_drake.progress import advance
 from gpfl_drake.systems import ModelBasedController, ReferenceSource
 from gpfl_drake.trajectories import PaperReference
 from gpfl_drake.validation import integer, real, real_vector
+from gpfl_drake.world import NominalWorld, World, WorldFactory, check_world
 
 
 @dataclass(frozen=True)
@@ -147,18 +148,6 @@ class TrackingResult:
         return float(self.t[-1] / self.wall_time) if self.wall_time > 0 else float("inf")
 
 
-def exact_model_controller(config: TrackingConfig = TrackingConfig(), law: str = "fl", model: ExactInverseDynamics | None = None) -> ModelBasedController:
-    """The true-model feedback-linearization baseline (Drake's exact inverse dynamics).
-
-    ``model`` reuses an :class:`~gpfl_drake.plant.ExactInverseDynamics` (one per thread); by
-    default a new one is made for ``config.plant``.
-    """
-    model = model if model is not None else ExactInverseDynamics(make_controller_plant(config.plant))
-    kp, kd = config.gains()
-    name = {"fl": "exact FL controller", "fl_dce": "exact FL-DCE controller", "ff_pd": "exact FF-PD controller"}.get(law)
-    return ModelBasedController(model, law, kp, kd, joint_names=model.joint_names, plant_fingerprint=model.fingerprint, name=name)
-
-
 def run_tracking(
     controller: ModelBasedController | Callable,
     config: TrackingConfig = TrackingConfig(),
@@ -168,9 +157,9 @@ def run_tracking(
     recording: str | Path | None = None,
     reference=None,
     progress: bool | None = False,
-    robot=None,
+    world: WorldFactory = NominalWorld(),
 ) -> TrackingResult:
-    """Simulate reference → controller → iiwa for ``config.duration`` seconds.
+    """Simulate reference → controller → robot for ``config.duration`` seconds.
 
     Parameters
     ----------
@@ -189,68 +178,33 @@ def run_tracking(
         ``config.reference()``, checked here.
     progress : bool or None
         A bar over simulated time (None: on a terminal only).
-    robot : gpfl_drake.mismatch.TrueRobot, optional
-        Simulate this robot instead of the nominal iiwa (payload, friction, scaled links:
-        :func:`gpfl_drake.mismatch.world.add_true_robot`); the controller sees its noisy ``q, q̇``
-        (noise drawn from the robot's seed and ``config.seed``), the result holds the true state.
+    world : world factory
+        The robot to simulate (:mod:`gpfl_drake.world`): :class:`~gpfl_drake.world.NominalWorld`
+        by default, or e.g. :class:`gpfl_drake.mismatch.world.TrueWorld` (payload, friction, scaled
+        links, sensor noise drawn from the robot's seed and ``config.seed``). The controller reads
+        the world's ``measured_state``; the result holds the plant's true state.
     """
     if recording is not None and meshcat is None:
         raise ValueError("recording needs a meshcat to record from")
     builder = DiagramBuilder()
-    if robot is None:
-        plant, scene_graph, _ = add_iiwa(builder, config.plant)
-        measured = plant.get_state_output_port()
-    else:
-        from gpfl_drake.mismatch.world import add_true_robot
-
-        world = add_true_robot(builder, robot, config.plant, run_seed=config.seed, duration=config.duration)
-        plant, scene_graph, measured = world.plant, world.scene_graph, world.measured_state
-    n = plant.num_positions()
-    if np.shape(config.q0) != (n,):
-        raise ValueError(f"TrackingConfig.q0 must have shape ({n},) for this plant, got {np.shape(config.q0)}")
-    if np.ndim(config.initial_error) not in (0, 1) or np.size(config.initial_error) not in (1, n):
-        raise ValueError(f"TrackingConfig.initial_error must be a scalar or have {n} entries, got {config.initial_error!r}")
-    check_fits_in_memory(config, n)
-    lower, upper = joint_limits(plant)
+    added = check_world(world)(builder, config.plant, run_seed=config.seed, duration=config.duration)
+    lower, upper = _check_config(config, added.plant)
     if reference is None:
         reference = config.reference()
         reference.check_limits(lower, upper, config.duration)
-    system = controller(plant) if callable(controller) and not hasattr(controller, "get_input_port") else controller
-    builder.AddSystem(system)
-    source = builder.AddSystem(ReferenceSource(reference))
-    builder.Connect(measured, system.GetInputPort("estimated_state"))
-    builder.Connect(source.GetOutputPort("desired_state"), system.GetInputPort("desired_state"))
-    builder.Connect(source.GetOutputPort("desired_acceleration"), system.GetInputPort("desired_acceleration"))
-    builder.Connect(system.GetOutputPort("generalized_force"), plant.get_actuation_input_port())
-    dt = config.plant.time_step
-    x_log = LogVectorOutput(plant.get_state_output_port(), builder, dt)
-    u_log = LogVectorOutput(system.GetOutputPort("generalized_force"), builder, dt)
-    r_log = LogVectorOutput(source.GetOutputPort("desired_state"), builder, dt)
-    a_log = LogVectorOutput(source.GetOutputPort("desired_acceleration"), builder, dt)
-    visualizer = None
-    if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer
-
-        visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
+    system = controller(added.plant) if callable(controller) and not hasattr(controller, "get_input_port") else controller
+    logs, visualizer = _wire(builder, added, system, reference, config.plant.time_step, meshcat)
     diagram = builder.Build()
     diagram.set_name("tracking")
-
     simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    r0, rd0, _ = reference.evaluate(0.0)
-    e0 = np.broadcast_to(np.asarray(config.initial_error, dtype=float), (n,))
-    if np.any(r0 - e0 < lower) or np.any(r0 - e0 > upper):
-        raise ValueError(f"TrackingConfig.initial_error {config.initial_error!r} starts the arm at q(0) = r(0) − e0 = {r0 - e0}, "
-                         f"outside the joint limits [{lower}, {upper}]")
-    plant_context = plant.GetMyMutableContextFromRoot(context)
-    plant.SetPositions(plant_context, r0 - e0)
-    plant.SetVelocities(plant_context, rd0)
+    _start_at(simulator, added.plant, reference, config, lower, upper)
     if meshcat is not None:
         simulator.set_target_realtime_rate(1.0)
         if recording is not None:
             visualizer.StartRecording()
     simulator.Initialize()
     start = time.perf_counter()
+    dt = config.plant.time_step
     advance(simulator, config.duration, f"simulating {label or system.get_name()}", progress, steps=min(50, round(config.duration / dt)))
     wall = time.perf_counter() - start
     if recording is not None:
@@ -259,22 +213,58 @@ def run_tracking(
         path = Path(recording)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(meshcat.StaticHtml())
+    return _result(logs, simulator.get_context(), added.plant, label or system.get_name(), kernel, wall)
 
-    x = x_log.FindLog(context)
-    u = u_log.FindLog(context)
-    t = x.sample_times()
-    xd, rdd = r_log.FindLog(context).data(), a_log.FindLog(context).data()  # what the controller was given
-    r, rd, rdd = xd[:n].T.copy(), xd[n:].T.copy(), rdd.T.copy()
-    return TrackingResult(
-        controller=label or system.get_name(),
-        kernel=kernel,
-        t=t,
-        q=x.data()[:n].T.copy(),
-        v=x.data()[n:].T.copy(),
-        r=r,
-        rd=rd,
-        rdd=rdd,
-        tau=u.data().T.copy(),
-        joint_names=joint_names(plant),
-        wall_time=wall,
-    )
+
+def _check_config(config: TrackingConfig, plant) -> tuple[np.ndarray, np.ndarray]:
+    """Refuse a configuration that does not fit ``plant``; its joint limits."""
+    n = plant.num_positions()
+    if np.shape(config.q0) != (n,):
+        raise ValueError(f"TrackingConfig.q0 must have shape ({n},) for this plant, got {np.shape(config.q0)}")
+    if np.ndim(config.initial_error) not in (0, 1) or np.size(config.initial_error) not in (1, n):
+        raise ValueError(f"TrackingConfig.initial_error must be a scalar or have {n} entries, got {config.initial_error!r}")
+    check_fits_in_memory(config, n)
+    return joint_limits(plant)
+
+
+def _wire(builder: DiagramBuilder, world: World, system, reference, dt: float, meshcat) -> tuple[dict, object]:
+    """Connect reference → controller → world; log the state, torque and reference every step."""
+    builder.AddSystem(system)
+    source = builder.AddSystem(ReferenceSource(reference))
+    builder.Connect(world.measured_state, system.GetInputPort("estimated_state"))
+    builder.Connect(source.GetOutputPort("desired_state"), system.GetInputPort("desired_state"))
+    builder.Connect(source.GetOutputPort("desired_acceleration"), system.GetInputPort("desired_acceleration"))
+    builder.Connect(system.GetOutputPort("generalized_force"), world.actuation)
+    logs = {"x": LogVectorOutput(world.true_state, builder, dt),
+            "u": LogVectorOutput(system.GetOutputPort("generalized_force"), builder, dt),
+            "r": LogVectorOutput(source.GetOutputPort("desired_state"), builder, dt),
+            "a": LogVectorOutput(source.GetOutputPort("desired_acceleration"), builder, dt)}
+    visualizer = None
+    if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer
+
+        visualizer = MeshcatVisualizer.AddToBuilder(builder, world.scene_graph, meshcat)
+    return logs, visualizer
+
+
+def _start_at(simulator, plant, reference, config: TrackingConfig, lower, upper) -> None:
+    """Put the arm at ``q(0) = r(0) − e0``, ``q̇(0) = ṙ(0)``, refusing a start outside the limits."""
+    n = plant.num_positions()
+    r0, rd0, _ = reference.evaluate(0.0)
+    e0 = np.broadcast_to(np.asarray(config.initial_error, dtype=float), (n,))
+    if np.any(r0 - e0 < lower) or np.any(r0 - e0 > upper):
+        raise ValueError(f"TrackingConfig.initial_error {config.initial_error!r} starts the arm at q(0) = r(0) − e0 = {r0 - e0}, "
+                         f"outside the joint limits [{lower}, {upper}]")
+    plant_context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    plant.SetPositions(plant_context, r0 - e0)
+    plant.SetVelocities(plant_context, rd0)
+
+
+def _result(logs: dict, context, plant, label: str, kernel: str | None, wall: float) -> TrackingResult:
+    """The logged run as a :class:`TrackingResult` (the reference as the controller was given it)."""
+    n = plant.num_positions()
+    x = logs["x"].FindLog(context)
+    xd, rdd = logs["r"].FindLog(context).data(), logs["a"].FindLog(context).data()
+    return TrackingResult(controller=label, kernel=kernel, t=x.sample_times(), q=x.data()[:n].T.copy(), v=x.data()[n:].T.copy(),
+                          r=xd[:n].T.copy(), rd=xd[n:].T.copy(), rdd=rdd.T.copy(), tau=logs["u"].FindLog(context).data().T.copy(),
+                          joint_names=joint_names(plant), wall_time=wall)

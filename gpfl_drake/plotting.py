@@ -1,22 +1,42 @@
-"""Figures from results (matplotlib, headless); no simulation here."""
+"""Figures from results (matplotlib); no simulation here.
+
+Figures are :class:`matplotlib.figure.Figure` objects made without pyplot, so the library never
+selects a backend nor touches a user's pyplot state (a notebook's, say): :func:`figure` makes one,
+:func:`save` writes it as a PNG.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+#: Resolution of the saved figures [dots per inch].
+DPI = 110
+
+
+def figure(nrows: int = 1, ncols: int = 1, figsize=(10, 4), **subplots):
+    """A new figure and its axes, ``Figure(figsize).subplots(nrows, ncols, **subplots)`` (no pyplot)."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(nrows, ncols, **subplots)
+
+
+def save(fig: Figure, path) -> Path:
+    """Lay out ``fig`` and write it to ``path`` (PNG, :data:`DPI`), creating the folder; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    return path
 
 
 def error_boxplot(abs_errors: dict, path, title: str = "Absolute torque errors on the test set") -> Path:
     """Paper Fig. 2: per joint, boxplots of |τ̂ − τ| for each model. ``abs_errors``: name → [N, n]."""
     names = list(abs_errors)
     n = next(iter(abs_errors.values())).shape[1]
-    fig, ax = plt.subplots(figsize=(10, 4))
+    fig, ax = figure(figsize=(10, 4))
     width = 0.8 / len(names)
     for k, name in enumerate(names):
         pos = np.arange(n) + (k - (len(names) - 1) / 2) * width
@@ -32,25 +52,16 @@ def error_boxplot(abs_errors: dict, path, title: str = "Absolute torque errors o
     ax.set_title(title)
     ax.legend()
     ax.grid(alpha=0.3, which="both")
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def _grid(n: int):
     cols = 4 if n > 4 else n
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.8 * rows), sharex=True, squeeze=False)
+    fig, axes = figure(rows, cols, figsize=(4 * cols, 2.8 * rows), sharex=True, squeeze=False)
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     return fig, axes.flat
-
-
-def _save(fig, path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def plot_tracking(results: Sequence, path, quantity: str = "q", title: str = "", degrees: bool = True) -> Path:
@@ -81,4 +92,4 @@ def plot_tracking(results: Sequence, path, quantity: str = "q", title: str = "",
     fig.legend(handles, labels, loc="lower right", fontsize=8)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save(fig, path)

@@ -11,6 +11,7 @@ import pytest
 import torch
 from scipy.linalg import cho_solve, solve_triangular
 
+from gpfl_drake.dynamics import InverseDynamicsModel
 from gpfl_drake.plant import NOMINAL_Q0, joint_limits, make_controller_plant
 
 #: Joints of the project's iiwa14 plant, from the plant itself.
@@ -109,15 +110,17 @@ def made_up_result(controller, kernel=None, error=0.01, duration=1.5, dt=0.01, t
 
 
 # -- small trained models ---------------------------------------------------------------------------
+#: The narrow data protocol (±0.3 rad peak, 0.2 rad clear of the limits) the small fixtures are sized on.
+NARROW = {"amplitude": 0.3, "limit_margin": 0.2}
+
+
 def train_models():
     """SE and GIP models of the iiwa from 10 s of PD data (1000 samples; 300 for hyperparameters)."""
     from gpfl_drake.collection import CollectionConfig, collect_dataset
     from gpfl_drake.gp import TrainingOptions
     from gpfl_drake.gp_model import train_inverse_dynamics
-    from gpfl_drake.plant import joint_types
 
-    data = collect_dataset(CollectionConfig(duration=10.0, seed=5), progress=False)
-    data.meta["joint_types"] = list(joint_types(make_controller_plant()))
+    data = collect_dataset(CollectionConfig(duration=10.0, seed=5, **NARROW), progress=False)
     options = TrainingOptions(subset_size=300, max_iterations=60, seed=0, verbose=False)
     return {k: train_inverse_dynamics(data, k, options=options) for k in ("se", "gip")}
 
@@ -126,7 +129,7 @@ def collect_tiny_dataset():
     """1 s of PD data on the iiwa (100 samples)."""
     from gpfl_drake.collection import CollectionConfig, collect_dataset
 
-    return collect_dataset(CollectionConfig(duration=1.0, seed=1), progress=False)
+    return collect_dataset(CollectionConfig(duration=1.0, seed=1, **NARROW), progress=False)
 
 
 def train_tiny_model(data):
@@ -137,7 +140,7 @@ def train_tiny_model(data):
     return train_inverse_dynamics(data, "gip", options=TrainingOptions(subset_size=40, max_iterations=3, verbose=False))
 
 
-class PlainPath:
+class PlainPath(InverseDynamicsModel):
     """The same GP model evaluated only through the plain kernel path (no structured evaluator)."""
 
     def __init__(self, model):
@@ -149,9 +152,6 @@ class PlainPath:
 
     def components(self, q, v):
         return self._m.components_plain(q, v)
-
-    def evaluator(self):
-        return self
 
 
 # -- an independent posterior -----------------------------------------------------------------------
@@ -192,9 +192,9 @@ class NumpyPosterior:
         return np.sqrt(np.maximum(cov[:, 0, 0], 0.0))
 
     def dce_std(self, q, v, a) -> np.ndarray:
-        """Posterior std of GP-FL-DCE's torque ``B̂ a + n̂`` (paper eq. 8-10, 12) ``[n]``.
+        """Posterior std of GP-FL-DCE's torque ``M̂ a + n̂`` (paper eq. 8-10, 12) ``[n]``.
 
-        ``B̂ a + n̂ = Σ_j a_j (f(q, 0, 1_j) − f(q, 0, 0)) + f(q, q̇, 0) = wᵀ f`` over the ``n + 2``
+        ``M̂ a + n̂ = Σ_j a_j (f(q, 0, 1_j) − f(q, 0, 0)) + f(q, q̇, 0) = wᵀ f`` over the ``n + 2``
         queries ``(q, 0, 0), (q, 0, 1_1), …, (q, 0, 1_n), (q, q̇, 0)`` with ``w = (−Σ a, a, 1)``;
         its variance is ``wᵀ Σ w`` with ``Σ`` their joint covariance.
         """

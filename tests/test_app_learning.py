@@ -1,14 +1,16 @@
-"""Tests of gpfl_drake.paper.learning: the file cache of data sets and models (keys, reuse,
+"""Tests of gpfl_drake.app.learning: the file cache of data sets and models (keys, reuse,
 recovery) and the scoring of a model on the test set."""
+
+import logging
 
 import numpy as np
 import pytest
+from helpers import N
 
+from gpfl_drake.app import learning
+from gpfl_drake.app.learning import LearningConfig, evaluate_model, load_or_collect, load_or_train
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.gp_model import GPInverseDynamics
-from gpfl_drake.paper import learning
-from gpfl_drake.paper.learning import LearningConfig, evaluate_model, load_or_collect, load_or_train
-from helpers import N
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
@@ -36,18 +38,19 @@ def test_keys_change_with_what_changes_the_result():
     assert base.model_key("gip", "fp") != base.model_key("se", "fp") != base.model_key("se", "other")
 
 
-def test_data_set_is_cached_reused_and_recollected_when_unusable(tmp_path, monkeypatch, capsys):
+def test_data_set_is_cached_reused_and_recollected_when_unusable(tmp_path, monkeypatch, caplog):
     first = load_or_collect(SMALL, "train", tmp_path)
     (path,) = tmp_path.glob("data-train-*.npz")
-    assert first.meta["joint_types"] == ["revolute"] * N
+    assert first.joint_types == ("revolute",) * N
     with monkeypatch.context() as m:
         forbid(m, "collect_dataset")
         again = load_or_collect(SMALL, "train", tmp_path)
     np.testing.assert_array_equal(again.X, first.X)
     np.testing.assert_array_equal(again.tau, first.tau)
     path.write_bytes(path.read_bytes()[:100])  # truncated: unusable
-    recollected = load_or_collect(SMALL, "train", tmp_path)
-    assert "cached data set unusable" in capsys.readouterr().err
+    with caplog.at_level(logging.INFO, logger="gpfl_drake"):
+        recollected = load_or_collect(SMALL, "train", tmp_path)
+    assert "cached data set unusable" in caplog.text
     np.testing.assert_array_equal(recollected.tau, first.tau)  # seeded: the same data again
     assert InverseDynamicsDataset.load(path).X.shape == first.X.shape  # and the file was rewritten
 
@@ -56,23 +59,24 @@ def test_data_set_is_cached_reused_and_recollected_when_unusable(tmp_path, monke
 def test_a_cached_data_set_for_another_robot_or_configuration_is_recollected(tmp_path, alter):
     first = load_or_collect(SMALL, "train", tmp_path)
     (path,) = tmp_path.glob("data-train-*.npz")
-    meta = dict(first.meta)
+    meta, fingerprint = dict(first.meta), first.plant_fingerprint
     names = first.joint_names
     if alter == "fingerprint":
-        meta["plant_fingerprint"] = "0" * 64
+        fingerprint = "0" * 64
     elif alter == "joint_names":
         names = tuple(f"other_{j}" for j in range(N))
     else:
         meta["config"] = {**meta["config"], "kp": 1.0}
-    foreign = InverseDynamicsDataset(first.q, first.v, first.vdot, first.tau + 1.0, first.dt, names, meta)
+    foreign = InverseDynamicsDataset(first.q, first.v, first.vdot, first.tau + 1.0, first.dt, names, meta,
+                                     joint_types=first.joint_types, plant_fingerprint=fingerprint)
     foreign.save(path)  # found under this configuration's key
     with pytest.warns(RuntimeWarning, match="not made for this robot and configuration"):
         again = load_or_collect(SMALL, "train", tmp_path)
     np.testing.assert_array_equal(again.tau, first.tau)  # recollected, not the foreign torques
-    assert InverseDynamicsDataset.load(path).meta["plant_fingerprint"] == first.meta["plant_fingerprint"]
+    assert InverseDynamicsDataset.load(path).plant_fingerprint == first.plant_fingerprint
 
 
-def test_model_is_cached_reused_and_retrained_when_unusable(tmp_path, monkeypatch, capsys):
+def test_model_is_cached_reused_and_retrained_when_unusable(tmp_path, monkeypatch, caplog):
     train = load_or_collect(SMALL, "train", tmp_path)
     model = load_or_train(SMALL, "gip", train, tmp_path)
     (path,) = tmp_path.glob("model-gip-*.npz")
@@ -83,9 +87,10 @@ def test_model_is_cached_reused_and_retrained_when_unusable(tmp_path, monkeypatc
     # a file in the model's place that was trained for another robot is not used
     alien = GPInverseDynamics(model.posterior, "gip", model.joint_names, model.joint_types, fingerprint="0" * 64)
     alien.save(path)
-    capsys.readouterr()
-    retrained = load_or_train(SMALL, "gip", train, tmp_path)
-    err = capsys.readouterr().err
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="gpfl_drake"):
+        retrained = load_or_train(SMALL, "gip", train, tmp_path)
+    err = caplog.text
     assert "cached model unusable" in err and "another robot" in err, err
     assert retrained.fingerprint == model.fingerprint
     assert GPInverseDynamics.load(path).fingerprint == model.fingerprint

@@ -9,14 +9,14 @@ import pytest
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.plant import PlantOptions, joint_limits, joint_names, plant_fingerprint
 from gpfl_drake.trajectories import filtered_noise_reference
-from helpers import N
+from helpers import NARROW, N
 
 RAW_DT = 1e-3
 
 
 @pytest.fixture(scope="module")
 def collected():
-    config = CollectionConfig(duration=2.0, seed=3)
+    config = CollectionConfig(duration=2.0, seed=3, **NARROW)
     return config, collect_dataset(config, progress=False)
 
 
@@ -30,19 +30,19 @@ def test_collect_dataset_size_and_metadata(collected, controller_plant):
     assert ds.num_joints == N and ds.q.shape == ds.v.shape == ds.vdot.shape == ds.tau.shape == (expected, N)
     assert ds.dt == pytest.approx(RAW_DT * config.downsample)
     assert ds.joint_names == joint_names(controller_plant)
-    assert ds.meta["plant_fingerprint"] == plant_fingerprint(controller_plant)
+    assert ds.plant_fingerprint == plant_fingerprint(controller_plant)
     assert ds.meta["config"]["seed"] == 3 and ds.meta["config"]["duration"] == 2.0
     assert np.all(np.isfinite(ds.X)) and ds.X.shape == (expected, 3 * N)
 
 
-@pytest.mark.parametrize("amplitude", [0.3, 1.0], ids=["default", "clamped"])
+@pytest.mark.parametrize("amplitude", [0.3, 1.0], ids=["narrow", "clamped"])
 def test_collect_dataset_tracks_a_reference_inside_the_limits(collected, controller_plant, amplitude):
     """The reference rebuilt here is the one the run used (the logged torque is exactly the PD law on
     it); it stays inside the joint limits minus the margin, also when the requested amplitude (1 rad)
     exceeds the room of joint 4 (centre -1.2, limit ±2.094, margin 0.2 → 0.694 rad)."""
     config, ds = collected
     if amplitude != config.amplitude:
-        config = CollectionConfig(duration=1.0, seed=5, amplitude=amplitude)
+        config = CollectionConfig(duration=1.0, seed=5, amplitude=amplitude, limit_margin=NARROW["limit_margin"])
         ds = collect_dataset(config, progress=False)
     lower, upper = joint_limits(controller_plant)
     room = np.minimum(config.center - lower, upper - config.center) - config.limit_margin
@@ -63,7 +63,7 @@ def test_collect_dataset_tracks_a_reference_inside_the_limits(collected, control
     err = np.abs(ds.q - ref.r[raw_index])
     assert err.max() <= ds.meta["max_abs_tracking_error"] + 1e-12  # the recorded error covers the samples
     # The arm itself (not only the reference) stays clear of the joint limits, so no sample carries
-    # joint-limit forces: measured clearance 0.56 rad (default) and 0.14 rad (clamped amplitude,
+    # joint-limit forces: measured clearance 0.56 rad (narrow) and 0.14 rad (clamped amplitude,
     # where the PD without gravity compensation lags by up to 0.47 rad).
     assert np.all(ds.q - lower >= 0.05) and np.all(upper - ds.q >= 0.05), (np.min(ds.q - lower), np.min(upper - ds.q))
     assert np.all(np.ptp(ds.q, axis=0) > 0.2)  # every joint is excited
@@ -116,8 +116,8 @@ def test_collect_dataset_consistent_with_drake_dynamics(collected, exact_model):
 
 def test_torque_noise_option(collected):
     config, clean = collected
-    noisy = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), progress=False)
-    again = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0), progress=False)
+    noisy = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0, **NARROW), progress=False)
+    again = collect_dataset(CollectionConfig(duration=2.0, seed=3, torque_noise_std=1.0, **NARROW), progress=False)
     for k in ("q", "v", "vdot"):
         assert np.array_equal(getattr(noisy, k), getattr(clean, k))  # noise only on the logged torque
     assert np.array_equal(noisy.tau, again.tau)
@@ -129,7 +129,7 @@ def test_torque_noise_option(collected):
     D = (noisy.tau - clean.tau)
     assert np.max(np.abs(np.corrcoef(D.T) - np.eye(N))) < 0.2
     assert abs(np.corrcoef(D[1:].ravel(), D[:-1].ravel())[0, 1]) < 0.1
-    other = collect_dataset(CollectionConfig(duration=2.0, seed=4, torque_noise_std=1.0), progress=False)
+    other = collect_dataset(CollectionConfig(duration=2.0, seed=4, torque_noise_std=1.0, **NARROW), progress=False)
     assert not np.allclose(other.tau, noisy.tau)
 
 
@@ -168,25 +168,27 @@ def test_numpy_numbers_are_accepted_and_stored_as_python_numbers():
 
 
 def test_collecting_on_a_robot_with_nothing_added_is_collecting_on_the_nominal_robot(collected):
-    """``robot=TrueRobot()`` (gpfl_drake.mismatch) builds the same plant and loop: the same samples, bit for bit."""
+    """``world=TrueWorld(TrueRobot())`` (gpfl_drake.mismatch) builds the same plant and loop: the same samples, bit for bit."""
     from gpfl_drake.mismatch import SensorNoise, TrueRobot
+    from gpfl_drake.mismatch.world import TrueWorld
 
     config, ds = collected
-    again = collect_dataset(config, progress=False, robot=TrueRobot())
+    again = collect_dataset(config, progress=False, world=TrueWorld(TrueRobot()))
     for column in ("q", "v", "vdot", "tau"):
         assert np.array_equal(getattr(again, column), getattr(ds, column)), column
-    assert again.meta["plant_fingerprint"] == ds.meta["plant_fingerprint"] == again.meta["nominal_fingerprint"]
+    assert again.plant_fingerprint == ds.plant_fingerprint == again.meta["nominal_fingerprint"]
     noisy = TrueRobot(noise=SensorNoise(torque_std=0.1))
     with pytest.raises(ValueError, match="torque noise is given twice"):
-        collect_dataset(CollectionConfig(duration=0.1, torque_noise_std=0.1), progress=False, robot=noisy)
+        collect_dataset(CollectionConfig(duration=0.1, torque_noise_std=0.1), progress=False, world=TrueWorld(noisy))
 
 
 def test_noisy_collection_is_reproducible_by_seed():
     from gpfl_drake.mismatch import SensorNoise, TrueRobot
+    from gpfl_drake.mismatch.world import TrueWorld
 
-    robot = TrueRobot(noise=SensorNoise(torque_std=0.2, position_std=1e-5, velocity_std=1e-4, seed=1))
-    a, b = (collect_dataset(CollectionConfig(duration=0.3, seed=4), progress=False, robot=robot) for _ in range(2))
+    robot = TrueWorld(TrueRobot(noise=SensorNoise(torque_std=0.2, position_std=1e-5, velocity_std=1e-4, seed=1)))
+    a, b = (collect_dataset(CollectionConfig(duration=0.3, seed=4), progress=False, world=robot) for _ in range(2))
     for column in ("q", "v", "vdot", "tau"):
         assert np.array_equal(getattr(a, column), getattr(b, column)), column
-    c = collect_dataset(CollectionConfig(duration=0.3, seed=4), progress=False, robot=TrueRobot(noise=SensorNoise(seed=1)))
+    c = collect_dataset(CollectionConfig(duration=0.3, seed=4), progress=False, world=TrueWorld(TrueRobot(noise=SensorNoise(seed=1))))
     assert 0 < np.std(a.tau - c.tau) < 1.0 and 0 < np.abs(a.q - c.q).max() < 1e-3

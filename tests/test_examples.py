@@ -114,7 +114,7 @@ def test_learning_defaults_come_from_learning_config(script, work, tmp_path, mon
     LearningConfig defaults, the configuration that reaches the work is LearningConfig()'s."""
     from dataclasses import dataclass
 
-    from gpfl_drake.paper import learning
+    from gpfl_drake.app import learning
 
     @dataclass(frozen=True)
     class Other(learning.LearningConfig):
@@ -138,7 +138,7 @@ def test_learning_defaults_come_from_learning_config(script, work, tmp_path, mon
 
 
 def test_learn_coverage_prints_the_data_protocol_rule_without_training(capsys, monkeypatch):
-    from gpfl_drake.paper.learning import LearningConfig
+    from gpfl_drake.app.learning import LearningConfig
 
     module = load("learn")
 

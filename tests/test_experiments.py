@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 
-from gpfl_drake.experiments import TrackingConfig, TrackingResult, check_fits_in_memory, exact_model_controller, log_bytes, run_tracking
+from gpfl_drake.app.controllers import exact_model_controller
+from gpfl_drake.experiments import TrackingConfig, TrackingResult, check_fits_in_memory, log_bytes, run_tracking
 from gpfl_drake.plant import ExactInverseDynamics, add_iiwa, make_controller_plant
 from helpers import DAMPING, N
 
@@ -325,21 +326,23 @@ def test_a_horizon_whose_logs_would_not_fit_is_refused_before_allocating():
 
 
 def test_tracking_on_a_robot_with_nothing_added_is_tracking_on_the_nominal_robot(step_response):
-    """``robot=TrueRobot()`` (gpfl_drake.mismatch) simulates the same plant and loop, bit for bit."""
+    """``world=TrueWorld(TrueRobot())`` (gpfl_drake.mismatch) simulates the same plant and loop, bit for bit."""
     from gpfl_drake.mismatch import TrueRobot
+    from gpfl_drake.mismatch.world import TrueWorld
 
     config, nominal = step_response
-    again = run_tracking(exact_model_controller(config), config, robot=TrueRobot())
+    again = run_tracking(exact_model_controller(config), config, world=TrueWorld(TrueRobot()))
     assert np.array_equal(again.q, nominal.q) and np.array_equal(again.tau, nominal.tau)
 
 
 def test_the_controller_sees_the_noisy_state_and_the_result_holds_the_true_one():
     from gpfl_drake.mismatch import SensorNoise, TrueRobot
+    from gpfl_drake.mismatch.world import TrueWorld
 
     config = TrackingConfig(duration=0.05)
     quiet = run_tracking(exact_model_controller(config), config)
-    robot = TrueRobot(noise=SensorNoise(position_std=1e-4, velocity_std=1e-3, seed=2))
-    noisy = [run_tracking(exact_model_controller(config), config, robot=robot) for _ in range(2)]
+    robot = TrueWorld(TrueRobot(noise=SensorNoise(position_std=1e-4, velocity_std=1e-3, seed=2)))
+    noisy = [run_tracking(exact_model_controller(config), config, world=robot) for _ in range(2)]
     assert np.array_equal(noisy[0].q, noisy[1].q) and np.array_equal(noisy[0].tau, noisy[1].tau)  # same seed, same run
     assert not np.array_equal(noisy[0].tau[0], quiet.tau[0])  # the first torque already sees the noise
     assert np.array_equal(noisy[0].q[0], quiet.q[0])  # the logged state is the plant's own

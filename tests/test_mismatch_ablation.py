@@ -16,7 +16,7 @@ from gpfl_drake.mismatch.coverage import ReferenceExcitation, collect_on_referen
 from gpfl_drake.mismatch.options import Payload, TrueRobot
 from gpfl_drake.mismatch.report import ablation_table, write_ablation_report
 from gpfl_drake.mismatch.study import steady_state
-from gpfl_drake.mismatch.world import nominal_model
+from gpfl_drake.mismatch.world import TrueWorld, nominal_model
 from gpfl_drake.plant import NOMINAL_Q0
 from gpfl_drake.residual import train_residual
 from gpfl_drake.trajectories import filtered_noise_reference
@@ -33,9 +33,9 @@ def test_the_chosen_residual_beats_nominal_fl_under_an_unknown_payload():
     model = train_residual(data, nominal, CHOSEN.kernel, options=TrainingOptions(subset_size=100, max_iterations=15, seed=0, verbose=False))
     config = TrackingConfig(duration=1.5, seed=0, omega=10.0)
     errors = {}
-    for name, m, law, fingerprint in (("nominal", nominal, "fl", nominal.fingerprint), ("learned", model, CHOSEN.law, data.meta["plant_fingerprint"])):
-        errors[name] = steady_state(run_tracking(controller_factory(m, law, fingerprint, name)(config), config, robot=robot))["error_deg"]
-    assert errors["learned"] < 0.8 * errors["nominal"], errors  # the issue asks for below; measured: about half
+    for name, m, law, fingerprint in (("nominal", nominal, "fl", nominal.fingerprint), ("learned", model, CHOSEN.law, data.plant_fingerprint)):
+        errors[name] = steady_state(run_tracking(controller_factory(m, law, fingerprint, name)(config), config, world=TrueWorld(robot)))["error_deg"]
+    assert errors["learned"] < 0.8 * errors["nominal"], errors  # the target is below; measured: about half
 
 
 def test_matched_noise_has_the_reference_familys_spread():

@@ -24,7 +24,7 @@ def test_samples_satisfy_the_true_robots_dynamics():
     assert len(data) == 2 * len(range(0, 1001 - 2, 5))  # per reference: 1001 logged states, the two ends dropped, every 5th kept
     predicted = oracle_model(PAYLOAD_ONLY).inverse_dynamics(data.q, data.v, data.vdot)
     assert np.all(nmse_percent(predicted, data.tau) < 0.05)
-    assert data.meta["plant_fingerprint"] == oracle_model(PAYLOAD_ONLY).fingerprint != data.meta["nominal_fingerprint"]
+    assert data.plant_fingerprint == oracle_model(PAYLOAD_ONLY).fingerprint != data.meta["nominal_fingerprint"]
     assert data.meta["reference_seeds"] == list(EXCITATION_SEEDS[:2]) and data.dt == pytest.approx(0.005)
 
 

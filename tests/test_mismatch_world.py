@@ -14,7 +14,7 @@ from gpfl_drake.mismatch.options import GRAVITY, JointFriction, Payload, SensorN
 from gpfl_drake.mismatch.world import (
     JointFrictionSystem,
     MeasuredState,
-    add_true_robot,
+    TrueWorld,
     make_true_controller_plant,
     nominal_model,
     oracle_model,
@@ -43,7 +43,7 @@ def test_friction_system_output_is_the_closed_form(rng):
 def test_friction_reaches_the_plant_and_the_noise_reaches_only_the_controller(rng):
     robot = TrueRobot(friction=FRICTION, noise=SensorNoise(position_std=1e-3, velocity_std=1e-2, seed=3))
     builder = DiagramBuilder()
-    world = add_true_robot(builder, robot, run_seed=5, duration=0.01)
+    world = TrueWorld(robot)(builder, run_seed=5, duration=0.01)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant_context = world.plant.GetMyMutableContextFromRoot(context)
@@ -148,10 +148,10 @@ def test_a_gp_trained_on_the_true_robot_carries_its_fingerprint_and_is_refused_e
     from helpers import train_tiny_model
 
     robot = default_robot()
-    data = collect_dataset(CollectionConfig(duration=0.5, seed=1), progress=False, robot=robot)
+    data = collect_dataset(CollectionConfig(duration=0.5, seed=1), progress=False, world=TrueWorld(robot))
     model = train_tiny_model(data)
     oracle, nominal = oracle_model(robot), nominal_model()
-    assert model.fingerprint == data.meta["plant_fingerprint"] == oracle.fingerprint
+    assert model.fingerprint == data.plant_fingerprint == oracle.fingerprint
     assert data.meta["nominal_fingerprint"] == nominal.fingerprint
     ModelBasedController(model, "fl_dce", joint_names=nominal.joint_names, plant_fingerprint=oracle.fingerprint)
     for other in (nominal.fingerprint, oracle_model(dataclasses.replace(robot, friction=FRICTION)).fingerprint):

@@ -1,5 +1,5 @@
 """Tests of gpfl_drake.paper.diagnostics against closed-form values: the first exit from the
-training box, and the eigenvalues of B⁻¹B̂ for a model whose inertia is a known multiple of Drake's."""
+training box, and the eigenvalues of M⁻¹M̂ for a model whose inertia is a known multiple of Drake's."""
 
 import numpy as np
 import pytest

@@ -2,7 +2,7 @@
 
 from gpfl_drake.gp_model import KERNELS
 from gpfl_drake.paper.numbers import PAPER_NMSE, PAPER_TRACKING
-from gpfl_drake.paper.study import EXPERIMENTS, GP_CONTROLLERS
+from gpfl_drake.app.controllers import EXPERIMENTS, GP_CONTROLLERS
 from helpers import N
 
 

@@ -17,7 +17,7 @@ from gpfl_drake.paper.report import (
     write_learning_report,
     write_tracking_report,
 )
-from gpfl_drake.paper.study import EXACT
+from gpfl_drake.app.controllers import EXACT
 from helpers import N, made_up_result
 
 
@@ -88,7 +88,7 @@ def test_tracking_report_writes_metrics_json_and_figures(tmp_path):
 
 def test_tracking_report_states_the_data_protocol_and_its_coverage(tmp_path):
     from gpfl_drake.coverage import coverage
-    from gpfl_drake.paper.learning import LearningConfig
+    from gpfl_drake.app.learning import LearningConfig
 
     results = {"initial_error": made_up_study()["initial_error"]}
     base = TrackingConfig(duration=1.5)

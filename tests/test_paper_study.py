@@ -1,47 +1,14 @@
-"""Tests of gpfl_drake.paper.study: the GP controllers by name in short closed-loop runs (the
-paper's Section V-C finding included), and the study's refusal of bad settings before it simulates."""
+"""Tests of gpfl_drake.paper.study: the study's runs and report entries, the data protocol's rule,
+and the study's refusal of bad settings before it simulates."""
 
 import numpy as np
 import pytest
 
-from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
-from gpfl_drake.metrics import tracking_metrics
-from gpfl_drake.paper.study import gp_controller, run_study
-from gpfl_drake.plant import PlantOptions
+from gpfl_drake.app.controllers import GP_CONTROLLERS
+from gpfl_drake.experiments import TrackingConfig
+from gpfl_drake.paper.study import run_study
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
-
-
-@pytest.mark.parametrize("kernel", ["se", "gip"])
-@pytest.mark.parametrize("controller", ["GP-FL", "GP-FL-DCE", "FF-PD"])
-def test_short_closed_loop_run(gp_models, kernel, controller):
-    config = TrackingConfig(duration=0.5)
-    result = run_tracking(gp_controller(gp_models[kernel], controller, config), config)
-    m = tracking_metrics(result.t, result.error, result.tau)
-    assert not m["failed"]
-    assert np.all(np.isfinite(result.tau))
-    # Inside the training region every controller tracks; the FL laws like the exact model (< 0.1°).
-    bound = 0.01 if controller == "FF-PD" else np.deg2rad(0.1)
-    assert np.abs(result.error).max() < bound
-
-
-def test_initial_error_breaks_se_gp_fl_but_not_se_gp_fl_dce(gp_models):
-    """The paper's Section V-C finding: a = Kp e is far outside the training accelerations, where
-    the SE posterior reverts to its zero mean; GP-FL-DCE evaluates the GP only at q̈ ∈ {0, 1_j}."""
-    config = TrackingConfig(duration=0.5, initial_error=0.1)
-    fl = run_tracking(gp_controller(gp_models["se"], "GP-FL", config), config)
-    dce = run_tracking(gp_controller(gp_models["se"], "GP-FL-DCE", config), config)
-    exact = run_tracking(exact_model_controller(config), config)
-    assert tracking_metrics(fl.t, fl.error, fl.tau)["failed"]
-    assert not tracking_metrics(dce.t, dce.error, dce.tau)["failed"]
-    assert np.abs(dce.error[-1]).max() < 2 * np.abs(exact.error[-1]).max() + np.deg2rad(0.1)
-
-
-def test_gp_controller_refuses_a_model_for_another_plant_configuration(tiny_model):
-    with pytest.raises(ValueError, match="another robot or plant configuration"):
-        gp_controller(tiny_model, "GP-FL", TrackingConfig(plant=PlantOptions(joint_damping=5.0)))
-    with pytest.raises(ValueError, match="unknown controller 'bogus'"):
-        gp_controller(tiny_model, "bogus")
 
 
 def test_study_refuses_unknown_controllers_and_bare_strings_before_simulating():
@@ -53,30 +20,14 @@ def test_study_refuses_unknown_controllers_and_bare_strings_before_simulating():
         run_study({}, experiments="no_error")
 
 
+def test_the_default_study_runs_the_default_controllers():
+    assert run_study.__defaults__[0] == tuple(GP_CONTROLLERS)
+
+
 def test_study_recordings_need_a_meshcat(tmp_path):
     with pytest.raises(ValueError, match="recordings need a meshcat"):
         run_study({}, base=TrackingConfig(duration=0.01), recordings=tmp_path)
     assert not list(tmp_path.iterdir())
-
-
-def test_opt_in_controllers_are_not_in_the_default_study():
-    from gpfl_drake.paper.study import GP_CONTROLLERS, OPT_IN_CONTROLLERS
-
-    assert tuple(GP_CONTROLLERS) == ("GP-FL", "GP-FL-DCE", "FF-PD")
-    assert run_study.__defaults__[0] == tuple(GP_CONTROLLERS)
-    assert OPT_IN_CONTROLLERS == ("GP-FL (supervised)", "GP-FL-DCE (PD B̂)")
-    assert not set(OPT_IN_CONTROLLERS) & set(GP_CONTROLLERS)
-
-
-def test_pd_b_hat_dce_equals_gp_fl_dce_where_b_hat_is_positive_definite(gp_models):
-    """Where B̂ is positive definite the floor leaves it alone: the same torques as GP-FL-DCE, to the
-    round-off of forming B̂ a + n̂ (numpy's product here, the compiled pass's own in GP-FL-DCE)
-    grown over 300 closed-loop steps; a floor that changed B̂ would move them by orders more."""
-    config = TrackingConfig(duration=0.3)
-    for kernel in ("se", "gip"):
-        pd = run_tracking(gp_controller(gp_models[kernel], "GP-FL-DCE (PD B̂)", config), config)
-        plain = run_tracking(gp_controller(gp_models[kernel], "GP-FL-DCE", config), config)
-        np.testing.assert_allclose(pd.tau, plain.tau, rtol=1e-7, atol=1e-5)
 
 
 def test_supervised_study_entry_switches_before_the_unsupervised_failure_and_reports_it(gp_models):
@@ -100,7 +51,7 @@ def test_default_training_data_cover_the_positions_of_the_study_references():
     smallest multiple of 0.05 rad that does; the old ±0.3 rad data cover no joint."""
     from dataclasses import replace
 
-    from gpfl_drake.paper.learning import LearningConfig
+    from gpfl_drake.app.learning import LearningConfig
     from gpfl_drake.paper.study import REFERENCE_SEEDS, covering_amplitude, data_coverage, reference_states
     from gpfl_drake.plant import NOMINAL_Q0
 
@@ -122,8 +73,8 @@ def test_default_training_data_cover_the_positions_of_the_study_references():
 def test_collected_default_training_set_covers_the_reference_positions_clear_of_the_limits(controller_plant):
     """The arm, which lags the excitation (PD without a model), still spans the reference's
     positions on seeds 0-3 and stays clear of the joint limits (no limit forces in the torques)."""
+    from gpfl_drake.app.learning import LearningConfig
     from gpfl_drake.collection import collect_dataset
-    from gpfl_drake.paper.learning import LearningConfig
     from gpfl_drake.paper.study import data_coverage
     from gpfl_drake.plant import joint_limits
 

@@ -53,4 +53,21 @@ def test_a_new_process_loads_the_kernels_from_the_disk_cache(cache):
             "print(kernel_compilations())")
     out = subprocess.run([sys.executable, "-c", code, *paths.values()], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "0"
-    assert kernel_compilations() >= 0
+
+
+def test_compilations_are_signatures_less_cache_hits(monkeypatch):
+    """The count on stand-ins of numba dispatchers: 3 signatures with 1 cache hit and 2 with 2 are 2
+    compilations; a module outside the kernel cache's prefix is not counted."""
+    import types
+
+    def dispatcher(signatures, hits):
+        return types.SimpleNamespace(signatures=signatures, stats=types.SimpleNamespace(cache_hits=hits))
+
+    before = kernel_compilations()
+    module = types.ModuleType("gpfl_drake._kernels.standin")
+    module.a, module.b = dispatcher(["s1", "s2", "s3"], {"s1": 1}), dispatcher(["s1", "s2"], {"s1": 1, "s2": 1})
+    other = types.ModuleType("elsewhere.standin")
+    other.c = dispatcher(["s1"], {})
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    monkeypatch.setitem(sys.modules, other.__name__, other)
+    assert kernel_compilations() == before + 2

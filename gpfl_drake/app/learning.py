@@ -1,10 +1,15 @@
-"""The learning experiment of Section V-A: collect → train SE and GIP → evaluate, with a file cache."""
+"""Learning, as every study does it: the data protocol and training settings (:class:`LearningConfig`),
+collect → train → evaluate (:func:`run_learning`, the paper's Section V-A), and the file cache of
+data sets and models with its keys.
+
+Status lines go to the ``logging`` logger of this module (the command lines show them at INFO).
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
-import sys
+import logging
 import time
 import warnings
 from dataclasses import asdict, dataclass, replace
@@ -12,13 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake import __version__
+from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.data import DataFileError, InverseDynamicsDataset
 from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
 from gpfl_drake.gp_model import KERNELS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
 from gpfl_drake.metrics import nmse_percent
-from gpfl_drake.plant import PlantOptions, joint_names, joint_types, make_controller_plant, plant_fingerprint
+from gpfl_drake.plant import PlantOptions, joint_names, make_controller_plant, plant_fingerprint
+
+log = logging.getLogger(__name__)
 
 
 #: Revision of the excitation's construction in the cache keys (2: each joint's room measured below
@@ -38,8 +45,11 @@ class LearningConfig:
     that does so (:func:`gpfl_drake.paper.study.covering_amplitude`, :mod:`gpfl_drake.coverage`):
     1.1 rad peak for the training seeds 1 and 2, 1.05 for 3. The references reach 0.79-0.82 rad
     from q0 on every joint; the 1 Hz excitation's speeds (3-6 rad/s) stay below the references'
-    (up to 13 rad/s): positions are the rule, speeds are reported (docs/results.md). The old
-    narrow protocol, ±0.3 rad peak 0.2 rad from the limits, is ``amplitude=0.3, limit_margin=0.2``.
+    (up to 13 rad/s): positions are the rule, speeds are reported (docs/results.md). The narrow
+    protocol, ±0.3 rad peak 0.2 rad from the limits, is ``amplitude=0.3, limit_margin=0.2``.
+
+    The data defaults are :class:`~gpfl_drake.collection.CollectionConfig`'s and the training
+    defaults :class:`~gpfl_drake.gp.TrainingOptions`', stated there once.
 
     Attributes
     ----------
@@ -77,17 +87,17 @@ class LearningConfig:
 
     train_seed: int = 1
     test_seed: int = 2
-    duration: float = 50.0
-    torque_noise_std: float = 0.0
-    amplitude: float = 1.1
-    amplitude_measure: str = "peak"
-    limit_margin: float = 0.1
-    subset_size: int = 500
-    max_iterations: int = 200
-    per_output: bool = True
-    candidates: int = 1
-    selection_size: int = 1000
-    select_noise: bool = True
+    duration: float = CollectionConfig.duration
+    torque_noise_std: float = CollectionConfig.torque_noise_std
+    amplitude: float = CollectionConfig.amplitude
+    amplitude_measure: str = CollectionConfig.amplitude_measure
+    limit_margin: float = CollectionConfig.limit_margin
+    subset_size: int = TrainingOptions.subset_size
+    max_iterations: int = TrainingOptions.max_iterations
+    per_output: bool = TrainingOptions.per_output
+    candidates: int = TrainingOptions.candidates
+    selection_size: int = TrainingOptions.selection_size
+    select_noise: bool = TrainingOptions.select_noise
     friction: bool = True
     plant: PlantOptions = PlantOptions()
 
@@ -113,11 +123,11 @@ class LearningConfig:
     def data_key(self, which: str) -> str:
         """Cache key of a data set: only what changes the collected samples."""
         seed = {"train": self.train_seed, "test": self.test_seed}[which]
-        return _digest({"collection": asdict(self.collection(seed)), "which": which, "version": __version__, "excitation": EXCITATION})
+        return digest({"collection": asdict(self.collection(seed)), "which": which, "version": __version__, "excitation": EXCITATION})
 
     def model_key(self, kernel: str, fingerprint: str) -> str:
         """Cache key of a fitted model: the whole configuration, the robot and the library version."""
-        return _digest({"config": asdict(self), "kernel": kernel, "fingerprint": fingerprint, "version": __version__,
+        return digest({"config": asdict(self), "kernel": kernel, "fingerprint": fingerprint, "version": __version__,
                         "excitation": EXCITATION, "training": SEARCH_REVISION})
 
 
@@ -141,7 +151,7 @@ OPTIONS = {
 def add_learning_arguments(parser) -> None:
     """Add :data:`OPTIONS` and ``--no-friction`` to an ``argparse`` parser, defaults from ``LearningConfig()``."""
     defaults = LearningConfig()
-    group = parser.add_argument_group("training data and models (defaults: gpfl_drake.paper.learning.LearningConfig)")
+    group = parser.add_argument_group("training data and models (defaults: gpfl_drake.app.learning.LearningConfig)")
     for flag, (field, kind, text) in OPTIONS.items():
         group.add_argument(flag, dest=f"learning_{field}", type=kind, default=getattr(defaults, field), help=f"{text} (default %(default)s)",
                            choices=("peak", "std") if field == "amplitude_measure" else None)
@@ -164,13 +174,9 @@ def learning_from_args(args) -> LearningConfig:
         raise ValueError(f"these settings do not go together: {whole}") from None
 
 
-def _digest(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:12]
-
-
-def _sayer(progress: bool | None):
-    """Status lines on stderr, unless ``progress`` is False (quiet)."""
-    return (lambda msg: None) if progress is False else (lambda msg: print(msg, file=sys.stderr, flush=True))
+def digest(obj, length: int = 12) -> str:
+    """A cache key: the first ``length`` hex digits of the SHA-256 of ``obj`` as sorted JSON."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:length]
 
 
 def _json(value):
@@ -181,7 +187,7 @@ def _mismatch(dataset: InverseDynamicsDataset, collection: CollectionConfig, pla
     """Why a cached data set does not belong to ``collection`` on ``plant`` (None if it does)."""
     if tuple(dataset.joint_names) != joint_names(plant):
         return f"joints {tuple(dataset.joint_names)}, this robot's {joint_names(plant)}"
-    theirs, ours = dataset.meta.get("plant_fingerprint"), plant_fingerprint(plant)
+    theirs, ours = dataset.plant_fingerprint, plant_fingerprint(plant)
     if theirs != ours:
         return f"plant fingerprint {str(theirs)[:12]}…, this robot's {ours[:12]}…"
     if _json(dataset.meta.get("config")) != _json(collection.to_meta()):
@@ -191,7 +197,6 @@ def _mismatch(dataset: InverseDynamicsDataset, collection: CollectionConfig, pla
 
 def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None, progress: bool | None = None) -> InverseDynamicsDataset:
     """The training (``which="train"``) or test data set, from ``cache_dir`` when present."""
-    _say = _sayer(progress)
     seed = {"train": config.train_seed, "test": config.test_seed}[which]
     path = Path(cache_dir) / f"data-{which}-{config.data_key(which)}.npz" if cache_dir else None
     plant = make_controller_plant(config.plant)
@@ -204,10 +209,9 @@ def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None, 
             warnings.warn(f"cached data set {path} was not made for this robot and configuration ({mismatch}); "
                           "collecting anew", RuntimeWarning, stacklevel=2)
         except DataFileError as exc:
-            _say(f"cached data set unusable, collecting anew: {exc}")
-    _say(f"collecting the {which} set (seed {seed}, {config.duration:g} s at 1 kHz)")
+            log.info(f"cached data set unusable, collecting anew: {exc}")
+    log.info(f"collecting the {which} set (seed {seed}, {config.duration:g} s at 1 kHz)")
     dataset = collect_dataset(config.collection(seed), progress=progress)
-    dataset.meta["joint_types"] = list(joint_types(plant))
     if path is not None:
         dataset.save(path)
     return dataset
@@ -216,7 +220,6 @@ def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None, 
 def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDataset, cache_dir: Path | None,
                   progress: bool | None = None) -> GPInverseDynamics:
     """A fitted model for ``kernel``, from ``cache_dir`` when present (checked against the plant)."""
-    _say = _sayer(progress)
     if kernel not in KERNELS:
         raise ValueError(f"unknown kernel {kernel!r}; choose from {KERNELS}")
     fingerprint = plant_fingerprint(make_controller_plant(config.plant))
@@ -225,13 +228,13 @@ def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDat
         try:
             return GPInverseDynamics.load(path, expected_fingerprint=fingerprint)
         except ModelFileError as exc:
-            _say(f"cached model unusable, training anew: {exc}")
-    _say(f"training the {kernel.upper()} model ({len(train)} points; hyperparameters on {config.subset_size})")
+            log.info(f"cached model unusable, training anew: {exc}")
+    log.info(f"training the {kernel.upper()} model ({len(train)} points; hyperparameters on {config.subset_size})")
     start = time.perf_counter()
     options = config.training_options() if progress is not False else replace(config.training_options(), verbose=False)
     model = train_inverse_dynamics(train, kernel, options=options, friction=config.friction)
     model.info["train_seconds"] = time.perf_counter() - start
-    _say(f"  {kernel.upper()} trained in {model.info['train_seconds']:.1f} s")
+    log.info(f"  {kernel.upper()} trained in {model.info['train_seconds']:.1f} s")
     if path is not None:
         model.save(path)
     return model

@@ -1,8 +1,8 @@
-"""GP control when the nominal model is wrong (issues #13, #16): a true robot that differs from its URDF.
+"""GP control when the nominal model is wrong a true robot that differs from its URDF.
 
 :mod:`~gpfl_drake.mismatch.options` holds the true robot's options (:class:`TrueRobot`: payload,
 joint friction, link-mass errors, sensor noise; :func:`default_robot`, the study's scenario, and
-:func:`held_out_robot`, the second scenario of #16; no pydrake); :mod:`~gpfl_drake.mismatch.world`
+:func:`held_out_robot`, the held-out scenario; no pydrake); :mod:`~gpfl_drake.mismatch.world`
 builds it in Drake and gives the nominal and oracle models; :mod:`~gpfl_drake.mismatch.study` runs
 the study of ``examples/mismatch.py``; :mod:`~gpfl_drake.mismatch.coverage` collects data that
 cover the task (the reference-like excitation); :mod:`~gpfl_drake.mismatch.ablation` measures each

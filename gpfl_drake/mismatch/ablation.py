@@ -1,4 +1,4 @@
-"""Issue #16: which lever makes a learned controller beat the wrong URDF, measured one at a time.
+"""Which lever makes a learned controller beat the wrong URDF, measured one at a time.
 
 A :class:`Variant` is one way to get a learned model: the data protocol (:data:`PROTOCOLS`), the
 number of training samples, the kernel, black-box or residual form, the control law and the
@@ -15,14 +15,16 @@ interrupted run resumes.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from gpfl_drake.app.controllers import EXPERIMENTS
+from gpfl_drake.app.learning import digest
+from gpfl_drake.app.threads import limited_threads
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.experiments import TrackingConfig, run_tracking
@@ -30,10 +32,9 @@ from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
 from gpfl_drake.gp_model import GPInverseDynamics, train_inverse_dynamics
 from gpfl_drake.mismatch.coverage import EXCITATION_SEEDS, ReferenceExcitation, collect_on_references, distance_to_task, task_states
 from gpfl_drake.mismatch.options import SCENARIOS, TrueRobot
-from gpfl_drake.mismatch.study import NOMINAL, ORACLE, one_thread, steady_state
-from gpfl_drake.mismatch.world import nominal_model, oracle_model
-from gpfl_drake.paper.study import EXPERIMENTS
-from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, joint_limits, joint_types
+from gpfl_drake.mismatch.study import NOMINAL, ORACLE, steady_state
+from gpfl_drake.mismatch.world import TrueWorld, nominal_model, oracle_model
+from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, joint_limits
 from gpfl_drake.progress import bar
 from gpfl_drake.residual import ResidualInverseDynamics, residual_dataset
 from gpfl_drake.systems import ModelBasedController
@@ -129,10 +130,10 @@ def training_key(options: TrainingOptions) -> dict:
     return {**{k: v for k, v in asdict(options).items() if k != "verbose"}, "revision": SEARCH_REVISION}
 
 
-#: The ablation's rows: the issue's starting point, then one lever at a time (see docs/mismatch.md).
+#: The ablation's rows: the study's starting point, then one lever at a time (see docs/mismatch.md).
 ABLATION = (
-    Variant("paper data, SE black-box", "start (#13 defaults)", kernel="se", residual=False),
-    Variant("paper data, GIP black-box", "start (#13 defaults)", residual=False),
+    Variant("paper data, SE black-box", "start (study defaults)", kernel="se", residual=False),
+    Variant("paper data, GIP black-box", "start (study defaults)", residual=False),
     Variant("paper data, SE residual", "residual form", kernel="se"),
     Variant("paper data, GIP residual", "residual form"),
     Variant("paper data ×3.3 (50 s), GIP residual", "more points", samples=5000),
@@ -150,7 +151,7 @@ CHOSEN = ABLATION[7]
 
 
 def _digest(*parts) -> str:
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return digest(list(parts), 16)
 
 
 class Cache:
@@ -167,13 +168,12 @@ class Cache:
         if variant.protocol == "reference":
             data = collect_on_references(robot, ReferenceExcitation(num_references=variant.samples // (5 * RATE)), self.plant, self.progress)
         else:
-            shape = {"amplitude": 0.3, "amplitude_measure": "peak", "cutoff_hz": 1.0}
+            shape = {"amplitude": 0.3, "amplitude_measure": "peak", "cutoff_hz": 1.0, "limit_margin": 0.2}
             if variant.protocol == "matched":
                 m = matched_noise()
-                shape = {"amplitude": m["amplitude"], "amplitude_measure": "std", "cutoff_hz": m["cutoff_hz"]}
+                shape = {"amplitude": m["amplitude"], "amplitude_measure": "std", "cutoff_hz": m["cutoff_hz"], "limit_margin": 0.2}
             config = CollectionConfig(duration=variant.samples / RATE, seed=TRAIN_SEED, plant=self.plant, **shape)
-            data = collect_dataset(config, progress=self.progress, robot=robot)
-            data.meta["joint_types"] = list(joint_types(self.nominal.plant))
+            data = collect_dataset(config, progress=self.progress, world=TrueWorld(robot))
         self.folder.mkdir(parents=True, exist_ok=True)
         data.save(path)
         return data
@@ -181,7 +181,7 @@ class Cache:
     def model(self, variant: Variant, robot: TrueRobot):
         data = self.data(variant, robot)
         path = self.folder / f"model-{_digest(variant.model_key(), robot.to_dict(), asdict(self.plant), TRAIN_SEED)}.npz"
-        fingerprint = data.meta["plant_fingerprint"]
+        fingerprint = data.plant_fingerprint
         if path.is_file():
             gp = GPInverseDynamics.load(path, expected_fingerprint=fingerprint)
         else:
@@ -205,7 +205,7 @@ def evaluate(make, robot: TrueRobot, omegas=OMEGAS, experiments=("no_error",), s
                 reference = config.reference()
                 reference.check_limits(lower, upper, horizon)
                 try:
-                    entry = steady_state(run_tracking(make(config), config, reference=reference, robot=robot))
+                    entry = steady_state(run_tracking(make(config), config, reference=reference, world=TrueWorld(robot)))
                 except RuntimeError as exc:  # a non-finite torque stops the run
                     entry = {"error_deg": float("nan"), "joint": 0, "early_deg": None, "failed": True, "failure_time": None, "stopped": str(exc)}
                 out.setdefault(experiment, {}).setdefault(str(omega), {})[str(seed)] = entry
@@ -259,7 +259,7 @@ def run_ablation(out, cache_folder, variants=ABLATION, seeds=SEEDS, horizon: flo
     cache = Cache(cache_folder, progress=progress)
     todo = [v for v in variants if v.name not in record["rows"]]
     runs_each = len(OMEGAS) * len(seeds)
-    with one_thread(), bar((2 if "baselines" not in record else 0) * runs_each + len(todo) * runs_each, "ablation runs", progress,
+    with limited_threads(1), bar((2 if "baselines" not in record else 0) * runs_each + len(todo) * runs_each, "ablation runs", progress,
                            unit="run") as shown:
         if "baselines" not in record:
             record["baselines"] = _baselines(cache, robot, ("no_error",), seeds, horizon, shown)
@@ -293,7 +293,7 @@ def run_targets(out, cache_folder, variant: Variant = CHOSEN, seeds=SEEDS, horiz
     cache = Cache(cache_folder, progress=progress)
     todo = [name for name in SCENARIOS if name not in record["rows"]]
     runs_each = len(OMEGAS) * len(seeds) * len(EXPERIMENTS)
-    with one_thread(), bar(3 * runs_each * len(todo), "target runs", progress, unit="run") as shown:
+    with limited_threads(1), bar(3 * runs_each * len(todo), "target runs", progress, unit="run") as shown:
         for name in todo:
             robot = SCENARIOS[name]()
             shown.set_postfix_str(name)

@@ -1,4 +1,4 @@
-"""Training data that cover the task's states: the reference-like excitation of issue #16.
+"""Training data that cover the task's states: the reference-like excitation.
 
 The paper's protocol (PD on 1 Hz filtered noise, ±0.3 rad) stays within 3-5 rad/s, while the
 paper's reference ``r_j = q0_j + A t sin(2π F_j t)`` (``F_j ~ N(0.5, 1)``, ``A = 0.165 rad/s``)
@@ -21,10 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpfl_drake.data import InverseDynamicsDataset, central_difference
+from gpfl_drake.collection import logged_samples as samples_from_log
+from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.experiments import TrackingConfig, run_tracking
 from gpfl_drake.mismatch.options import TrueRobot
-from gpfl_drake.mismatch.world import make_true_controller_plant, nominal_model, true_fingerprint
+from gpfl_drake.mismatch.world import TrueWorld, make_true_controller_plant, nominal_model, true_fingerprint
+from gpfl_drake.novelty import data_weights, nearest_squared_distance
 from gpfl_drake.plant import PlantOptions, joint_limits, joint_types
 from gpfl_drake.progress import bar
 from gpfl_drake.systems import ModelBasedController
@@ -96,15 +98,13 @@ def excitation_seeds(excitation: ReferenceExcitation, plant: PlantOptions = Plan
 
 def logged_samples(result, robot: TrueRobot, run_seed: int, dt: float, downsample: int):
     """``(q, v, vdot, tau)`` as the robot's sensors log one tracking run ``result``: its true state
-    plus the run's state noise, accelerations by central differences, torques plus the torque noise."""
+    plus the run's state noise, then :func:`gpfl_drake.collection.logged_samples` (central
+    differences, down-sampling), torques plus the torque noise."""
     x = np.hstack([result.q, result.v])
     n = result.q.shape[1]
     if robot.noise.on_state:
         x = x + robot.noise.state_noise(run_seed, int(np.ceil(result.t[-1] / dt)) + 2, n)[np.rint(result.t / dt).astype(int)]
-    q, v, tau = x[1:-1, :n], x[1:-1, n:], result.tau[1:-1]
-    vdot = central_difference(x[:, n:], dt)
-    keep = slice(0, None, downsample)
-    q, v, vdot, tau = q[keep], v[keep], vdot[keep], tau[keep]
+    q, v, vdot, tau = samples_from_log(x, result.tau, dt, downsample)
     if robot.noise.torque_std > 0:
         tau = tau + robot.noise.torque_noise(run_seed, tau.shape)
     return q, v, vdot, tau
@@ -113,7 +113,7 @@ def logged_samples(result, robot: TrueRobot, run_seed: int, dt: float, downsampl
 def collect_on_references(robot: TrueRobot, excitation: ReferenceExcitation = ReferenceExcitation(),
                           plant: PlantOptions = PlantOptions(), progress=None) -> InverseDynamicsDataset:
     """The reference-like data set of ``robot`` (see the module docstring); metadata as
-    :func:`~gpfl_drake.collection.collect_dataset` with ``robot=`` (``plant_fingerprint`` the true robot's)."""
+    :func:`~gpfl_drake.collection.collect_dataset` on a :class:`~gpfl_drake.mismatch.world.TrueWorld` (``plant_fingerprint`` the true robot's)."""
     if not isinstance(robot, TrueRobot):
         raise TypeError(f"robot must be a gpfl_drake.mismatch.TrueRobot, got {robot!r}")
     nominal = nominal_model(plant)
@@ -124,16 +124,16 @@ def collect_on_references(robot: TrueRobot, excitation: ReferenceExcitation = Re
             config = TrackingConfig(duration=excitation.duration, seed=seed, omega=excitation.omega, zeta=excitation.zeta, plant=plant)
             controller = ModelBasedController(nominal, "fl", *config.gains(), joint_names=nominal.joint_names,
                                               plant_fingerprint=nominal.fingerprint, name="nominal FL (excitation)")
-            result = run_tracking(controller, config, robot=robot)
+            result = run_tracking(controller, config, world=TrueWorld(robot))
             parts.append(logged_samples(result, robot, seed, plant.time_step, excitation.downsample))
             shown.update(1)
     q, v, vdot, tau = (np.concatenate(arrays) for arrays in zip(*parts))
     meta = {"source": "gpfl_drake.mismatch.coverage.collect_on_references", "excitation": excitation.to_meta(),
             "reference_seeds": seeds, "acceleration": "central difference of logged velocities", "raw_dt": plant.time_step,
-            "plant_fingerprint": true_fingerprint(robot, make_true_controller_plant(robot, plant)),
-            "nominal_fingerprint": nominal.fingerprint, "robot": robot.to_dict(),
-            "joint_types": list(joint_types(nominal.plant))}
-    return InverseDynamicsDataset(q, v, vdot, tau, plant.time_step * excitation.downsample, nominal.joint_names, meta)
+            "nominal_fingerprint": nominal.fingerprint, "robot": robot.to_dict()}
+    return InverseDynamicsDataset(q, v, vdot, tau, plant.time_step * excitation.downsample, nominal.joint_names, meta,
+                                  joint_types=joint_types(nominal.plant),
+                                  plant_fingerprint=true_fingerprint(robot, make_true_controller_plant(robot, plant)))
 
 
 def task_states(seeds=(0, 1, 2, 3), horizon: float = 5.0, after: float = 1.0, step: float = 0.01,
@@ -149,8 +149,6 @@ def distance_to_task(data: InverseDynamicsDataset, states: dict) -> dict:
     of the distance to the nearest training input, each input scaled by the task's own standard
     deviation (all seeds together), so 1 is one task-std along one input
     (:func:`gpfl_drake.novelty.nearest_squared_distance`)."""
-    from gpfl_drake.novelty import data_weights, nearest_squared_distance
-
     weights = data_weights(np.vstack(list(states.values())))
     out = {}
     for seed, X in states.items():

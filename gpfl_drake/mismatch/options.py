@@ -307,7 +307,7 @@ def default_robot(payload_mass: float = 5.0, friction_scale: float = 1.0) -> Tru
 
 
 def held_out_robot() -> TrueRobot:
-    """The second scenario of issue #16, fixed before any run of it and never used for a choice.
+    """The held-out scenario, fixed before any run of it and never used for a choice.
 
     Everything :func:`default_robot` has, changed: an 8 kg payload (instead of 5 kg), a uniform
     cylinder of radius 0.06 m and length 0.2 m whose centre sits 0.2 m along z of ``iiwa_link_7``
@@ -322,5 +322,5 @@ def held_out_robot() -> TrueRobot:
                    noise=replace(robot.noise, seed=1))
 
 
-#: The study's scenarios by name: the default one (every choice of issue #16 made on it) and the held-out one.
+#: The study's scenarios by name: the default one (every choice of the ablation made on it) and the held-out one.
 SCENARIOS = {"default": default_robot, "held_out": held_out_robot}

@@ -5,13 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from gpfl_drake.plotting import _save  # first: it selects matplotlib's headless backend
+import numpy as np
 
-import matplotlib.pyplot as plt  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from gpfl_drake.mismatch.study import FF_PD  # noqa: E402
+from gpfl_drake.mismatch.study import FF_PD
+from gpfl_drake.plotting import figure, save
 
 TITLES = {"no_error": "experiment 1 (e(0) = 0)", "initial_error": "experiment 2 (e(0) = 0.1 rad)"}
 
@@ -83,7 +80,7 @@ WINDOWS = {"error_deg": "max |e|, t > 1 s", "early_deg": "max |e|, 1 s < t ≤ 2
 def omega_figure(steady: dict, omegas, path) -> Path:
     """Steady-state error against ω for every controller (log-log): one column per experiment, one
     row per window (t > 1 s; 1 s < t ≤ 2 s); failed runs (|e| > 0.25 rad at some time) ringed."""
-    fig, axes = plt.subplots(len(WINDOWS), len(steady), figsize=(6.5 * len(steady), 4.4 * len(WINDOWS)), squeeze=False)
+    fig, axes = figure(len(WINDOWS), len(steady), figsize=(6.5 * len(steady), 4.4 * len(WINDOWS)), squeeze=False)
     for row, (key, what) in enumerate(WINDOWS.items()):
         for ax, (experiment, runs) in zip(axes[row], steady.items()):
             for label, by_omega in runs.items():
@@ -95,13 +92,13 @@ def omega_figure(steady: dict, omegas, path) -> Path:
             ax.set_title(TITLES.get(experiment, experiment))
             ax.grid(alpha=0.3, which="both")
     axes[0, 0].legend(fontsize=7, ncol=2)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def payload_figure(sweep: dict, path) -> Path:
     """Steady-state error against payload mass: one column per ω, one row per window (as :func:`omega_figure`)."""
     masses, omegas = sweep["masses"], sweep["omegas"]
-    fig, axes = plt.subplots(len(WINDOWS), len(omegas), figsize=(6.5 * len(omegas), 4.4 * len(WINDOWS)), squeeze=False)
+    fig, axes = figure(len(WINDOWS), len(omegas), figsize=(6.5 * len(omegas), 4.4 * len(WINDOWS)), squeeze=False)
     labels = list(sweep["steady_state"][str(masses[0])])
     for row, (key, what) in enumerate(WINDOWS.items()):
         for ax, omega in zip(axes[row], omegas):
@@ -112,7 +109,7 @@ def payload_figure(sweep: dict, path) -> Path:
             ax.set_title(f"{TITLES.get(sweep['experiment'], sweep['experiment'])}, ω = {omega:g}")
             ax.grid(alpha=0.3, which="both")
     axes[0, 0].legend(fontsize=7, ncol=2)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def write_study_report(results: dict, out) -> str:
@@ -150,7 +147,7 @@ def write_payload_report(sweep: dict, out) -> str:
     return "\n".join(lines)
 
 
-# ---- issue #16: the ablation and the target table (gpfl_drake.mismatch.ablation) ----
+# ---- the ablation and the target table (gpfl_drake.mismatch.ablation) ----
 
 def _fmt(x: float) -> str:
     return "stopped" if not np.isfinite(x) else f"{x:.3g}"
@@ -194,7 +191,7 @@ def _learned_label(record: dict) -> str:
 
 def target_table(record: dict) -> str:
     """Per scenario, experiment and ω: nominal FL's and the learned controller's worst max |e| over
-    the seeds, their ratio, and whether it is at most 1/2 (the issue's target); the oracle's beside."""
+    the seeds, their ratio, and whether it is at most 1/2 (the target); the oracle's beside."""
     label = _learned_label(record)
     lines = [f"| scenario | experiment | ω | nominal FL [deg] | {label} [deg] | ratio | ≤ 1/2 | largest per-seed ratio | "
              "runs failed (nominal / learned) | oracle FL [deg] |", "|---" * 10 + "|"]
@@ -217,7 +214,7 @@ def ablation_figure(record: dict, path) -> Path:
     omegas = [str(float(w)) for w in record["settings"]["omegas"]]
     nominal = _worst(record["baselines"]["nominal FL"])["no_error"]
     names = ["oracle FL", *record["rows"]]
-    fig, ax = plt.subplots(figsize=(8.5, 0.42 * len(names) + 1.5))
+    fig, ax = figure(figsize=(8.5, 0.42 * len(names) + 1.5))
     y = np.arange(len(names))
     for i, w in enumerate(omegas):
         runs = [record["baselines"]["oracle FL"]] + [row["runs"] for row in record["rows"].values()]
@@ -231,7 +228,7 @@ def ablation_figure(record: dict, path) -> Path:
     ax.set_title("Ablation, default scenario, experiment 1")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="x")
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def target_figure(record: dict, path) -> Path:
@@ -239,7 +236,7 @@ def target_figure(record: dict, path) -> Path:
     rows = record["rows"]
     label = _learned_label(record)
     experiments = list(next(iter(rows.values()))["nominal FL"])
-    fig, axes = plt.subplots(len(rows), len(experiments), figsize=(6 * len(experiments), 3.6 * len(rows)), squeeze=False)
+    fig, axes = figure(len(rows), len(experiments), figsize=(6 * len(experiments), 3.6 * len(rows)), squeeze=False)
     for r, (scenario, entry) in enumerate(rows.items()):
         for c, experiment in enumerate(experiments):
             ax = axes[r, c]
@@ -259,7 +256,7 @@ def target_figure(record: dict, path) -> Path:
             ax.set_title(f"{scenario}: {TITLES.get(experiment, experiment)}", fontsize=9)
             ax.grid(alpha=0.3, which="both")
     axes[0, 0].legend(fontsize=7)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def coverage_table(record: dict) -> str:

@@ -1,4 +1,4 @@
-"""The model-mismatch study (issue #13): what the paper's controllers buy over the model a user has.
+"""The model-mismatch study: what the paper's controllers buy over the model a user has.
 
 On the true robot (:func:`~gpfl_drake.mismatch.options.default_robot`: payload, joint friction,
 link-mass errors, sensor noise) data are collected with the paper's protocol (PD on a filtered
@@ -20,28 +20,29 @@ every model (and of the nominal and oracle models) on a test set from the true r
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import sys
+import logging
 import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import torch
 
+from gpfl_drake.app.controllers import EXPERIMENTS, FF_PD_GAINS
+from gpfl_drake.app.threads import limited_threads
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.experiments import TrackingConfig, run_tracking
 from gpfl_drake.gp import TrainingOptions
 from gpfl_drake.gp_model import KERNELS, train_inverse_dynamics
 from gpfl_drake.metrics import nmse_percent, tracking_metrics
 from gpfl_drake.mismatch.options import Payload, TrueRobot, default_robot
-from gpfl_drake.mismatch.world import nominal_model, oracle_model
-from gpfl_drake.paper.study import EXPERIMENTS, FF_PD_GAINS
-from gpfl_drake.plant import PlantOptions, joint_limits, joint_types
+from gpfl_drake.mismatch.world import TrueWorld, nominal_model, oracle_model
+from gpfl_drake.plant import PlantOptions, joint_limits
 from gpfl_drake.progress import bar
 from gpfl_drake.residual import train_residual
 from gpfl_drake.systems import ModelBasedController
 from gpfl_drake.validation import real
+
+log = logging.getLogger(__name__)
 
 DEG = 180.0 / np.pi
 NOMINAL, ORACLE, FF_PD = "nominal FL", "oracle FL", "FF-PD (nominal)"
@@ -64,8 +65,10 @@ class MismatchConfig:
     train_duration, test_duration : float
         Seconds of data per set (the paper's 50 s, 5,000 samples, is shortened here: 15 s → 1,500).
     train_seed, test_seed : int
-    amplitude : float
-        Largest excursion of the data-collection reference [rad] (the paper's job: 0.3).
+    amplitude, limit_margin : float
+        Largest excursion of the data-collection reference [rad] and the distance it keeps from
+        the joint limits [rad]: the narrow ±0.3 rad data, 0.2 rad clear of the limits (the study's
+        own protocol, not the library's default data rule).
     subset_size, max_iterations : int
         Points and L-BFGS iterations of the hyperparameter search (the paper's job: 500, 200).
     kernels : tuple of str
@@ -84,6 +87,7 @@ class MismatchConfig:
     train_seed: int = 1
     test_seed: int = 2
     amplitude: float = 0.3
+    limit_margin: float = 0.2
     subset_size: int = 250
     max_iterations: int = 50
     kernels: tuple = KERNELS
@@ -115,7 +119,7 @@ class MismatchConfig:
             self.tracking(w)
 
     def collection(self, seed: int, duration: float) -> CollectionConfig:
-        return CollectionConfig(duration=duration, seed=seed, amplitude=self.amplitude, plant=self.plant)
+        return CollectionConfig(duration=duration, seed=seed, amplitude=self.amplitude, limit_margin=self.limit_margin, plant=self.plant)
 
     def training_options(self) -> TrainingOptions:
         return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed, verbose=False)
@@ -131,46 +135,18 @@ class MismatchConfig:
         return d
 
 
-@contextlib.contextmanager
-def one_thread():
-    """Torch (and BLAS, through threadpoolctl where installed) on one thread inside the block: the
-    GP training's many small factorizations ran 15× slower on two threads of a shared 2-core
-    machine than on one (measured)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover
-        limiter = None
-    else:
-        limiter = threadpool_limits(limits=1)
-    try:
-        yield
-    finally:
-        if limiter is not None:
-            limiter.restore_original_limits()
-        torch.set_num_threads(previous)
-
-
-def _say(progress):
-    return (lambda msg: None) if progress is False else (lambda msg: print(msg, file=sys.stderr, flush=True))
-
-
 def collect(config: MismatchConfig, robot: TrueRobot | None = None, progress=None):
     """The training and test sets, both from the true robot (``robot``, default ``config.robot``)."""
     robot = config.robot if robot is None else robot
-    types = list(joint_types(nominal_model(config.plant).plant))
     sets = {}
     for which, seed, duration in (("train", config.train_seed, config.train_duration), ("test", config.test_seed, config.test_duration)):
-        data = collect_dataset(config.collection(seed, duration), progress=progress, robot=robot)
-        data.meta["joint_types"] = types
+        data = collect_dataset(config.collection(seed, duration), progress=progress, world=TrueWorld(robot))
         sets[which] = data
     return sets["train"], sets["test"]
 
 
 def learn(config: MismatchConfig, train, nominal, progress=None) -> dict:
     """``{(kernel, form): model}``: every kernel fitted black-box (on ``τ``) and residual (on ``τ − τ_nom``)."""
-    say = _say(progress)
     options = config.training_options()
     models = {}
     for kernel in config.kernels:
@@ -180,7 +156,7 @@ def learn(config: MismatchConfig, train, nominal, progress=None) -> dict:
                 models[kernel, form] = train_inverse_dynamics(train, kernel, options=options)
             else:
                 models[kernel, form] = train_residual(train, nominal, kernel, options=options)
-            say(f"  {kernel.upper()} {form} trained in {time.perf_counter() - start:.1f} s")
+            log.info(f"  {kernel.upper()} {form} trained in {time.perf_counter() - start:.1f} s")
     return models
 
 
@@ -248,13 +224,13 @@ def track(config: MismatchConfig, models: dict, nominal, oracle, true_fingerprin
             base = config.tracking(100.0, experiment)
             ff = ModelBasedController(nominal, "ff_pd", *FF_PD_GAINS, joint_names=nominal.joint_names,
                                       plant_fingerprint=nominal.fingerprint, name=FF_PD)
-            runs[FF_PD] = {"any": steady_state(run_tracking(ff, base, label=FF_PD, reference=reference, robot=robot))}
+            runs[FF_PD] = {"any": steady_state(run_tracking(ff, base, label=FF_PD, reference=reference, world=TrueWorld(robot)))}
             shown.update(1)
             for omega in omegas:
                 tracking = replace(base, omega=omega)
                 for label, make in controllers(models, nominal, oracle, true_fingerprint, tracking):
                     try:
-                        entry = steady_state(run_tracking(make(), tracking, label=label, reference=reference, robot=robot))
+                        entry = steady_state(run_tracking(make(), tracking, label=label, reference=reference, world=TrueWorld(robot)))
                     except RuntimeError as exc:  # the controller could not compute a finite torque: the run stops
                         entry = {"error_deg": float("nan"), "joint": 0, "early_deg": None, "failed": True, "failure_time": None,
                                  "stopped": str(exc)}
@@ -267,16 +243,15 @@ def track(config: MismatchConfig, models: dict, nominal, oracle, true_fingerprin
 def run_mismatch_study(config: MismatchConfig = MismatchConfig(), progress=None) -> dict:
     """The whole study: collect, fit, score, track. Returns a JSON-able dict (``config``,
     ``nmse_percent``, ``steady_state``, ``seconds``)."""
-    say = _say(progress)
     start = time.perf_counter()
-    with one_thread():
+    with limited_threads(1):
         nominal, oracle = nominal_model(config.plant), oracle_model(config.robot, config.plant)
-        say(f"collecting {config.train_duration:g} s + {config.test_duration:g} s of data on the true robot")
+        log.info(f"collecting {config.train_duration:g} s + {config.test_duration:g} s of data on the true robot")
         train, test = collect(config, progress=progress)
         models = learn(config, train, nominal, progress)
         nmse = accuracy(models, nominal, oracle, test)
         seconds = {"learning": time.perf_counter() - start}
-        steady = track(config, models, nominal, oracle, train.meta["plant_fingerprint"], config.robot, progress=progress)
+        steady = track(config, models, nominal, oracle, train.plant_fingerprint, config.robot, progress=progress)
     seconds["total"] = time.perf_counter() - start
     return {"config": config.to_dict(), "num_train": len(train), "num_test": len(test), "nmse_percent": nmse,
             "steady_state": steady, "seconds": seconds}
@@ -302,19 +277,18 @@ def payload_sweep(config: MismatchConfig = MismatchConfig(), masses=(0.0, 3.5, 7
     masses = tuple(real(m, "payload mass", nonnegative=True) for m in masses)
     if not masses:
         raise ValueError("payload_sweep needs at least one payload mass")
-    say = _say(progress)
     start = time.perf_counter()
     out = {"masses": list(masses), "omegas": list(omegas), "experiment": experiment, "steady_state": {}, "nmse_percent": {}}
-    with one_thread():
+    with limited_threads(1):
         nominal = nominal_model(config.plant)
         for mass in masses:
             robot = with_payload_mass(config.robot, mass)
-            say(f"payload {mass:g} kg")
+            log.info(f"payload {mass:g} kg")
             oracle = oracle_model(robot, config.plant)
             train, test = collect(config, robot, progress)
             models = learn(config, train, nominal, progress)
             out["nmse_percent"][str(mass)] = accuracy(models, nominal, oracle, test)
-            out["steady_state"][str(mass)] = track(config, models, nominal, oracle, train.meta["plant_fingerprint"], robot,
+            out["steady_state"][str(mass)] = track(config, models, nominal, oracle, train.plant_fingerprint, robot,
                                                    omegas, (experiment,), progress)[experiment]
     out["seconds"] = time.perf_counter() - start
     return out

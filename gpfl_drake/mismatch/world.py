@@ -1,12 +1,12 @@
 """The true robot in Drake: its plants, its friction and sensor systems, its fingerprint, and the
 models a user would reach for (the Drake edge of :mod:`gpfl_drake.mismatch`).
 
-- :func:`add_true_robot` adds to a diagram the iiwa with the payload welded to its last link, its
-  links' masses scaled (the URDF edited before parsing), :class:`JointFrictionSystem` feeding the
-  plant's ``applied_generalized_force`` input, and :class:`MeasuredState` adding the sensor
-  noise to the state that the controller sees. :func:`gpfl_drake.collection.collect_dataset` and
-  :func:`gpfl_drake.experiments.run_tracking` take a :class:`~gpfl_drake.mismatch.options.TrueRobot`
-  as ``robot=`` and build their plant here.
+- :class:`TrueWorld` is the true robot as a world factory (:mod:`gpfl_drake.world`): the iiwa
+  with the payload welded to its last link, its links' masses scaled (the URDF edited before
+  parsing), :class:`JointFrictionSystem` feeding the plant's ``applied_generalized_force`` input,
+  and :class:`MeasuredState` adding the sensor noise to the state that the controller sees.
+  :func:`gpfl_drake.collection.collect_dataset` and :func:`gpfl_drake.experiments.run_tracking`
+  take it as ``world=``.
 - :func:`nominal_model` is the URDF's exact inverse dynamics (what a user has: wrong);
   :func:`oracle_model` the true robot's (its payload and scaled links) plus the friction
   added analytically (an upper bound a user never has).
@@ -28,12 +28,21 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RotationalInertia, SpatialInertia
-from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from gpfl_drake.dynamics import DynamicsComponents, check_vector
+from gpfl_drake.mismatch.friction import JointFrictionModel
 from gpfl_drake.mismatch.options import JointFriction, TrueRobot
-from gpfl_drake.plant import IIWA14_URDF, ExactInverseDynamics, PlantOptions, add_iiwa, joint_names, make_controller_plant, plant_fingerprint
+from gpfl_drake.plant import (
+    IIWA14_URDF,
+    ExactInverseDynamics,
+    PlantOptions,
+    add_iiwa,
+    joint_names,
+    make_controller_plant,
+    plant_fingerprint,
+)
 from gpfl_drake.residual import ResidualInverseDynamics
+from gpfl_drake.world import World
 
 _DRAKE_NS = "http://drake.mit.edu"
 
@@ -156,74 +165,44 @@ class MeasuredState(LeafSystem):
         output.SetFromVector(self._x.Eval(context) + self._noise[k])
 
 
-@dataclass
-class RobotWorld:
-    """What :func:`add_true_robot` added: the plant (finalized), its SceneGraph and model instance,
-    the port the controller and the sensors read (``measured_state``: the plant's ``state`` plus
-    noise, or the ``state`` port itself without noise) and the robot's :func:`true_fingerprint`."""
+@dataclass(frozen=True)
+class TrueWorld:
+    """The true robot as a world factory (:mod:`gpfl_drake.world`): the plant as
+    :func:`~gpfl_drake.plant.add_iiwa` with the payload and scaled links, its friction (when there
+    is any) feeding the plant's ``applied_generalized_force`` input, and its noisy state (when there
+    is noise: drawn for ``duration`` seconds of run ``run_seed``) as the ``measured_state``.
 
-    plant: MultibodyPlant
-    scene_graph: object
-    instance: object
-    measured_state: OutputPort
-    fingerprint: str
+    The world's fingerprint is the robot's :func:`true_fingerprint`; its torque noise the robot's
+    torque sensor; its description (what a data set records) the robot's options and the nominal
+    plant's fingerprint.
+    """
 
+    robot: TrueRobot
 
-def add_true_robot(builder: DiagramBuilder, robot: TrueRobot, options: PlantOptions = PlantOptions(), run_seed: int = 0,
-                   duration: float = 0.0) -> RobotWorld:
-    """Add the true robot to ``builder``: the plant (as :func:`~gpfl_drake.plant.add_iiwa`, with the
-    payload and scaled links), its friction (when there is any) and its noisy state (when there
-    is noise: drawn for ``duration`` seconds of run ``run_seed``)."""
-    plant, scene_graph, instance = add_iiwa(builder, options, **_plant_arguments(robot))
-    n = plant.num_velocities()
-    state = plant.get_state_output_port()
-    if not robot.friction.is_zero:
-        friction = builder.AddSystem(JointFrictionSystem(robot.friction, n))
-        builder.Connect(state, friction.GetInputPort("state"))
-        builder.Connect(friction.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
-    else:
-        robot.friction.vectors(n)
-    measured = state
-    if robot.noise.on_state:
-        steps = int(np.ceil(duration / options.time_step)) + 2
-        sensor = builder.AddSystem(MeasuredState(robot.noise.state_noise(run_seed, steps, n), options.time_step))
-        builder.Connect(state, sensor.GetInputPort("state"))
-        measured = sensor.GetOutputPort("measured_state")
-    return RobotWorld(plant, scene_graph, instance, measured, true_fingerprint(robot, plant))
+    def __post_init__(self):
+        _plant_arguments(self.robot)  # a TrueRobot, or a TypeError naming what was given
 
-
-class JointFrictionModel:
-    """The friction alone as an :class:`~gpfl_drake.dynamics.InverseDynamicsModel`: ``f = τ_f(q̇)``,
-    ``M = 0``, ``n = τ_f(q̇)``, ``g = 0`` (the oracle's analytic part)."""
-
-    def __init__(self, friction: JointFriction, joint_names, fingerprint: str, nominal_fingerprint: str):
-        self.friction = friction
-        self.joint_names = tuple(joint_names)
-        self.num_joints = len(self.joint_names)
-        friction.vectors(self.num_joints)
-        self.fingerprint, self.nominal_fingerprint = fingerprint, nominal_fingerprint
-        self._zero_M, self._zero = np.zeros((self.num_joints, self.num_joints)), np.zeros(self.num_joints)
-
-    def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
-        return self.friction.torque(v)
-
-    def components(self, q, v) -> DynamicsComponents:
-        return self._components(q, check_vector(v, self.num_joints, "v"))
-
-    def _components(self, q, v) -> DynamicsComponents:
-        return DynamicsComponents(M=self._zero_M.copy(), n=self.friction.torque(v), g=self._zero.copy())
-
-    def evaluator(self):
-        return _FrictionStep(self)
-
-
-class _FrictionStep:
-    def __init__(self, model: JointFrictionModel):
-        self.components = model._components
-        self._torque = model.friction.torque
-
-    def inverse_dynamics(self, q, v, vdot):
-        return self._torque(v)
+    def __call__(self, builder: DiagramBuilder, options: PlantOptions = PlantOptions(), run_seed: int = 0,
+                 duration: float = 0.0) -> World:
+        robot = self.robot
+        plant, scene_graph, instance = add_iiwa(builder, options, **_plant_arguments(robot))
+        n = plant.num_velocities()
+        state = plant.get_state_output_port()
+        if not robot.friction.is_zero:
+            friction = builder.AddSystem(JointFrictionSystem(robot.friction, n))
+            builder.Connect(state, friction.GetInputPort("state"))
+            builder.Connect(friction.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
+        else:
+            robot.friction.vectors(n)
+        measured = state
+        if robot.noise.on_state:
+            steps = int(np.ceil(duration / options.time_step)) + 2
+            sensor = builder.AddSystem(MeasuredState(robot.noise.state_noise(run_seed, steps, n), options.time_step))
+            builder.Connect(state, sensor.GetInputPort("state"))
+            measured = sensor.GetOutputPort("measured_state")
+        description = {"robot": robot.to_dict(), "nominal_fingerprint": plant_fingerprint(make_controller_plant(options))}
+        return World(plant, scene_graph, instance, measured, plant.get_actuation_input_port(), true_fingerprint(robot, plant),
+                     torque_noise=robot.noise.torque_noise if robot.noise.torque_std > 0 else None, description=description)
 
 
 def nominal_model(options: PlantOptions = PlantOptions()) -> ExactInverseDynamics:

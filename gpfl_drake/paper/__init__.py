@@ -1,7 +1,8 @@
-"""The paper's study: its reported numbers, the learning experiment, the tracking study, the
-diagnostics that explain its outcomes, and the report (tables, figures, JSON) of the main job.
+"""The paper's study: its reported numbers, the tracking study, the diagnostics that explain its
+outcomes, the report (tables, figures, JSON) of the main job, and the wide-data fidelity comparison.
 
-Modules: :mod:`~gpfl_drake.paper.numbers`, :mod:`~gpfl_drake.paper.learning`,
-:mod:`~gpfl_drake.paper.study`, :mod:`~gpfl_drake.paper.diagnostics`, :mod:`~gpfl_drake.paper.report`.
-The rest of the library knows nothing of this wing.
+Modules: :mod:`~gpfl_drake.paper.numbers`, :mod:`~gpfl_drake.paper.study`,
+:mod:`~gpfl_drake.paper.diagnostics`, :mod:`~gpfl_drake.paper.report`, :mod:`~gpfl_drake.paper.fidelity`.
+It stands on :mod:`gpfl_drake.app` (controllers, learning) like the other studies; nothing below
+it imports it.
 """

@@ -1,8 +1,8 @@
 """Diagnostics of a learned model along a trajectory (numpy, no pydrake).
 
 Used to explain tracking outcomes: where the state leaves the training data's range, and how the
-estimated inertia compares with the true one (the closed loop with ``τ = B̂ a + n̂`` applied to
-``B q̈ + n = τ`` gives ``q̈ = B⁻¹B̂ a + …``, so eigenvalues of ``B⁻¹B̂`` far from 1, and negative ones
+estimated inertia compares with the true one (the closed loop with ``τ = M̂ a + n̂`` applied to
+``M q̈ + n = τ`` gives ``q̈ = M⁻¹M̂ a + …``, so eigenvalues of ``M⁻¹M̂`` far from 1, and negative ones
 above all, break the designed error dynamics).
 """
 
@@ -27,7 +27,7 @@ def first_exit_time(t, q, v, model) -> float | None:
 
 
 def inertia_eigenvalue_range(model, true_model, q, v) -> tuple[np.ndarray, np.ndarray]:
-    """Smallest and largest real part of ``eig(B(q)⁻¹ B̂(q))`` at each state ``[T]`` each.
+    """Smallest and largest real part of ``eig(M(q)⁻¹ M̂(q))`` at each state ``[T]`` each.
 
     ``model`` and ``true_model`` are :class:`~gpfl_drake.dynamics.InverseDynamicsModel` s; 1 is
     perfect, values near 0 or negative make feedback linearization lose (or reverse) authority.
@@ -44,7 +44,7 @@ def run_diagnostics(result, model, true_model, q0, failure_time: float | None, e
     """Why a GP run tracked or failed: where its state left the training data and how its inertia
     estimate compared with the true one, up to the failure (or over the whole run).
 
-    Returns a JSON-able dict; ``B⁻¹B̂`` is evaluated at every ``every``-th sample.
+    Returns a JSON-able dict; ``M⁻¹M̂`` is evaluated at every ``every``-th sample.
     """
     t, q, v = result.t, result.q, result.v
     stop = len(t) if failure_time is None else int(np.searchsorted(t, failure_time))
@@ -55,7 +55,7 @@ def run_diagnostics(result, model, true_model, q0, failure_time: float | None, e
     low = np.flatnonzero(lo < 0.5)
     return {
         "left_training_range_at": first_exit_time(t, q, v, model),
-        "min_eig_Binv_Bhat_before_failure": float(lo.min()),
+        "min_eig_Minv_Mhat_before_failure": float(lo.min()),
         "first_time_min_eig_below_0.5": float(t[k[low[0]]]) if low.size else None,
         "max_abs_q_minus_q0_until_failure": float(np.abs(q[:stop] - q0).max()),
         "max_abs_v_until_failure": float(np.abs(v[:stop]).max()),

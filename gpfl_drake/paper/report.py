@@ -12,10 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from gpfl_drake.app.controllers import EXACT, EXPERIMENTS, SUPERVISED
 from gpfl_drake.metrics import tracking_metrics
 from gpfl_drake.paper.diagnostics import run_diagnostics
 from gpfl_drake.paper.numbers import PAPER_NMSE, PAPER_TRACKING
-from gpfl_drake.paper.study import EXACT, EXPERIMENTS, SUPERVISED, supervised_replay
+from gpfl_drake.paper.study import supervised_replay
 from gpfl_drake.plotting import error_boxplot, plot_tracking
 
 DEG = 180.0 / np.pi
@@ -72,20 +73,20 @@ def summary_table(results: dict, metrics: dict) -> str:
 
 def diagnostics_table(diagnostics: dict) -> str:
     """The diagnostics of :func:`study_diagnostics` as markdown."""
-    lines = ["| experiment | run | left training range at [s] | min eig(B⁻¹B̂) | first eig < 0.5 at [s] | max |q − q0| [rad] (training) | max |q̇| [rad/s] (training) |",
+    lines = ["| experiment | run | left training range at [s] | min eig(M⁻¹M̂) | first eig < 0.5 at [s] | max |q − q0| [rad] (training) | max |q̇| [rad/s] (training) |",
              "|---|---|---|---|---|---|---|"]
     for experiment, runs in diagnostics.items():
         for label, d in runs.items():
             t_exit = "never" if d["left_training_range_at"] is None else f"{d['left_training_range_at']:.3f}"
             t_low = "never" if d["first_time_min_eig_below_0.5"] is None else f"{d['first_time_min_eig_below_0.5']:.2f}"
-            lines.append(f"| {experiment} | {label} | {t_exit} | {d['min_eig_Binv_Bhat_before_failure']:.3f} | {t_low} | "
+            lines.append(f"| {experiment} | {label} | {t_exit} | {d['min_eig_Minv_Mhat_before_failure']:.3f} | {t_low} | "
                          f"{d['max_abs_q_minus_q0_until_failure']:.2f} ({d['train_max_abs_q_minus_q0']:.2f}) | "
                          f"{d['max_abs_v_until_failure']:.1f} ({d['train_max_abs_v']:.1f}) |")
     return "\n".join(lines)
 
 
 def supervision_records(results: dict, metrics: dict, models: dict, base) -> dict:
-    """``{experiment: {label: record}}`` for every supervised run (:data:`~gpfl_drake.paper.study.SUPERVISED`):
+    """``{experiment: {label: record}}`` for every supervised run (:data:`~gpfl_drake.app.controllers.SUPERVISED`):
     its switches (time, from, to, score; :func:`~gpfl_drake.paper.study.supervised_replay`), their
     number, its failure time, and the failure time of the unsupervised GP-FL run with the same
     kernel in the same experiment (when the study ran it). Empty when no run was supervised."""
@@ -143,7 +144,7 @@ def write_tracking_report(results: dict, models: dict, true_model, base, out: Pa
                           learning=None, coverage=None) -> str:
     """Metrics, diagnostics, figures and ``metrics.json`` of a study in ``out``; returns the printed report.
 
-    ``learning``: the :class:`~gpfl_drake.paper.learning.LearningConfig` the models were trained
+    ``learning``: the :class:`~gpfl_drake.app.learning.LearningConfig` the models were trained
     with (its data protocol goes into the report); ``coverage``: the training data against this
     run's reference (:func:`~gpfl_drake.paper.study.data_coverage`).
     """
@@ -162,11 +163,11 @@ def write_tracking_report(results: dict, models: dict, true_model, base, out: Pa
     parts += [per_joint_table(f"exact-model FL, {e} (e0 = {EXPERIMENTS[e]} rad)", metrics[e][EXACT]) for e in results if EXACT in metrics[e]]
     parts += ["\nResults (failure: |e| > 0.25 rad on any joint; real-time factor: simulated s per wall s)", summary_table(results, metrics)]
     if diagnostics:
-        parts += ["\nDiagnostics (state leaves the training inputs' range; smallest eigenvalue of B⁻¹B̂ along the run, up to failure)",
+        parts += ["\nDiagnostics (state leaves the training inputs' range; smallest eigenvalue of M⁻¹M̂ along the run, up to failure)",
                   diagnostics_table(diagnostics)]
     supervision = supervision_records(results, metrics, models, base) if models else {}
     if supervision:
-        parts += ["\nSupervision (modes: 0 = GP-FL, 1 = GP-FL-DCE with PD B̂; switches replayed from the run's inputs)",
+        parts += ["\nSupervision (modes: 0 = GP-FL, 1 = GP-FL-DCE with PD M̂; switches replayed from the run's inputs)",
                   supervision_table(supervision)]
     report = {"config": {"seed": base.seed, "duration": base.duration, "omega": base.omega, "zeta": base.zeta,
                          "frequencies": base.reference().frequencies.tolist()},

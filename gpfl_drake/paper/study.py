@@ -1,7 +1,7 @@
 """The paper's tracking study (Section V-B/C): every controller with every model in both experiments.
 
 Experiment 1 starts on the reference (``e(0) = 0``), experiment 2 with 0.1 rad (5.73°) on every
-joint; both track ``r_j(t) = q0_j + 0.165 t sin(2π F_j t)`` for 5 s at 1 kHz with ``ω = 100``,
+joint (the controllers and experiments are named in :mod:`gpfl_drake.app.controllers`); both track ``r_j(t) = q0_j + 0.165 t sin(2π F_j t)`` for 5 s at 1 kHz with ``ω = 100``,
 ``ζ = 2`` (:class:`~gpfl_drake.experiments.TrackingConfig`). The exact-model feedback
 linearization runs beside the GP controllers as the true-model baseline.
 """
@@ -14,31 +14,23 @@ from pathlib import Path
 
 import numpy as np
 
+from gpfl_drake.app.controllers import (
+    EXACT,
+    EXPERIMENTS,
+    GP_CONTROLLERS,
+    OPT_IN_CONTROLLERS,
+    SUPERVISED,
+    exact_model_controller,
+    gp_controller,
+)
+from gpfl_drake.app.learning import LearningConfig
 from gpfl_drake.coverage import Coverage, coverage, smallest_covering
 from gpfl_drake.data import InverseDynamicsDataset
-from gpfl_drake.experiments import TrackingConfig, TrackingResult, exact_model_controller, run_tracking
-from gpfl_drake.laws import FeedbackLinearizationDCE
-from gpfl_drake.paper.learning import LearningConfig
+from gpfl_drake.experiments import TrackingConfig, TrackingResult, run_tracking
 from gpfl_drake.plant import ExactInverseDynamics, joint_limits, make_controller_plant
 from gpfl_drake.progress import bar
-from gpfl_drake.supervisor import Supervisor, training_pd_floor
-from gpfl_drake.systems import ModelBasedController
 from gpfl_drake.validation import real
 
-#: Controllers of the study: name → control law (:mod:`gpfl_drake.laws`).
-GP_CONTROLLERS = {"GP-FL": "fl", "GP-FL-DCE": "fl_dce", "FF-PD": "ff_pd"}
-#: Opt-in controllers (run when named, never by default; docs/supervisor.md): GP-FL under the
-#: novelty supervisor (:class:`~gpfl_drake.supervisor.Supervisor`, its default modes), and
-#: GP-FL-DCE with B̂ made positive definite at the floor of the model's own training states.
-SUPERVISED, PD_DCE = "GP-FL (supervised)", "GP-FL-DCE (PD B̂)"
-OPT_IN_CONTROLLERS = (SUPERVISED, PD_DCE)
-#: Joint-space PD gains of the feed-forward + PD comparison [N·m/rad], [N·m·s/rad]: those of the
-#: hand-tuned data-collection controller.
-FF_PD_GAINS = (1500.0, 80.0)
-#: The paper's two experiments: name → initial error on every joint [rad].
-EXPERIMENTS = {"no_error": 0.0, "initial_error": 0.1}
-#: The true-model baseline's name in the study's results.
-EXACT = "exact FL"
 #: Reference seeds of the study's per-seed table (docs/results.md): the ones the default training
 #: data must cover (:func:`covering_amplitude`).
 REFERENCE_SEEDS = (0, 1, 2, 3)
@@ -90,33 +82,6 @@ def covering_amplitude(learning: LearningConfig = LearningConfig(), seeds=REFERE
     candidates = [round(step * k, 12) for k in range(1, int(np.floor(largest / step + 1e-9)) + 1)]
     measure = _coverer(learning, seeds, base)
     return smallest_covering(candidates, lambda a: measure(replace(learning, amplitude=a)))
-
-
-def gp_controller(model, controller: str, config: TrackingConfig = TrackingConfig(), joint_names=None,
-                  plant_fingerprint=None) -> "ModelBasedController | Supervisor":
-    """A GP controller by name (``"GP-FL"``, ``"GP-FL-DCE"``, ``"FF-PD"`` or one of
-    :data:`OPT_IN_CONTROLLERS`) with ``config``'s gains.
-
-    A model for another robot than the one ``config`` simulates (other joints, or another
-    :func:`~gpfl_drake.plant.plant_fingerprint`) is refused; ``joint_names`` and
-    ``plant_fingerprint`` default to those of that plant.
-    """
-    if controller not in GP_CONTROLLERS and controller not in OPT_IN_CONTROLLERS:
-        raise ValueError(f"unknown controller {controller!r}; choose from {sorted(GP_CONTROLLERS) + sorted(OPT_IN_CONTROLLERS)}")
-    law = GP_CONTROLLERS.get(controller)
-    kp, kd = FF_PD_GAINS if law == "ff_pd" else config.gains()
-    kernel = getattr(model, "kernel_name", "model").upper()
-    if joint_names is None or plant_fingerprint is None:  # the plant that run_tracking simulates for this config
-        exact = ExactInverseDynamics(make_controller_plant(config.plant))
-        joint_names = exact.joint_names if joint_names is None else joint_names
-        plant_fingerprint = exact.fingerprint if plant_fingerprint is None else plant_fingerprint
-    if controller == SUPERVISED:
-        return Supervisor(model, kp=kp, kd=kd, period=config.plant.time_step, joint_names=joint_names,
-                          plant_fingerprint=plant_fingerprint, name=f"{controller} ({kernel})")
-    if controller == PD_DCE:
-        law = FeedbackLinearizationDCE(pd_floor=training_pd_floor(model))
-    return ModelBasedController(model, law, kp, kd, joint_names=joint_names, plant_fingerprint=plant_fingerprint,
-                                name=f"{controller} ({kernel})")
 
 
 def supervised_replay(result: TrackingResult, model, config: TrackingConfig = TrackingConfig()):

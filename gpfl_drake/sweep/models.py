@@ -1,7 +1,7 @@
 """The sweep's models: each trained once, up front, in the parent; every task loads it from the cache.
 
 :func:`prepare_models` collects each training set and trains each (configuration, kernel) model
-once through :func:`~gpfl_drake.paper.learning.load_or_train` with a cache folder (a model already
+once through :func:`~gpfl_drake.app.learning.load_or_train` with a cache folder (a model already
 in the cache, from an earlier sweep or ``examples/track.py``, is reused), and builds its control-loop
 evaluator once, so that the compiled kernels are in the disk cache
 (:mod:`gpfl_drake.fastpath`) before any worker starts. Tasks get the file's path and load it with
@@ -16,8 +16,8 @@ import sys
 from functools import lru_cache
 from pathlib import Path
 
+from gpfl_drake.app.learning import LearningConfig, load_or_collect, load_or_train
 from gpfl_drake.gp_model import GPInverseDynamics
-from gpfl_drake.paper.learning import LearningConfig, load_or_collect, load_or_train
 from gpfl_drake.plant import make_controller_plant, plant_fingerprint
 from gpfl_drake.progress import bar
 
@@ -26,7 +26,7 @@ _KERNEL_MODULES = "gpfl_drake._kernels."
 
 
 def model_path(learning: LearningConfig, kernel: str, cache_dir) -> Path:
-    """The cache file :func:`~gpfl_drake.paper.learning.load_or_train` writes for this model."""
+    """The cache file :func:`~gpfl_drake.app.learning.load_or_train` writes for this model."""
     fingerprint = plant_fingerprint(make_controller_plant(learning.plant))
     return Path(cache_dir) / f"model-{kernel}-{learning.model_key(kernel, fingerprint)}.npz"
 

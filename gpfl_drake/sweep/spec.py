@@ -44,10 +44,10 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from gpfl_drake.app.controllers import EXACT, EXPERIMENTS, GP_CONTROLLERS
+from gpfl_drake.app.learning import LearningConfig
 from gpfl_drake.experiments import TrackingConfig, check_fits_in_memory
 from gpfl_drake.gp_model import KERNELS
-from gpfl_drake.paper.learning import LearningConfig
-from gpfl_drake.paper.study import EXACT, EXPERIMENTS, GP_CONTROLLERS
 from gpfl_drake.plant import PlantOptions, joint_limits, make_controller_plant
 from gpfl_drake.sweep.scenarios import MISMATCH_SCENARIOS
 from gpfl_drake.validation import boolean, integer, real

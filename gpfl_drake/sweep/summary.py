@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gpfl_drake.app.controllers import EXPERIMENTS
 from gpfl_drake.gp_model import KERNELS
-from gpfl_drake.paper.study import EXPERIMENTS
-from gpfl_drake.plotting import _save, plt  # the figures' one saver (size, dpi, folder)
+from gpfl_drake.plotting import figure, save
 from gpfl_drake.sweep.spec import CONTROLLERS
 
 Z95 = 1.959963984540054
@@ -189,7 +189,7 @@ def per_seed_table(rows) -> str:
 def boxplot(rows, experiment: str, path) -> Path:
     """Per group of ``experiment``, the steady-state error of every run (log scale; failed runs in red)."""
     members = {k: v for k, v in groups(rows).items() if k[0] == experiment}
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(members) + 2), 4.5))
+    fig, ax = figure(figsize=(max(6.0, 1.1 * len(members) + 2), 4.5))
     names = []
     for x, (key, group) in enumerate(members.items(), start=1):
         ok = [r["metrics"] for r in group if r["status"] == "ok"]
@@ -213,7 +213,7 @@ def boxplot(rows, experiment: str, path) -> Path:
     ax.set_ylabel("max |e| after the transient [deg], worst joint")
     ax.set_title(f"{experiment}: one point per run (red: failed)")
     ax.grid(alpha=0.3, which="both", axis="y")
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def write_summary(rows, folder, title: str, description: str = "") -> dict:

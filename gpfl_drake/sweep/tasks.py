@@ -8,12 +8,13 @@ the task's row; an exception in the task is returned as a row with its error, ne
 
 Settings that do not change a run are left out of its configuration, so that runs that would be
 the same are one task: the exact-model baseline has no model (no kernel, no training settings),
-and feed-forward + PD runs on its own fixed gains (:data:`~gpfl_drake.paper.study.FF_PD_GAINS`),
+and feed-forward + PD runs on its own fixed gains (:data:`~gpfl_drake.app.controllers.FF_PD_GAINS`),
 so ω and ζ are ``None`` for it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
@@ -27,13 +28,14 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from gpfl_drake import __version__
-from gpfl_drake.experiments import TrackingConfig, exact_model_controller, run_tracking
+from gpfl_drake.app.controllers import EXACT, EXPERIMENTS, GP_CONTROLLERS, exact_model_controller, gp_controller
+from gpfl_drake.app.learning import LearningConfig
+from gpfl_drake.app.threads import limited_threads
+from gpfl_drake.experiments import TrackingConfig, run_tracking
 from gpfl_drake.metrics import tracking_metrics
-from gpfl_drake.paper.learning import LearningConfig
-from gpfl_drake.paper.study import EXACT, EXPERIMENTS, GP_CONTROLLERS, gp_controller
 from gpfl_drake.plant import ExactInverseDynamics, PlantOptions, make_controller_plant
 from gpfl_drake.sweep.models import kernel_compilations, load_model
-from gpfl_drake.sweep.scenarios import true_robot
+from gpfl_drake.sweep.scenarios import scenario_world
 from gpfl_drake.sweep.spec import SweepSpec
 
 DEG = 180.0 / np.pi
@@ -43,7 +45,7 @@ DEG = 180.0 / np.pi
 class Task:
     """The full configuration of one run.
 
-    ``controller`` is ``"exact FL"`` or a name of :data:`~gpfl_drake.paper.study.GP_CONTROLLERS`;
+    ``controller`` is ``"exact FL"`` or a name of :data:`~gpfl_drake.app.controllers.GP_CONTROLLERS`;
     ``kernel`` and ``learning`` name the model (None for the exact baseline); ``omega`` and
     ``zeta`` the gains (None for FF-PD's fixed gains); ``transient`` where the steady state begins [s].
     """
@@ -75,7 +77,7 @@ class Task:
         return f"{self.controller} ({self.kernel.upper()})" if self.kernel else self.controller
 
     def tracking_config(self) -> TrackingConfig:
-        """The tracking configuration of the run (the robot it simulates: :func:`~gpfl_drake.sweep.scenarios.true_robot`)."""
+        """The tracking configuration of the run (the robot it simulates: :func:`~gpfl_drake.sweep.scenarios.scenario_world`)."""
         gains = {k: v for k, v in (("omega", self.omega), ("zeta", self.zeta)) if v is not None}
         return TrackingConfig(duration=self.duration, initial_error=EXPERIMENTS[self.experiment], seed=self.reference_seed,
                               plant=self.plant, **gains)
@@ -136,55 +138,37 @@ def row_metrics(result, transient: float) -> dict:
     }
 
 
-def _with_threads(threads: int | None):
-    """Set numba's and torch's thread counts for this task; returns a function that restores them."""
-    if threads is None:
-        return lambda: None
-    import numba
-    import torch
-
-    before = (numba.get_num_threads(), torch.get_num_threads())
-    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
-    torch.set_num_threads(max(1, int(threads)))
-
-    def restore():
-        numba.set_num_threads(before[0])
-        torch.set_num_threads(before[1])
-    return restore
-
-
 def run_task(task: Task, model_path: str | None, threads: int | None = None) -> dict:
     """Run ``task`` and return its row (see :mod:`gpfl_drake.sweep.results`); never raises an ``Exception``.
 
     ``model_path`` is the cache file of the task's model (None for the exact baseline); ``threads``
-    the numba and torch threads of this run (None: leave them).
+    the numba, torch and BLAS threads of this run (:func:`~gpfl_drake.app.threads.limited_threads`; None: leave them).
     """
     start = time.perf_counter()
     compiled = kernel_compilations()
     row = {"task_id": task.task_id, "config": task.config(), "label": task.label, "version": __version__,
            "model_key": None, "plant_fingerprint": None, "status": "ok", "metrics": None, "error": None}
     run = {"worker": f"{socket.gethostname()}:{os.getpid()}", "threads": threads}
-    restore = _with_threads(threads)
+    threads_held = contextlib.nullcontext() if threads is None else limited_threads(int(threads))
     try:
-        exact = _exact(task.plant)
-        row["plant_fingerprint"] = exact.fingerprint
-        nominal = task.tracking_config()
-        robot = true_robot(task.mismatch)
-        if task.controller == EXACT:
-            controller = exact_model_controller(nominal, model=exact)
-        else:
-            row["model_key"] = task.learning.model_key(task.kernel, exact.fingerprint)
-            model = load_model(model_path, exact.fingerprint)
-            controller = gp_controller(model, task.controller, nominal, exact.joint_names, exact.fingerprint)
-        result = run_tracking(controller, nominal, label=task.controller, kernel=task.kernel, robot=robot)
-        row["metrics"] = row_metrics(result, task.transient)
-        run.update(simulation_seconds=result.wall_time, realtime_factor=result.realtime_factor)
+        with threads_held:
+            exact = _exact(task.plant)
+            row["plant_fingerprint"] = exact.fingerprint
+            nominal = task.tracking_config()
+            world = scenario_world(task.mismatch)
+            if task.controller == EXACT:
+                controller = exact_model_controller(nominal, model=exact)
+            else:
+                row["model_key"] = task.learning.model_key(task.kernel, exact.fingerprint)
+                model = load_model(model_path, exact.fingerprint)
+                controller = gp_controller(model, task.controller, nominal, exact.joint_names, exact.fingerprint)
+            result = run_tracking(controller, nominal, label=task.controller, kernel=task.kernel, world=world)
+            row["metrics"] = row_metrics(result, task.transient)
+            run.update(simulation_seconds=result.wall_time, realtime_factor=result.realtime_factor)
     except Exception as exc:  # recorded in the row; the sweep goes on
         row.update(status="error", metrics=None,
                    error={"type": type(exc).__name__, "message": str(exc),
                           "traceback": "".join(traceback.format_exception(exc)[-3:])[-2000:]})
-    finally:
-        restore()
     run.update(seconds=time.perf_counter() - start, kernel_compilations=kernel_compilations() - compiled)
     row["run"] = run
     return row
