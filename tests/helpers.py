@@ -266,3 +266,19 @@ def npz_arrays(path) -> dict:
     """Every array of an npz file (header included), loaded without pickle."""
     with np.load(path, allow_pickle=False) as z:
         return {k: z[k] for k in z.files}
+
+
+# -- figures ------------------------------------------------------------------------------------------
+def assert_png(path, width_in: float | None = None, height_in: float | None = None, dpi: int = 110, colours: int = 3):
+    """``path`` is a PNG (of ``width_in × height_in`` inches at ``dpi`` where given, else at least
+    4 × 3 inches) with at least ``colours`` distinct colours: drawn on, not a blank canvas."""
+    import matplotlib.image
+
+    image = matplotlib.image.imread(path)
+    height, width = image.shape[:2]
+    if width_in is None:
+        assert width >= 4 * dpi and height >= 3 * dpi, (path, width, height)
+    else:
+        assert (width, height) == (round(width_in * dpi), round(height_in * dpi)), (path, width, height)
+    distinct = np.unique(image.reshape(-1, image.shape[-1])[::7], axis=0).shape[0]
+    assert distinct >= colours, (path, distinct)

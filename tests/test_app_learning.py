@@ -144,3 +144,20 @@ def test_model_key_follows_the_training_revision(monkeypatch):
     before = (SMALL.data_key("train"), SMALL.model_key("gip", "fp"))
     monkeypatch.setattr(learning, "SEARCH_REVISION", learning.SEARCH_REVISION + 1)
     assert SMALL.data_key("train") == before[0] and SMALL.model_key("gip", "fp") != before[1]
+
+
+def test_a_cached_model_of_another_training_configuration_is_retrained(tmp_path):
+    """A model file found under this configuration's key but recording other training options (or
+    another friction term) is not used: the file records how it was trained."""
+    train = load_or_collect(SMALL, "train", tmp_path)
+    model = load_or_train(SMALL, "gip", train, tmp_path)
+    (path,) = tmp_path.glob("model-gip-*.npz")
+    other = LearningConfig(duration=1.0, subset_size=40, max_iterations=2)
+    load_or_train(other, "gip", train, None).save(path)  # copied under SMALL's key
+    with pytest.warns(RuntimeWarning, match=r"not trained with this configuration \(training options \['max_iterations'\] differ\)"):
+        again = load_or_train(SMALL, "gip", train, tmp_path)
+    np.testing.assert_array_equal(again.posterior.alpha, model.posterior.alpha)  # seeded: SMALL's model again
+    no_friction = LearningConfig(duration=1.0, subset_size=40, max_iterations=3, friction=False)
+    load_or_train(no_friction, "gip", train, None).save(path)
+    with pytest.warns(RuntimeWarning, match="without the friction term"):
+        load_or_train(SMALL, "gip", train, tmp_path)

@@ -3,6 +3,7 @@
 import pytest
 
 from gpfl_drake.mismatch.report import target_table, write_target_report
+from helpers import assert_png
 
 
 def _runs(errors_by_omega, failed=()):
@@ -27,6 +28,6 @@ def test_target_table_takes_the_worst_seed_and_flags_the_half():
 
 def test_target_report_writes_its_figure(tmp_path):
     printed = write_target_report(RECORD, tmp_path)
-    assert printed.startswith("Targets (worst over seeds 0, 1)") and (tmp_path / "mismatch_targets.png").stat().st_size > 10_000
+    assert printed.startswith("Targets (worst over seeds 0, 1)") and assert_png(tmp_path / "mismatch_targets.png") is None
     with pytest.raises(ValueError, match="one learned controller beside nominal and oracle FL, this one \\[\\]"):
         target_table({"rows": {"default": {"nominal FL": {}, "oracle FL": {}}}})

@@ -11,6 +11,7 @@ import pytest
 from gpfl_drake.mismatch.options import Payload, TrueRobot, default_robot
 from gpfl_drake.mismatch.report import write_payload_report
 from gpfl_drake.mismatch.study import FF_PD, NOMINAL, ORACLE, MismatchConfig, payload_sweep, with_payload_mass
+from helpers import assert_png
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "mismatch.py"
@@ -39,7 +40,7 @@ def test_example_runs_every_controller_and_writes_its_tables_and_figure(tmp_path
         assert set(report["steady_state"][experiment][FF_PD]) == {"any"}
     assert set(report["nmse_percent"]) == {"nominal (URDF)", "oracle", "GIP", "GIP residual"}
     assert report["config"]["robot"] == json.loads(json.dumps(default_robot().to_dict()))
-    assert (out / "steady_state_vs_omega.png").stat().st_size > 10_000
+    assert_png(out / "steady_state_vs_omega.png")
 
 
 def test_payload_sweep_learns_and_tracks_on_each_robot(tmp_path):
@@ -48,7 +49,7 @@ def test_payload_sweep_learns_and_tracks_on_each_robot(tmp_path):
     nominal_at = {m: sweep["nmse_percent"][m]["nominal (URDF)"] for m in ("0.0", "6.0")}
     assert np.mean(nominal_at["6.0"]) > np.mean(nominal_at["0.0"])  # the heavier payload, the worse the URDF's model
     printed = write_payload_report(sweep, tmp_path)
-    assert "| nominal FL |" in printed and (tmp_path / "steady_state_vs_payload.png").is_file()
+    assert "| nominal FL |" in printed and assert_png(tmp_path / "steady_state_vs_payload.png") is None
 
 
 @pytest.mark.parametrize("kwargs, error, message", [

@@ -18,7 +18,7 @@ from gpfl_drake.paper.report import (
     write_tracking_report,
 )
 from gpfl_drake.app.controllers import EXACT
-from helpers import N, made_up_result
+from helpers import assert_png, N, made_up_result
 
 
 def made_up_study():
@@ -83,7 +83,7 @@ def test_tracking_report_writes_metrics_json_and_figures(tmp_path):
     assert report["metrics"] == json.loads(json.dumps(study_metrics(results)))
     assert report["realtime_factor"] == {"initial_error": {EXACT: 3.0}}
     for name in ("initial_error_joints", "initial_error_torques", "initial_error_errors", "paper_initial_error_error"):
-        assert (out / f"{name}.png").stat().st_size > 10_000, name
+        assert_png(out / f"{name}.png")
 
 
 def test_tracking_report_states_the_data_protocol_and_its_coverage(tmp_path):
@@ -112,4 +112,4 @@ def test_learning_report_writes_nmse_json_and_the_boxplot(tmp_path):
     assert report["models"]["gip"] == {"nmse_percent": nmse.tolist(), "paper_nmse_percent": list(PAPER_NMSE["gip"]),
                                        "train_seconds": 2.5, "iterations": 3}
     assert written == [tmp_path / "nmse.json", tmp_path / "abs_errors_boxplot.png"]
-    assert written[1].stat().st_size > 10_000
+    assert_png(written[1], 10, 4)

@@ -27,3 +27,16 @@ def test_error_boxplot_draws_every_joint_of_every_model(tmp_path):
     path = error_boxplot(errors, tmp_path / "box.png")
     height, width, _ = matplotlib.image.imread(path).shape
     assert (width, height) == (10 * DPI, 4 * DPI)
+
+
+def test_the_library_sets_no_backend_and_leaves_pyplot_alone():
+    """Importing every module that draws selects no matplotlib backend and imports no pyplot, so a
+    user's notebook keeps its own; the figures still save (through Figure's own canvas)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, matplotlib\n"
+            "import gpfl_drake.plotting, gpfl_drake.paper.report, gpfl_drake.mismatch.report, gpfl_drake.sweep.summary\n"
+            "print('matplotlib.pyplot' in sys.modules, matplotlib.rcParams._get('backend') is matplotlib.rcsetup._auto_backend_sentinel)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "True"]

@@ -22,6 +22,7 @@ from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.data import DataFileError, InverseDynamicsDataset
 from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
 from gpfl_drake.gp_model import KERNELS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
+from gpfl_drake.kernels import gip_terms
 from gpfl_drake.metrics import nmse_percent
 from gpfl_drake.plant import PlantOptions, joint_names, make_controller_plant, plant_fingerprint
 
@@ -217,16 +218,41 @@ def load_or_collect(config: LearningConfig, which: str, cache_dir: Path | None, 
     return dataset
 
 
+def _model_mismatch(model: GPInverseDynamics, config: LearningConfig, kernel: str, train: InverseDynamicsDataset) -> str | None:
+    """Why a cached model was not trained as ``config`` asks (None if it was): its kernel, the
+    friction term, the recorded training options or the recorded data's collection settings."""
+    if model.kernel_name != kernel:
+        return f"kernel {model.kernel_name!r}, asked {kernel!r}"
+    gip = gip_terms(model.posterior.kernel)
+    if gip is not None and (gip[1] is not None) != config.friction:
+        return "with the friction term" if gip[1] is not None else "without the friction term"
+    asked = {k: v for k, v in vars(config.training_options()).items() if k != "verbose"}
+    recorded = {k: v for k, v in dict(model.info.get("options") or {}).items() if k != "verbose"}
+    if _json(recorded) != _json(asked):
+        differ = sorted(k for k in set(asked) | set(recorded) if _json(asked.get(k)) != _json(recorded.get(k)))
+        return f"training options {differ} differ"
+    if _json((model.info.get("dataset_meta") or {}).get("config")) != _json(train.meta.get("config")):
+        return "trained on data of another collection configuration"
+    return None
+
+
 def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDataset, cache_dir: Path | None,
                   progress: bool | None = None) -> GPInverseDynamics:
-    """A fitted model for ``kernel``, from ``cache_dir`` when present (checked against the plant)."""
+    """A fitted model for ``kernel``, from ``cache_dir`` when present: checked against the plant's
+    fingerprint and against the training configuration the file records (another kernel, friction
+    term, training options or data collection is trained anew, with a warning)."""
     if kernel not in KERNELS:
         raise ValueError(f"unknown kernel {kernel!r}; choose from {KERNELS}")
     fingerprint = plant_fingerprint(make_controller_plant(config.plant))
     path = Path(cache_dir) / f"model-{kernel}-{config.model_key(kernel, fingerprint)}.npz" if cache_dir else None
     if path is not None and path.is_file():
         try:
-            return GPInverseDynamics.load(path, expected_fingerprint=fingerprint)
+            cached = GPInverseDynamics.load(path, expected_fingerprint=fingerprint)
+            mismatch = _model_mismatch(cached, config, kernel, train)
+            if mismatch is None:
+                return cached
+            warnings.warn(f"cached model {path} was not trained with this configuration ({mismatch}); training anew",
+                          RuntimeWarning, stacklevel=2)
         except ModelFileError as exc:
             log.info(f"cached model unusable, training anew: {exc}")
     log.info(f"training the {kernel.upper()} model ({len(train)} points; hyperparameters on {config.subset_size})")
