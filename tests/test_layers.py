@@ -13,7 +13,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "gpfl_drake"
 LAYERS = {
     "core": ["validation", "npzfile", "progress", "plotting", "kernels", "gp", "data", "dynamics", "laws", "trajectories",
              "metrics", "coverage", "novelty", "residual", "gp_model", "fastpath"],
-    "edge": ["plant", "world", "systems", "supervisor", "collection", "experiments"],
+    "edge": ["plant", "robot", "world", "systems", "supervisor", "collection", "experiments"],
     "app": ["app"],
     "studies": ["paper", "mismatch"],
     "sweep": ["sweep"],

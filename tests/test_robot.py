@@ -1,0 +1,411 @@
+"""Tests of gpfl_drake.robot: a user's YAML description read by Drake's loader, every refusal by
+name, and the shipped robots against the upstream model files they come from (ground truth that
+nobody here wrote) and against the project's default iiwa14 plant."""
+
+import dataclasses
+import json
+import pickle
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JointActuatorIndex
+
+from gpfl_drake.collection import COLLECTION_PD_GAINS
+from gpfl_drake.plant import (
+    IIWA14_URDF,
+    NOMINAL_Q0,
+    effort_limits,
+    make_controller_plant,
+    plant_fingerprint,
+)
+from gpfl_drake.robot import (
+    REFERENCE_COLLECTION_GAINS,
+    REFERENCE_MEAN_INERTIA,
+    RobotDescription,
+    RobotDescriptionYaml,
+    load_robot,
+    models_dir,
+    shipped_robots,
+)
+
+TESTS = Path(__file__).resolve().parent
+#: The read-only reference set beside the repository (present on the team's machines, not in CI).
+SHARED_REFERENCE = TESTS.parents[1] / "shared" / "reference"
+
+
+def first_file(*candidates: Path):
+    return next((p for p in candidates if p.is_file()), None)
+
+
+#: Upstream model files (RobotLocomotion/models, unmodified): vendored under tests/data, or the shared set.
+IIWA7_SOURCE = first_file(TESTS / "data" / "iiwa_description" / "sdf" / "iiwa7_no_collision.sdf",
+                          SHARED_REFERENCE / "iiwa_description" / "sdf" / "iiwa7_no_collision.sdf")
+PANDA_SOURCE = first_file(TESTS / "data" / "franka_description" / "urdf" / "panda_arm.urdf",
+                          SHARED_REFERENCE / "franka_description" / "urdf" / "panda_arm.urdf")
+SOURCES = {"iiwa7": (IIWA7_SOURCE, "iiwa_link_0"), "panda": (PANDA_SOURCE, "panda_link0")}
+
+#: Published in franka_description/urdf/panda_arm.urdf (RobotLocomotion/models): link masses [kg],
+#: effort limits [N·m], gear ratios and rotor inertias [kg·m²]; checked even without the file.
+PANDA_LINK_MASSES = (2.92, 2.74, 2.74, 2.38, 2.38, 2.74, 1.55, 0.54)
+PANDA_EFFORT_LIMITS = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+PANDA_REFLECTED_INERTIA = (0.605721456, 0.605721456, 0.462474144, 0.462474144, 0.205544064, 0.205544064, 0.205544064)
+
+#: A small user robot: two revolute joints and a tool frame (``{joint1}``: joint 1's type).
+ARM_URDF = """<?xml version="1.0"?>
+<robot name="two_link" xmlns:drake="http://drake.mit.edu">
+  <link name="link0"/>
+  <link name="link1">
+    <inertial><origin xyz="0 0 0.1"/><mass value="1.5"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.002"/></inertial>
+    <visual><origin xyz="0 0 0.1"/><geometry><box size="0.05 0.05 0.2"/></geometry></visual>
+  </link>
+  <link name="link2">
+    <inertial><origin xyz="0 0 0.1"/><mass value="1.0"/><inertia ixx="0.005" ixy="0" ixz="0" iyy="0.005" iyz="0" izz="0.001"/></inertial>
+  </link>
+  <joint name="joint1" type="{joint1}">
+    <parent link="link0"/><child link="link1"/><axis xyz="0 0 1"/>
+    <limit lower="-2.0" upper="2.0" effort="30" velocity="3"/>
+  </joint>
+  <joint name="joint2" type="revolute">
+    <origin xyz="0 0 0.2"/><parent link="link1"/><child link="link2"/><axis xyz="0 1 0"/>
+    <limit lower="-1.5" upper="1.5" effort="10" velocity="4"/>
+  </joint>
+  <frame name="tool" link="link2" xyz="0 0 0.2"/>
+  {transmissions}
+</robot>
+"""
+TRANSMISSIONS = "\n".join(
+    f'<transmission name="t{k}"><type>transmission_interface/SimpleTransmission</type>'
+    f'<joint name="joint{k}"><hardwareInterface>EffortJointInterface</hardwareInterface></joint>'
+    f'<actuator name="motor{k}"><drake:gear_ratio value="50.0"/><drake:rotor_inertia value="1e-4"/></actuator></transmission>'
+    for k in (1, 2)
+)
+ARM = {"model": "urdf/arm.urdf", "base_frame": "link0", "q0": [0.3, -0.5]}
+
+
+def write_arm(folder: Path, joint1="revolute", transmissions=TRANSMISSIONS, text=None) -> Path:
+    path = folder / "urdf" / "arm.urdf"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text if text is not None else ARM_URDF.format(joint1=joint1, transmissions=transmissions))
+    return path
+
+
+def write_yaml(path: Path, fields: dict) -> Path:
+    """A YAML description (flow-style values, which YAML reads as JSON)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(f"{key}: {json.dumps(value)}\n" for key, value in fields.items()))
+    return path
+
+
+def refused(tmp_path, fields=None, error=ValueError, **arm):
+    """Load a description of the two-link arm with ``fields`` changed; return the refusal's message."""
+    write_arm(tmp_path, **arm)
+    yaml = write_yaml(tmp_path / "arm.yaml", {**ARM, **(fields or {})})
+    with pytest.raises(error) as info:
+        load_robot(yaml)
+    return str(info.value)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    """Each shipped robot, loaded once, and its plant (continuous, finalized)."""
+    robots = {name: load_robot(name) for name in shipped_robots()}
+    return {name: (robot, our_plant(robot)) for name, robot in robots.items()}
+
+
+def bare_plant(path, base_frame):
+    """A bare continuous plant (no SceneGraph: upstream mesh visuals are not fetched), finalized."""
+    plant = MultibodyPlant(0.0)
+    (instance,) = Parser(plant).AddModels(str(path))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(base_frame, instance))
+    plant.Finalize()
+    return plant
+
+
+def our_plant(robot: RobotDescription):
+    plant = MultibodyPlant(0.0)
+    robot.parse_into(plant)
+    plant.Finalize()
+    return plant
+
+
+def mass_matrix(plant, q):
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q)
+    return plant.CalcMassMatrix(context)
+
+
+def file_masses(path: Path) -> list[float]:
+    """Every link mass written in a URDF (``<mass value=..>``) or SDF (``<mass>..</mass>``) file."""
+    text = path.read_text()
+    return [float(x) for x in re.findall(r'<mass value="([^"]+)"', text) + re.findall(r"<mass>([^<]+)</mass>", text)]
+
+
+def without_geometry(text: str) -> str:
+    """A model file's text less comments, visuals, collisions and material definitions, whitespace collapsed."""
+    for pattern in (r"<!--.*?-->", r"<visual\b.*?</visual>", r"<collision\b.*?</collision>", r"<material\b[^>]*>.*?</material>"):
+        text = re.sub(pattern, "", text, flags=re.DOTALL)
+    return " ".join(text.split())
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. A user's own file, read by Drake's loader.
+
+
+def test_drakes_loader_reads_a_users_yaml_with_a_relative_model_path(tmp_path, monkeypatch):
+    write_arm(tmp_path)
+    fields = {**ARM, "name": "my_arm", "limit_margin": 0.2, "collection_kp": 200, "collection_kd": 10.5,
+              "effort_limits": [25.0, 8.0], "velocity_limits": [2.0, 2.5], "end_effector_frame": "tool", "rated_payload": 0.5}
+    yaml = write_yaml(tmp_path / "arm.yaml", fields)
+    # Drake's loader, schema and all (the twin the frozen description is made from)
+    raw = yaml_load_typed(schema=RobotDescriptionYaml, filename=str(yaml))
+    assert raw.q0 == [0.3, -0.5] and raw.collection_kp == 200.0 and raw.model == "urdf/arm.urdf"
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # the model path is the YAML file's, not the working directory's
+    robot = load_robot(yaml)
+    assert robot.model == str(tmp_path / "urdf" / "arm.urdf") and robot.model_file == tmp_path / "urdf" / "arm.urdf"
+    assert robot.q0 == (0.3, -0.5) and robot.name == "my_arm" and robot.limit_margin == 0.2
+    assert (robot.collection_kp, robot.collection_kd) == (200.0, 10.5)
+    assert robot.effort_limits == (25.0, 8.0) and robot.velocity_limits == (2.0, 2.5)
+    assert robot.end_effector_frame == "tool" and robot.rated_payload == 0.5
+    facts = robot.facts
+    assert facts.joint_names == ("joint1", "joint2") and facts.joint_types == ("revolute", "revolute")
+    assert facts.position_lower == (-2.0, -1.5) and facts.position_upper == (2.0, 1.5)
+    assert facts.effort_limits == (25.0, 8.0) and facts.velocity_limits == (2.0, 2.5)
+    assert facts.total_mass == pytest.approx(2.5, abs=1e-15)
+    # parse_into applies the description's limits to the plant
+    plant = our_plant(robot)
+    assert np.array_equal(plant.GetEffortUpperLimits(), [25.0, 8.0])
+    assert np.array_equal(plant.GetVelocityUpperLimits(), [2.0, 2.5])
+    assert hash(robot) == hash(load_robot(yaml)) and robot == load_robot(yaml)
+    copy = pickle.loads(pickle.dumps(robot))  # descriptions travel to worker processes
+    assert copy == robot and copy.facts == facts
+
+
+def test_optional_fields_default_from_the_model_file_and_the_inertia(tmp_path):
+    write_arm(tmp_path)
+    robot = load_robot(write_yaml(tmp_path / "my_arm.yaml", ARM))
+    facts = robot.facts
+    assert robot.name == "my_arm" and robot.limit_margin == 0.1 and robot.rated_payload is None
+    assert facts.effort_limits == (30.0, 10.0) and facts.velocity_limits == (3.0, 4.0)  # the file's
+    assert facts.end_effector_frame == "link2"  # the last joint's child
+    # gains: the iiwa14's scaled by the mean of diag M(q0), computed here by Drake on the file itself
+    plant = bare_plant(tmp_path / "urdf" / "arm.urdf", "link0")
+    scale = np.mean(np.diag(mass_matrix(plant, robot.q0))) / REFERENCE_MEAN_INERTIA
+    assert facts.collection_kp == pytest.approx(1500.0 * scale, rel=1e-12)
+    assert facts.collection_kd == pytest.approx(80.0 * scale, rel=1e-12)
+
+
+def test_reference_inertia_is_the_iiwa14s(shipped):
+    facts = shipped["iiwa14"][0].facts
+    assert facts.mean_inertia == pytest.approx(REFERENCE_MEAN_INERTIA, rel=1e-4)
+    assert REFERENCE_COLLECTION_GAINS == COLLECTION_PD_GAINS
+
+
+def test_yaml_round_trip_and_python_construction(tmp_path):
+    write_arm(tmp_path)
+    robot = load_robot(write_yaml(tmp_path / "arm.yaml", {**ARM, "effort_limits": [20.0, float("inf")]}))
+    again = write_yaml(tmp_path / "again.yaml", {})
+    again.write_text(robot.to_yaml())
+    assert load_robot(again) == robot
+    made = RobotDescription(model=tmp_path / "urdf" / "arm.urdf", base_frame="link0", q0=np.array([0.3, -0.5]))
+    assert made.q0 == (0.3, -0.5) and made.name == "arm" and made.facts.joint_names == ("joint1", "joint2")
+    with pytest.raises(ValueError, match="joint2"):
+        dataclasses.replace(made, q0=(0.3, 1.45))  # a changed copy is checked again
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        made.q0 = (0.0, 0.0)
+
+
+def test_parse_into_refuses_a_finalized_plant(shipped):
+    robot, plant = shipped["iiwa14"]
+    with pytest.raises(ValueError, match="already finalized"):
+        robot.parse_into(plant)
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. Every refusal, by name, before any work.
+
+
+def test_refuses_a_missing_model_file(tmp_path):
+    yaml = write_yaml(tmp_path / "arm.yaml", ARM)
+    with pytest.raises(FileNotFoundError, match=re.escape(str(tmp_path / "urdf" / "arm.urdf"))):
+        load_robot(yaml)
+
+
+def test_refuses_a_model_that_is_not_urdf_or_sdf(tmp_path):
+    (tmp_path / "urdf").mkdir()
+    (tmp_path / "urdf" / "arm.obj").write_text("v 0 0 0\n")
+    assert "not a URDF or SDF" in refused(tmp_path, {"model": "urdf/arm.obj"})
+
+
+def test_refuses_a_file_that_does_not_parse(tmp_path):
+    assert "does not parse" in refused(tmp_path, text="<robot name='broken'><link name='a'></robot>")
+
+
+def test_refuses_an_unknown_package_and_scheme(tmp_path):
+    assert "unknown package 'nope'" in refused(tmp_path, {"model": "package://nope/arm.urdf"})
+    assert "package:// URLs" in refused(tmp_path, {"model": "https://example.com/arm.urdf"})
+
+
+def test_refuses_a_missing_base_frame_and_lists_the_frames(tmp_path):
+    message = refused(tmp_path, {"base_frame": "base"})
+    assert "base_frame 'base'" in message
+    for frame in ("link0", "link1", "link2", "tool"):
+        assert repr(frame) in message
+
+
+def test_refuses_a_floating_base(tmp_path):
+    # Drake leaves link1 (and link2 on it) free; joint2 keeps its actuator
+    message = refused(tmp_path, joint1="floating", transmissions=TRANSMISSIONS.split("\n")[1])
+    assert "floating base" in message and "link1" in message
+
+
+@pytest.mark.parametrize("joint_type, drake_type", [("planar", "planar")])
+def test_refuses_a_joint_that_is_not_revolute_or_prismatic(tmp_path, joint_type, drake_type):
+    message = refused(tmp_path, joint1=joint_type, transmissions=TRANSMISSIONS.split("\n")[1])
+    assert f"joint 'joint1' is of type '{drake_type}'" in message
+
+
+def test_accepts_continuous_and_prismatic_joints(tmp_path):
+    write_arm(tmp_path, joint1="prismatic")
+    robot = load_robot(write_yaml(tmp_path / "arm.yaml", {**ARM, "q0": [0.0, 0.0]}))
+    assert robot.facts.joint_types == ("prismatic", "revolute")
+    write_arm(tmp_path, joint1="continuous")
+    assert load_robot(write_yaml(tmp_path / "arm.yaml", ARM)).facts.joint_types == ("revolute", "revolute")
+
+
+def test_refuses_a_joint_without_an_actuator(tmp_path):
+    assert "no actuator" in refused(tmp_path, transmissions="")
+
+
+def test_refuses_q0_of_the_wrong_length(tmp_path):
+    message = refused(tmp_path, {"q0": [0.0, 0.0, 0.0]})
+    assert "q0 has 3 entries" in message and "2 joints" in message
+
+
+def test_refuses_q0_outside_the_limits_or_within_the_margin(tmp_path):
+    message = refused(tmp_path, {"q0": [0.0, 1.6]})
+    assert "joint 'joint2'" in message and "outside its limits" in message
+    message = refused(tmp_path, {"q0": [1.95, 0.0]})
+    assert "joint 'joint1'" in message and "within limit_margin 0.1" in message
+
+
+@pytest.mark.parametrize("field", ["limit_margin", "collection_kp", "collection_kd", "rated_payload"])
+def test_refuses_a_negative_margin_gain_or_payload(tmp_path, field):
+    assert f"RobotDescription.{field} must be" in refused(tmp_path, {field: -1.0})
+
+
+def test_refuses_a_margin_that_leaves_no_room(tmp_path):
+    assert "leaves no room" in refused(tmp_path, {"limit_margin": 1.6})
+
+
+@pytest.mark.parametrize("field", ["effort_limits", "velocity_limits"])
+def test_refuses_bad_limits(tmp_path, field):
+    assert f"{field} has 1 entries" in refused(tmp_path, {field: [5.0]})
+    assert f"RobotDescription.{field} must be > 0" in refused(tmp_path, {field: [5.0, 0.0]})
+
+
+def test_refuses_a_missing_end_effector_frame(tmp_path):
+    message = refused(tmp_path, {"end_effector_frame": "flange"})
+    assert "end_effector_frame 'flange'" in message and "'tool'" in message
+
+
+def test_refuses_unknown_and_missing_fields(tmp_path):
+    assert "['q_0']" in refused(tmp_path, {"q_0": [0.0, 0.0]})
+    write_arm(tmp_path)
+    yaml = write_yaml(tmp_path / "partial.yaml", {"model": ARM["model"], "q0": ARM["q0"]})
+    with pytest.raises(ValueError, match="base_frame is required"):
+        load_robot(yaml)
+
+
+def test_refuses_wrong_types_by_name(tmp_path):
+    assert "Expected a <class 'float'> value" in refused(tmp_path, {"q0": [0.0, True]})  # Drake's loader
+    path = write_arm(tmp_path)
+    with pytest.raises(TypeError, match=re.escape("RobotDescription.q0[1] must be a number")):
+        RobotDescription(model=path, base_frame="link0", q0=(0.0, True))
+    with pytest.raises(TypeError, match="RobotDescription.model"):
+        RobotDescription(model=3, base_frame="link0", q0=(0.0,))
+
+
+def test_refuses_an_unknown_robot_name_and_a_non_yaml_path(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown robot 'ur5'.*'iiwa14'"):
+        load_robot("ur5")
+    with pytest.raises(ValueError, match="not a YAML file"):
+        load_robot(tmp_path / "arm.urdf")
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        load_robot(tmp_path / "arm.yaml")
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. The shipped robots.
+
+
+def test_the_shipped_robots_and_their_files(shipped):
+    assert shipped_robots() == ("iiwa14", "iiwa7", "panda")
+    assert load_robot().name == "iiwa14"
+    notices = {"iiwa14": ("LICENSE.TXT", "iiwa_stack.LICENSE.txt", "DRAKE_LICENSE.TXT"),
+               "iiwa7": ("LICENSE.TXT", "iiwa_stack.LICENSE.txt", "DRAKE_LICENSE.TXT"),
+               "panda": ("LICENSE", "LICENSE.TXT")}
+    for name, (robot, _) in shipped.items():
+        assert robot.model.startswith("package://gpfl_drake/") and robot.model_file.parent.parent == models_dir()
+        assert "<mesh" not in robot.model_file.read_text()  # loads offline, with a SceneGraph (check())
+        for notice in notices[name] + ("README.md",):
+            assert (robot.model_file.parent / notice).is_file(), f"{notice} missing beside {robot.model_file}"
+        assert robot.rated_payload == {"iiwa14": 14.0, "iiwa7": 7.0, "panda": 3.0}[name]
+        assert robot.end_effector_frame == {"iiwa14": "iiwa_link_7", "iiwa7": "iiwa_link_7", "panda": "panda_link8"}[name]
+
+
+def test_iiwa14_description_reproduces_the_default_plant(shipped):
+    robot, plant = shipped["iiwa14"]
+    assert robot.model_file == IIWA14_URDF.resolve()
+    assert np.array_equal(robot.q0, NOMINAL_Q0) and robot.base_frame == "base"
+    assert (robot.facts.collection_kp, robot.facts.collection_kd) == COLLECTION_PD_GAINS
+    assert np.array_equal(robot.facts.effort_limits, effort_limits())
+    assert plant_fingerprint(plant) == plant_fingerprint(make_controller_plant())
+
+
+@pytest.mark.parametrize("name", ["iiwa7", "panda"])
+def test_shipped_robot_equals_its_source(name, shipped, rng):
+    source, base = SOURCES[name]
+    if source is None:
+        pytest.skip(f"the upstream model file of {name} is not here (tests/data or {SHARED_REFERENCE})")
+    robot, ours = shipped[name]
+    assert robot.base_frame == base
+    ref = bare_plant(source, base)
+    # the text is the source's but for the drawings
+    assert without_geometry(robot.model_file.read_text()) == without_geometry(source.read_text())
+    assert robot.facts.total_mass == pytest.approx(sum(file_masses(source)), abs=1e-12)
+    for q in [np.asarray(robot.q0)] + [rng.uniform(*robot_limits(ref)) for _ in range(3)]:
+        np.testing.assert_allclose(mass_matrix(ours, q), mass_matrix(ref, q), rtol=0, atol=1e-12)
+    assert np.array_equal(ours.GetEffortUpperLimits(), ref.GetEffortUpperLimits())
+    assert np.array_equal(robot.facts.effort_limits, ref.GetEffortUpperLimits())
+    assert np.array_equal(ours.GetVelocityUpperLimits(), ref.GetVelocityUpperLimits())
+    assert np.array_equal(ours.GetPositionLowerLimits(), ref.GetPositionLowerLimits())
+    assert np.array_equal(ours.GetPositionUpperLimits(), ref.GetPositionUpperLimits())
+
+
+def robot_limits(plant):
+    return plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+
+
+def test_panda_carries_the_published_numbers(shipped):
+    robot, plant = shipped["panda"]
+    assert robot.q0 == (0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8)
+    assert sum(file_masses(robot.model_file)) == pytest.approx(sum(PANDA_LINK_MASSES), abs=1e-12)
+    assert robot.facts.total_mass == pytest.approx(17.99, abs=1e-12)
+    assert robot.facts.effort_limits == PANDA_EFFORT_LIMITS
+    reflected = [plant.get_joint_actuator(JointActuatorIndex(i)).default_reflected_inertia() for i in range(plant.num_actuators())]
+    np.testing.assert_allclose(reflected, PANDA_REFLECTED_INERTIA, rtol=1e-12)
+
+
+def test_iiwa7_is_not_the_iiwa14(shipped):
+    (iiwa7, plant7), (iiwa14, plant14) = shipped["iiwa7"], shipped["iiwa14"]
+    assert iiwa7.facts.joint_names == iiwa14.facts.joint_names  # same names, other dynamics
+    assert iiwa7.facts.total_mass == pytest.approx(19.0863, abs=1e-12)
+    assert iiwa7.facts.effort_limits == (176.0, 176.0, 110.0, 110.0, 110.0, 40.0, 40.0)
+    assert plant_fingerprint(plant7) != plant_fingerprint(plant14)
