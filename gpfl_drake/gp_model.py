@@ -82,25 +82,127 @@ def make_kernel(name: str, joint_types, X: np.ndarray, Y: np.ndarray, friction: 
 #: Points of a model file's training set at which :meth:`GPInverseDynamics.load` checks the stored
 #: posterior against the stored targets, and the relative tolerance of that check.
 CHECK_POINTS, CHECK_RTOL = 64, 1e-10
+#: The most joints a model file may declare: its outputs, and a third of its input columns.
+MAX_JOINTS = 256
+#: Entries of the kernel blocks (outputs × points × points) that the load-time check evaluates at once.
+_CHECK_BLOCK_ENTRIES = 2**20
+
+
+def _check_kernel_spec(spec, n: int, cap: int, path) -> None:
+    """Refuse a kernel spec that is malformed or could make the loader build a kernel of more than
+    ``cap`` bytes for ``n`` outputs: at most ``4n + 64`` parts, every ``dims`` a list of distinct
+    input columns ``0 … 3n − 1``, every ``dim`` one such column, every ``joint_types`` one per joint.
+
+    The bound counts, per output, ``D(D + 1)/2 + 8`` hyperparameters for pairwise products on ``D``
+    inputs, ``2D + 8`` for any other part on ``D`` inputs (SE, linear, quadratic; a position factor
+    counts as ``D = 1``) and ``11n + 8`` more for a GIP part, whose default parts are built from its
+    joint types (a type :func:`~gpfl_drake.kernels.kernel_from_spec` does not know is refused there,
+    before anything is allocated).
+    """
+    columns, limit = 3 * n, 4 * n + 64
+    stack, parts, per_output = [spec], 0, 0
+    if not isinstance(spec, dict):
+        raise ModelFileError(f"{path}: kernel_spec must be a JSON object, got {type(spec).__name__}")
+    while stack:
+        node = stack.pop()
+        if isinstance(node, list):
+            stack.extend(node)
+            continue
+        if not isinstance(node, dict):
+            continue
+        parts += 1
+        if parts > limit:
+            raise ModelFileError(f"{path}: kernel_spec has more than {limit} parts for {n} joints")
+        kind = node.get("type")
+        width = 0
+        if "dims" in node:
+            dims = node["dims"]
+            if not (isinstance(dims, list) and all(type(d) is int and 0 <= d < columns for d in dims) and len(set(dims)) == len(dims)):
+                shown = repr(dims) if len(repr(dims)) <= 200 else repr(dims)[:200] + "…"
+                raise ModelFileError(f"{path}: kernel_spec part {kind!r}: dims must be distinct input columns 0..{columns - 1} "
+                                     f"of the {n} joints, got {shown}")
+            width = len(dims)
+        if "dim" in node:
+            if not (type(node["dim"]) is int and 0 <= node["dim"] < columns):
+                raise ModelFileError(f"{path}: kernel_spec part {kind!r}: dim must be an input column 0..{columns - 1}, got {node['dim']!r}")
+            width = max(width, 1)
+        if "joint_types" in node and not (isinstance(node["joint_types"], list) and len(node["joint_types"]) == n):
+            shown = repr(node["joint_types"])[:200]
+            raise ModelFileError(f"{path}: kernel_spec part {kind!r}: joint_types must list the {n} joints' types, got {shown}")
+        per_output += (width * (width + 1) // 2 if kind == "QuadraticProducts" else 2 * width) + 8 + (11 * n + 8 if kind == "GIP" else 0)
+        stack.extend(v for v in node.values() if isinstance(v, (dict, list)))
+    if 8 * n * per_output > cap:
+        raise ModelFileError(f"{path}: kernel_spec describes a kernel whose hyperparameters for {n} outputs may take "
+                             f"{8 * n * per_output / 2**20:.1f} MiB, more than the cap of {cap / 2**20:.1f} MiB")
+
+
+def _check_declared(path):
+    """``check`` for :func:`gpfl_drake.npzfile.read`: refuse a model file by its header and its arrays'
+    declared shapes and dtypes, before any array is read (nothing is sized by the file before this)."""
+
+    def check(header: dict, declared: dict) -> None:
+        if header.get("kernel_name") not in KERNELS:
+            raise ModelFileError(f"{path}: unknown kernel name {header.get('kernel_name')!r}; this version knows {KERNELS}")
+        names, types = header.get("joint_names"), header.get("joint_types")
+        if not (isinstance(names, list) and all(isinstance(x, str) for x in names) and len(set(names)) == len(names)):
+            raise ModelFileError(f"{path}: joint_names must be a list of distinct strings, got {repr(names)[:200]}")
+        n = len(names)
+        if not 1 <= n <= MAX_JOINTS:
+            raise ModelFileError(f"{path}: the model declares {n} joints; a gpfl_drake model has 1 to {MAX_JOINTS}")
+        if not (isinstance(types, list) and len(types) == n and all(x in ("revolute", "prismatic") for x in types)):
+            raise ModelFileError(f"{path}: joint_types must list 'revolute'/'prismatic' for each of the {n} joints, got {repr(types)[:200]}")
+        missing = [k for k in ("X", "Y", "alpha", "noise_var") if k not in declared]
+        if missing:
+            raise ModelFileError(f"{path}: inconsistent model file: it has no array {missing[0]!r}")
+        not_float64 = {k: str(dtype) for k, (_, dtype) in declared.items() if dtype != np.float64}
+        if not_float64:
+            raise ModelFileError(f"{path}: arrays {list(not_float64)} are not real float64 numbers (dtypes {not_float64})")
+        shape = {k: v[0] for k, v in declared.items()}
+        if len(shape["X"]) != 2 or shape["X"][1] != 3 * n:
+            raise ModelFileError(f"{path}: inputs X of shape {shape['X']} do not fit {n} joints (3 inputs per joint)")
+        N = shape["X"][0]
+        expected = {"Y": (n, N), "alpha": (n, N), "noise_var": (n,), "jitter": (n,)}
+        for k, want in expected.items():
+            if k in shape and shape[k] != want:
+                raise ModelFileError(f"{path}: inconsistent model file: {k} has shape {shape[k]}, expected {want} "
+                                     f"for {n} joints (one output each) and {N} training points")
+        if N < 1:
+            raise ModelFileError(f"{path}: inconsistent model file: it holds no training points (X has shape {shape['X']})")
+        for k, got in shape.items():
+            if k.startswith("param:") and (len(got) < 1 or got[0] != n):
+                raise ModelFileError(f"{path}: inconsistent model file: hyperparameter {k[len('param:'):]!r} has shape {got}; "
+                                     f"its first dimension must be the {n} outputs")
+        _check_kernel_spec(header.get("kernel_spec"), n, npzfile.max_bytes(), path)
+
+    return check
 
 
 def _check_reproduces_targets(posterior: GPPosterior, path) -> None:
     """Refuse a posterior whose α does not solve ``(K + σ²I + jitter) α = y`` at a sample of its own
     training points: ``|K α + (σ² + jitter) α − y| ≤ CHECK_RTOL (Σ_n |α_n k_n| + |y|)`` per point and
-    output (round-off reaches about 1e-16 of that bound; a doctored or mismatched α, X or Y does not pass)."""
+    output (round-off reaches about 1e-16 of that bound; a doctored or mismatched α, X or Y does not pass).
+    Hyperparameters that make ``K`` non-finite are refused too. ``K`` is evaluated a block of
+    training points at a time, so the check's memory does not grow with the training set."""
     X, Y, alpha = posterior.X, posterior.Y, posterior.alpha
     jitter = np.asarray(posterior.jitter, dtype=float)
     if jitter.shape != posterior.noise_var.shape or not np.all((jitter >= 0) & np.isfinite(jitter)):
         raise ModelFileError(f"{path}: the stored jitter {jitter} is not a non-negative value per output")
-    N = X.shape[0]
+    J, N = Y.shape
     idx = np.sort(np.random.default_rng(0).choice(N, min(N, CHECK_POINTS), replace=False))
-    with torch.no_grad():
-        K = posterior.kernel.forward(torch.from_numpy(X[idx]), torch.from_numpy(X)).numpy()  # [J, M, N]
-    with np.errstate(over="ignore", invalid="ignore"):
-        Ka = np.einsum("jmn,jn->jm", K, alpha)
-        scale = np.einsum("jmn,jn->jm", np.abs(K), np.abs(alpha)) + np.abs(Y[:, idx])
+    block = max(1, min(N, _CHECK_BLOCK_ENTRIES // (J * max(len(idx), X.shape[1] + 2))))
+    Ka = np.zeros((J, len(idx)))
+    scale = np.abs(Y[:, idx])
+    Xq = torch.from_numpy(X[idx])
+    with torch.no_grad(), np.errstate(over="ignore", invalid="ignore"):
+        for start in range(0, N, block):
+            K = posterior.kernel.forward(Xq, torch.from_numpy(X[start : start + block])).numpy()  # [J, M, block]
+            if not np.all(np.isfinite(K)):
+                raise ModelFileError(f"{path}: the stored hyperparameters give non-finite predictions (values out of range)")
+            a = alpha[:, start : start + block]
+            Ka += np.einsum("jmn,jn->jm", K, a)
+            scale += np.einsum("jmn,jn->jm", np.abs(K), np.abs(a))
         residual = np.abs(Ka + (posterior.noise_var + jitter)[:, None] * alpha[:, idx] - Y[:, idx])
-        bad = ~(residual <= CHECK_RTOL * scale)
+        bad = ~(residual <= CHECK_RTOL * scale) | ~np.isfinite(Ka)
     if np.any(bad):
         j, m = (int(x[0]) for x in np.nonzero(bad))
         raise ModelFileError(f"{path}: the stored posterior does not reproduce its own training targets (output {j + 1}, "
@@ -245,24 +347,17 @@ class GPInverseDynamics(LearnedInverseDynamicsModel, ProbabilisticInverseDynamic
         """Read a model file written by :meth:`save`.
 
         Raises :class:`ModelFileError` for a truncated or corrupt file, a newer format version, or
-        a model for another robot (``expected_fingerprint`` or ``joint_names`` differ).
+        a model for another robot (``expected_fingerprint`` or ``joint_names`` differ). Before any
+        array is read, the header and the arrays' declared shapes are checked against each other
+        (one output per joint, at most :data:`MAX_JOINTS` joints, one training point per row of
+        ``X``) and the kernel the header describes against the size cap
+        (:func:`gpfl_drake.npzfile.max_bytes`), so nothing is sized by an unchecked number.
         """
-        header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, ModelFileError, "GP model file")
+        header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, ModelFileError, "GP model file", check=_check_declared(path))
         try:
             X, Y, alpha, noise_var = (arrays[k] for k in ("X", "Y", "alpha", "noise_var"))
             jitter = arrays.get("jitter", np.zeros(Y.shape[0]))  # absent in files from before it was stored
-            not_float64 = {k: str(a.dtype) for k, a in arrays.items() if a.dtype != np.float64}
-            if not_float64:
-                raise ModelFileError(f"{path}: arrays {list(not_float64)} are not real float64 numbers (dtypes {not_float64})")
-            if header.get("kernel_name") not in KERNELS:
-                raise ModelFileError(f"{path}: unknown kernel name {header.get('kernel_name')!r}; this version knows {KERNELS}")
-            names, types = header.get("joint_names"), header.get("joint_types")
-            if not (isinstance(names, list) and all(isinstance(x, str) for x in names) and len(set(names)) == len(names)):
-                raise ModelFileError(f"{path}: joint_names must be a list of distinct strings, got {names!r}")
-            if not (isinstance(types, list) and len(types) == len(names) and all(x in ("revolute", "prismatic") for x in types)):
-                raise ModelFileError(f"{path}: joint_types must list 'revolute'/'prismatic' for each of the {len(names)} joints, got {types!r}")
-            if X.ndim != 2 or X.shape[1] != 3 * len(names):
-                raise ModelFileError(f"{path}: inputs X of shape {X.shape} do not fit {len(names)} joints (3 inputs per joint)")
+            types = header["joint_types"]
             J = Y.shape[0]
             params = {k[len("param:") :]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("param:")}
             spec, params = upgrade_spec(header["kernel_spec"], params)  # format 1: GIP's friction term inside GIP
@@ -281,9 +376,6 @@ class GPInverseDynamics(LearnedInverseDynamicsModel, ProbabilisticInverseDynamic
             model = cls(posterior, header["kernel_name"], header["joint_names"], header["joint_types"], header.get("fingerprint", ""), header.get("info"))
             # The hyperparameters are stored as logs: a finite raw value can still mean a zero
             # lengthscale or an infinite weight. The model must give finite predictions at its own data.
-            probe = posterior.mean(X[: min(4, X.shape[0])])
-            if not np.all(np.isfinite(probe)):
-                raise ModelFileError(f"{path}: the stored hyperparameters give non-finite predictions (values out of range)")
             _check_reproduces_targets(posterior, path)
         except ModelFileError:
             raise

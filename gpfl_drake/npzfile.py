@@ -9,7 +9,12 @@ Guarantees (each tested in ``tests/test_npzfile.py``):
 - Before anything is decompressed, every member's declared shape and dtype are read from its
   ``.npy`` header and the total is checked against a cap (:data:`MAX_BYTES`, 256 MiB by default;
   ``$GPFL_DRAKE_MAX_FILE_BYTES`` or ``max_bytes=`` override it), so a small file cannot make the
-  reader allocate gigabytes.
+  reader allocate gigabytes. Every declared dimension counts, at least 1 each: an empty array of
+  shape ``(k, 0)`` counts as ``k`` entries, so a huge dimension cannot hide behind a zero one. The
+  JSON header itself may declare at most :data:`MAX_HEADER_BYTES`.
+- A reader that sizes things by what the file declares (a model's number of outputs, say) checks
+  those sizes before any array is read: :func:`read`'s ``check`` gets the header and every
+  array's declared shape and dtype first.
 - A writer never publishes a half-written file: it writes a temporary file with a unique name in
   the target's folder, ``fsync``s it, renames it over the target (atomic on POSIX) and ``fsync``s
   the folder. Concurrent writers of the same file each publish a complete file, the last one
@@ -21,9 +26,10 @@ Guarantees (each tested in ``tests/test_npzfile.py``):
 from __future__ import annotations
 
 import json
+import math
 import os
+import secrets
 import stat
-import tempfile
 import time
 import zipfile
 from pathlib import Path
@@ -34,6 +40,8 @@ from gpfl_drake import __version__
 
 #: Default cap on the total declared size of a file's arrays [bytes].
 MAX_BYTES = 256 * 2**20
+#: Cap on the declared size of a file's JSON header [bytes]: headers hold names and settings, not data.
+MAX_HEADER_BYTES = 16 * 2**20
 ENV_MAX_BYTES = "GPFL_DRAKE_MAX_FILE_BYTES"
 #: Temporary files of killed writers older than this are removed [s].
 STALE_SECONDS = 3600.0
@@ -68,13 +76,12 @@ def write(path, header: dict, arrays: dict) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_stale(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = _create_temporary(path)
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, header=np.array(json.dumps(header)), **arrays)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o644 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -92,10 +99,17 @@ def write(path, header: dict, arrays: dict) -> Path:
     return path
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+def _create_temporary(path: Path) -> tuple[int, str]:
+    """A new file ``.<name>.<random>.tmp`` beside ``path``, open for writing, with mode 0644 less the
+    umask (applied by the system: the process umask, shared by every thread, is never changed)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0) | getattr(os, "O_NOFOLLOW", 0)
+    for _ in range(100):
+        tmp = str(path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp")
+        try:
+            return os.open(tmp, flags, 0o644), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no unused temporary file name beside {path}")
 
 
 def _kind(mode: int) -> str:
@@ -106,8 +120,16 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
-def _check_declared_sizes(z: zipfile.ZipFile, path: Path, error, what: str, cap: int) -> None:
+def _declared_size(shape: tuple) -> int:
+    """The entries an array of ``shape`` counts against the cap: the product of its dimensions,
+    each counted as at least 1 (exact Python integers, no overflow)."""
+    return math.prod(max(int(s), 1) for s in shape)
+
+
+def _check_declared_sizes(z: zipfile.ZipFile, path: Path, error, what: str, cap: int) -> dict:
+    """Every member's declared ``(shape, dtype)`` by array name, after checking them against ``cap``."""
     total = 0
+    declared = {}
     for info in z.infolist():
         if not info.filename.endswith(".npy"):
             raise error(f"{path}: {what} holds a member {info.filename!r} that is not an array")
@@ -125,16 +147,23 @@ def _check_declared_sizes(z: zipfile.ZipFile, path: Path, error, what: str, cap:
         if dtype.hasobject:
             raise error(f"{path}: {what} member {info.filename!r} holds Python objects (dtype {dtype}); "
                         "gpfl_drake files hold plain numbers only, and objects are never loaded")
-        count = int(np.prod(shape, dtype=np.int64)) if shape else 1
-        if count < 0 or any(s < 0 for s in shape):
+        if any(not isinstance(s, int) or s < 0 for s in shape):
             raise error(f"{path}: {what} member {info.filename!r} declares an invalid shape {shape}")
-        total += count * dtype.itemsize
+        size = _declared_size(shape) * dtype.itemsize
+        empty = " (an empty array: each dimension counted as at least 1)" if 0 in shape else ""
+        if info.filename == "header.npy" and size > MAX_HEADER_BYTES:
+            raise error(f"{path}: {what} declares a header of {size / 2**20:.1f} MiB (shape {shape}, {dtype}){empty}, "
+                        f"more than the {MAX_HEADER_BYTES / 2**20:.0f} MiB a gpfl_drake header may hold")
+        total += size
         if total > cap:
             raise error(f"{path}: {what} declares {total / 2**20:.1f} MiB of arrays (member {info.filename!r}: shape {shape}, "
-                        f"{dtype}), more than the cap of {cap / 2**20:.1f} MiB; set ${ENV_MAX_BYTES} to read larger files")
+                        f"{dtype}{empty}), more than the cap of {cap / 2**20:.1f} MiB; set ${ENV_MAX_BYTES} to read larger files")
+        declared[info.filename[: -len(".npy")]] = (tuple(shape), dtype)
+    return declared
 
 
-def read(path, fmt: str, version: int, error: type[Exception], what: str, max_bytes_: int | None = None) -> tuple[dict, dict]:
+def read(path, fmt: str, version: int, error: type[Exception], what: str, max_bytes_: int | None = None,
+         check=None) -> tuple[dict, dict]:
     """``(header, arrays)`` of a file written by :func:`write` with header format ``fmt``.
 
     Raises FileNotFoundError for a missing file and ``error`` (naming the file and the reason) for
@@ -142,6 +171,10 @@ def read(path, fmt: str, version: int, error: type[Exception], what: str, max_by
     of a format version newer than ``version``, arrays declaring more than the size cap (checked
     before decompressing, see :func:`max_bytes`), or a file that cannot be read at all
     (truncated, corrupt, not an npz).
+
+    ``check(header, declared)``, when given, is called once the header is read and checked and
+    before any other array is read: ``declared`` maps each array's name (the header's excluded) to
+    its declared ``(shape, dtype)``. It refuses the file by raising ``error``.
     """
     path = Path(path)
     try:
@@ -156,7 +189,7 @@ def read(path, fmt: str, version: int, error: type[Exception], what: str, max_by
     try:
         with open(path, "rb") as f:
             with zipfile.ZipFile(f) as z:
-                _check_declared_sizes(z, path, error, what, cap)
+                declared = _check_declared_sizes(z, path, error, what, cap)
             f.seek(0)
             with np.load(f, allow_pickle=False) as z:
                 header = json.loads(str(z["header"]))
@@ -170,6 +203,8 @@ def read(path, fmt: str, version: int, error: type[Exception], what: str, max_by
                 if found > version:
                     raise error(f"{path}: {what} format version {found} is newer than this gpfl_drake {__version__} reads "
                                 f"(up to {version}); upgrade gpfl_drake")
+                if check is not None:
+                    check(header, {k: v for k, v in declared.items() if k != "header"})
                 arrays = {k: z[k] for k in z.files if k != "header"}
     except error:
         raise

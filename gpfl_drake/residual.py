@@ -12,6 +12,13 @@ residual GP's, so the novelty score and the supervisor work with it.
 
 The same composition serves the oracle of :mod:`gpfl_drake.mismatch`: the true robot's exact
 rigid-body model plus its analytic joint friction (:class:`~gpfl_drake.mismatch.friction.JointFrictionModel`).
+
+A learned residual must have been trained on residuals of *that* nominal model: a GP of the full
+torque added to the nominal model would count the rigid-body torque twice. :func:`residual_dataset`
+records in the data set's metadata ``target = "residual"`` and ``residual_of`` (the nominal model's
+fingerprint); training copies the metadata into the model's ``info["dataset_meta"]`` (also in its
+model file), and :class:`ResidualInverseDynamics` refuses a learned residual without that record
+or with another nominal model's (:func:`nominal_fingerprint_of`).
 """
 
 from __future__ import annotations
@@ -33,16 +40,57 @@ from gpfl_drake.dynamics import (
 from gpfl_drake.gp_model import train_inverse_dynamics
 
 
-def nominal_fingerprint_of(residual) -> str | None:
-    """The fingerprint of the nominal model a residual was made against, if recorded.
+#: The data set metadata key under which :func:`residual_dataset` records the nominal model's
+#: fingerprint (with ``target = "residual"``).
+RESIDUAL_OF = "residual_of"
 
-    A GP model records it in its training data's metadata (``info["dataset_meta"]["nominal_fingerprint"]``,
-    written by :func:`residual_dataset`); another residual may carry ``nominal_fingerprint`` itself.
+
+def nominal_fingerprint_of(residual) -> str | None:
+    """The fingerprint of the nominal model that ``residual`` is a residual of, if recorded; else None.
+
+    A model with a training record (``info``, as :class:`~gpfl_drake.gp_model.GPInverseDynamics`)
+    is a residual only if the data it was trained on say so: ``info["dataset_meta"]`` with
+    ``target == "residual"`` and ``residual_of`` (written by :func:`residual_dataset`; a model file
+    from before ``residual_of`` was written records the nominal's fingerprint as
+    ``nominal_fingerprint`` beside ``target == "residual"``). Any other ``nominal_fingerprint`` in
+    the data's metadata describes the world the data came from, not a residual, and is not read.
+    A model without a training record (an analytic part, such as the friction model) may declare
+    ``nominal_fingerprint`` itself.
     """
-    recorded = getattr(residual, "nominal_fingerprint", None)
+    info = getattr(residual, "info", None)
+    if isinstance(info, dict):
+        meta = info.get("dataset_meta")
+        if not isinstance(meta, dict) or meta.get("target") != "residual":
+            return None
+        # files from before residual_of was written record the nominal's fingerprint as nominal_fingerprint
+        recorded = meta[RESIDUAL_OF] if RESIDUAL_OF in meta else meta.get("nominal_fingerprint")
+    else:
+        recorded = getattr(residual, "nominal_fingerprint", None)
+    return recorded if isinstance(recorded, str) and recorded else None
+
+
+def _check_residual_of(nominal: InverseDynamicsModel, residual: InverseDynamicsModel) -> None:
+    """Refuse ``residual`` unless it is a residual of ``nominal`` (see :class:`ResidualInverseDynamics`)."""
+    recorded = nominal_fingerprint_of(residual)
+    ours = nominal.fingerprint or None
+    if not isinstance(residual, LearnedInverseDynamicsModel):
+        if recorded is not None and ours is not None and recorded != ours:
+            raise IncompatibleModelError(f"the residual {type(residual).__name__} was made against another nominal model "
+                                         f"(fingerprint {recorded}, this nominal model's {ours})")
+        return
     if recorded is None:
-        recorded = (getattr(residual, "info", None) or {}).get("dataset_meta", {}).get("nominal_fingerprint")
-    return recorded or None
+        raise IncompatibleModelError(
+            f"the residual model {type(residual).__name__} was not trained on residuals of a nominal model: its training record "
+            f"names none (recorded fingerprint: none; this nominal model's: {ours or 'none'}). Added to the nominal model, a "
+            "model of the full torque counts the rigid-body torque twice. Train the residual with train_residual(data, nominal) "
+            "or on residual_dataset(data, nominal); retrain a residual model file that has no such record")
+    if ours is None:
+        raise IncompatibleModelError(f"the nominal model {type(nominal).__name__} has no fingerprint, so the residual model's "
+                                     f"record (trained on residuals of the nominal model with fingerprint {recorded}) cannot be "
+                                     "matched to it")
+    if recorded != ours:
+        raise IncompatibleModelError(f"the residual was learned against another nominal model (fingerprint {recorded}, "
+                                     f"this nominal model's {ours}); retrain it on residual_dataset(data, nominal) of this one")
 
 
 class ResidualInverseDynamics(InverseDynamicsModel):
@@ -51,8 +99,14 @@ class ResidualInverseDynamics(InverseDynamicsModel):
     Parameters
     ----------
     nominal, residual : InverseDynamicsModel
-        Of the same joints. A residual that records the nominal model it was learned against
-        (:func:`nominal_fingerprint_of`) is refused with another nominal model.
+        Of the same joints. A learned residual (a
+        :class:`~gpfl_drake.dynamics.LearnedInverseDynamicsModel`, such as a GP) must record that
+        it was trained on residuals of this nominal model (:func:`nominal_fingerprint_of`, equal to
+        ``nominal.fingerprint``); one that records none (a full-torque model) or another nominal
+        model is refused with :class:`~gpfl_drake.dynamics.IncompatibleModelError` naming both
+        fingerprints. An analytic residual (not learned from data) that declares a
+        ``nominal_fingerprint`` is refused with another nominal model; one that declares none is taken
+        as it is.
     fingerprint : str, optional
         The robot this sum describes; default the residual's (a GP residual trained on the true
         robot carries that robot's fingerprint).
@@ -73,10 +127,7 @@ class ResidualInverseDynamics(InverseDynamicsModel):
         if tuple(nominal.joint_names) != tuple(residual.joint_names):
             raise IncompatibleModelError(f"the residual's joints {tuple(residual.joint_names)} differ from the nominal model's "
                                          f"{tuple(nominal.joint_names)}")
-        recorded = nominal_fingerprint_of(residual)
-        if recorded is not None and nominal.fingerprint and recorded != nominal.fingerprint:
-            raise IncompatibleModelError(f"the residual was learned against another nominal model (fingerprint {recorded[:12]}…, "
-                                         f"this nominal model's {nominal.fingerprint[:12]}…)")
+        _check_residual_of(nominal, residual)
         self.nominal, self.residual = nominal, residual
         self.joint_names = tuple(nominal.joint_names)
         self.num_joints = nominal.num_joints
@@ -140,19 +191,34 @@ class _SumStep(StepEvaluator):
 def residual_dataset(data: InverseDynamicsDataset, nominal: InverseDynamicsModel) -> InverseDynamicsDataset:
     """``data`` with ``tau`` replaced by the residual ``τ − τ_nom(q, q̇, q̈)``.
 
-    The metadata records the nominal model's fingerprint (``nominal_fingerprint``) and
-    ``target = "residual"``; the robot's ``plant_fingerprint`` and ``joint_types`` are kept (the
-    residual is of that robot).
+    The metadata records ``target = "residual"`` and which nominal model the targets are residuals
+    of (``residual_of``: its fingerprint), which a model trained on it carries in
+    ``info["dataset_meta"]``; the rest of the metadata (the world's description), the robot's
+    ``plant_fingerprint`` and ``joint_types`` are kept (the residual is of that robot). Refused for
+    a nominal model without a fingerprint (the record could not name it) and for data whose
+    torques are residuals already.
     """
+    check_protocol(nominal, InverseDynamicsModel, "the nominal model")
+    if not isinstance(data, InverseDynamicsDataset):
+        raise TypeError(f"data must be an InverseDynamicsDataset, got {type(data).__name__}")
     if tuple(data.joint_names) != tuple(nominal.joint_names):
         raise IncompatibleModelError(f"the data's joints {tuple(data.joint_names)} differ from the nominal model's "
                                      f"{tuple(nominal.joint_names)}")
+    if not isinstance(nominal.fingerprint, str) or not nominal.fingerprint:
+        raise ValueError(f"the nominal model {type(nominal).__name__} has no fingerprint: a residual data set records which "
+                         "nominal model its targets are residuals of, so the nominal model needs one")
+    if data.meta.get("target") == "residual":
+        before = data.meta.get(RESIDUAL_OF, data.meta.get("nominal_fingerprint"))
+        raise ValueError(f"the data set's torques are already residuals (of the nominal model with fingerprint {before}); "
+                         "residual_dataset takes measured torques")
     tau_nominal = np.asarray(nominal.inverse_dynamics(data.q, data.v, data.vdot), dtype=float)
-    meta = dict(data.meta, target="residual", nominal_fingerprint=nominal.fingerprint)
+    meta = dict(data.meta, target="residual", residual_of=nominal.fingerprint)
     return dataclasses.replace(data, tau=data.tau - tau_nominal, meta=meta)
 
 
 def train_residual(data: InverseDynamicsDataset, nominal: InverseDynamicsModel, kernel: str = "gip", **training) -> ResidualInverseDynamics:
-    """The nominal model plus a GP trained on the residual of ``data`` (:func:`gpfl_drake.gp_model.train_inverse_dynamics`
-    with ``training``: ``joint_types``, ``options``, ``friction``, ``progress``)."""
+    """The nominal model plus a GP trained on the residual of ``data`` (:func:`residual_dataset`;
+    :func:`gpfl_drake.gp_model.train_inverse_dynamics` with ``training``: ``joint_types``,
+    ``options``, ``friction``, ``progress``). The GP's ``info["dataset_meta"]`` records the nominal
+    model's fingerprint, in memory and in its model file."""
     return ResidualInverseDynamics(nominal, train_inverse_dynamics(residual_dataset(data, nominal), kernel, **training))

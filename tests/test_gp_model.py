@@ -3,6 +3,7 @@ and the cart-pole with its prismatic joint), checked against Drake's exact dynam
 (round trips and every kind of bad file); input validation."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -13,7 +14,8 @@ from pydrake.multibody.tree import JointIndex, MultibodyForces
 from gpfl_drake import npzfile
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.gp import TrainingOptions
-from gpfl_drake.gp_model import FORMAT_VERSION, GPInverseDynamics, ModelFileError, train_inverse_dynamics
+from gpfl_drake.gp_model import FORMAT_VERSION, MAX_JOINTS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
+from gpfl_drake.kernels import GIP, ViscousFriction, velocity_dims
 from gpfl_drake.plant import joint_names, joint_types, plant_fingerprint
 from helpers import BAD_FILES, N, load_bad_file, newer_version, npz_arrays, rewrite_header
 
@@ -419,3 +421,67 @@ def test_a_file_from_before_the_selection_step_loads(model_file, tmp_path):
     q, v, a = X[:, :n], X[:, n : 2 * n], X[:, 2 * n :]
     np.testing.assert_array_equal(loaded.predict(q, v, a), model.predict(q, v, a))
     assert "candidates" not in loaded.info["options"]
+
+
+def _peak_memory_growth(call) -> int:
+    """Bytes by which the process's peak resident memory grew while ``call()`` ran (Linux: VmHWM,
+    reset to the current size first); skips where the peak cannot be reset."""
+    def status(field):
+        with open("/proc/self/status") as f:
+            return next(int(line.split()[1]) * 1024 for line in f if line.startswith(field))
+
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")  # the peak resident size becomes the current one
+    except OSError:
+        pytest.skip("the peak resident memory cannot be reset here (Linux's /proc/self/clear_refs)")
+    before = status("VmRSS:")
+    call()
+    return status("VmHWM:") - before
+
+
+def _crafted_model_file(path, kernel_name, spec, arrays, n=7):
+    header = {"format": "gpfl_drake.gp_model", "format_version": FORMAT_VERSION, "kernel_name": kernel_name, "kernel_spec": spec,
+              "joint_names": [f"j{i}" for i in range(n)], "joint_types": ["revolute"] * n, "fingerprint": "",
+              "input_order": ["q", "v", "vdot"], "info": {}}
+    np.savez_compressed(path, header=np.array(json.dumps(header)), **arrays)
+    return path
+
+
+CRAFTED = {
+    # two million outputs declared by zero-size arrays: a kernel of that many outputs is 0.8 GB
+    "huge_J_no_points": ("gip", lambda: (GIP(("revolute",) * 7, 1) + ViscousFriction(velocity_dims(7), 1)).spec(),
+                         {"X": np.zeros((0, 21)), "Y": np.zeros((2_000_000, 0)), "alpha": np.zeros((2_000_000, 0)),
+                          "noise_var": np.ones(7)}, r"Y has shape \(2000000, 0\), expected \(7, 0\) for 7 joints"),
+    # pairwise products of 2000 (repeated) inputs, from a 6 kB header list: 2 million weights per output
+    "huge_spec": ("se", lambda: {"type": "QuadraticProducts", "dims": [0] * 2000},
+                  {"X": np.zeros((4, 21)), "Y": np.zeros((7, 4)), "alpha": np.zeros((7, 4)), "noise_var": np.ones(7)},
+                  "dims must be distinct input columns 0..20"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CRAFTED))
+def test_a_small_file_declaring_huge_sizes_is_refused_before_allocating(tmp_path, case):
+    """Every size a model file declares is checked against the others and the cap before anything
+    is built from it: a few-kilobyte file cannot make the loader allocate hundreds of megabytes."""
+    kernel_name, spec, arrays, message = CRAFTED[case]
+    path = _crafted_model_file(tmp_path / f"{case}.npz", kernel_name, spec(), arrays)
+    assert path.stat().st_size < 100_000
+    errors = []
+
+    def load():
+        with pytest.raises(ModelFileError) as err:
+            GPInverseDynamics.load(path)
+        errors.append(str(err.value))
+
+    growth = _peak_memory_growth(load)
+    assert growth < 48 * 2**20, f"loading grew the peak memory by {growth / 2**20:.0f} MiB before refusing the file ({errors})"
+    assert re.search(message, errors[0]) and str(path) in errors[0], errors
+
+
+def test_a_model_file_declaring_too_many_joints_is_refused(tmp_path):
+    n = MAX_JOINTS + 1
+    path = _crafted_model_file(tmp_path / "joints.npz", "se", {"type": "SquaredExponential", "dims": list(range(3 * n))},
+                               {"X": np.zeros((1, 3 * n)), "Y": np.zeros((n, 1)), "alpha": np.zeros((n, 1)), "noise_var": np.ones(n)}, n=n)
+    with pytest.raises(ModelFileError, match=f"declares {n} joints; a gpfl_drake model has 1 to {MAX_JOINTS}"):
+        GPInverseDynamics.load(path)

@@ -189,3 +189,94 @@ def test_machine_code_is_reused_by_the_next_process(tmp_path):
     runs = [subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.strip() for _ in range(2)]
     assert runs == ["0", "1"], runs
     assert list((tmp_path / "__pycache__").glob("twice_*.nbi"))
+
+
+def _load_recording_warnings(**kwargs):
+    """``_kernelcache.load("twice", …)`` warmed up, and the RuntimeWarnings it gave."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        module = _kernelcache.load("twice", SOURCE, warm_up=lambda m: m.twice(1.0), **kwargs)
+    return module, [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+
+
+def _mode(path):
+    return os.lstat(path).st_mode & 0o7777
+
+
+def test_a_cache_file_others_may_write_is_never_loaded(tmp_path, monkeypatch):
+    """In a folder only we may write, a cache file of ours left writable by others (0666) could have
+    been rewritten by anyone: it is not loaded (one warning naming it and its mode), and it is
+    removed, so the next run writes a private one and caches again."""
+    kernels = tmp_path / "kernels"
+    monkeypatch.setenv(_kernelcache.ENV, str(kernels))
+    _kernelcache.load("twice", SOURCE, warm_up=lambda m: m.twice(1.0))
+    pycache = kernels / "__pycache__"
+    (index,) = pycache.glob("twice_*.nbi")
+    marker = tmp_path / "planted-pickle-ran"
+    index.write_bytes(pickle.dumps(_Planted(marker)))  # what another user could write into it
+    index.chmod(0o666)
+    pycache.chmod(0o755)
+    module, messages = _load_recording_warnings()
+    assert not marker.exists()
+    assert module.twice(2.0) == 4.0 and module.CACHE is False
+    assert len(messages) == 1 and str(index) in messages[0] and "mode 0666" in messages[0], messages
+    assert not index.exists()
+    module, messages = _load_recording_warnings()  # the next run: cached again, privately
+    assert module.CACHE is True and not messages, messages
+    assert _mode(index) == 0o600
+
+
+@pytest.mark.parametrize("where", ["beside the kernels", "NUMBA_CACHE_DIR"])
+def test_under_umask_002_the_cache_is_private_and_used_by_the_next_run(tmp_path, monkeypatch, where):
+    """A group-writable umask does not reach the cache: the folders it creates are 0700, the files
+    0600, and the next run loads the machine code from them without a warning."""
+    import numba.core.config
+
+    kernels = tmp_path / "a" / "b" / "kernels"  # folders above it are created too
+    monkeypatch.setenv(_kernelcache.ENV, str(kernels))
+    if where == "NUMBA_CACHE_DIR":
+        monkeypatch.setattr(numba.core.config, "CACHE_DIR", str(tmp_path / "numba"))
+    previous = os.umask(0o002)
+    try:
+        first, messages = _load_recording_warnings()
+        assert first.CACHE is True and not messages, messages
+        second, messages = _load_recording_warnings()
+    finally:
+        os.umask(previous)
+    assert second.CACHE is True and not messages, messages
+    assert sum(second.twice.stats.cache_hits.values()) == 1  # loaded, not compiled
+    top = tmp_path / ("numba" if where == "NUMBA_CACHE_DIR" else "a")
+    folders = [tmp_path / "a", tmp_path / "a" / "b", kernels, *[p for p in top.rglob("*") if p.is_dir()]]
+    assert {str(p): _mode(p) for p in folders} == {str(p): 0o700 for p in folders}
+    files = [*kernels.glob("twice_*.py"), *top.rglob("twice_*.nb[ic]")]
+    assert len(files) >= 3 and {str(p): _mode(p) for p in files} == {str(p): 0o600 for p in files}
+
+
+def test_the_librarys_own_group_writable_folders_are_tightened_a_users_are_refused(tmp_path, monkeypatch):
+    """Folders a group-writable umask left in the default location (``~/.cache/gpfl_drake``
+    downwards, ``__pycache__``) are ours to fix: made ``go-w`` and used. A folder the user named
+    that others may write is not changed: refused, saying how to fix it."""
+    import numba
+
+    home = tmp_path / "home"
+    (home / ".cache").mkdir(parents=True, mode=0o700)
+    default = home / ".cache" / "gpfl_drake" / "kernels" / f"numba-{numba.__version__}"
+    made = [home / ".cache" / "gpfl_drake", home / ".cache" / "gpfl_drake" / "kernels", default, default / "__pycache__"]
+    for path in made:
+        path.mkdir()
+        path.chmod(0o775)
+    monkeypatch.setattr(Path, "home", staticmethod(lambda: home))
+    monkeypatch.delenv(_kernelcache.ENV, raising=False)
+    module, messages = _load_recording_warnings()
+    assert module.CACHE is True and not messages, messages
+    assert [_mode(p) for p in made] == [0o755] * 4
+    named = tmp_path / "named"
+    named.mkdir()
+    named.chmod(0o775)
+    monkeypatch.setenv(_kernelcache.ENV, str(named))
+    module, messages = _load_recording_warnings()
+    assert module.CACHE is False and len(messages) == 1
+    assert f"{named} is writable by other users (mode 0775)" in messages[0] and f"chmod go-w {named}" in messages[0]
+    assert _mode(named) == 0o775 and not list(named.iterdir())

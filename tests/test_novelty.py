@@ -5,19 +5,19 @@ against larger excursions and failing states, and its rank correlation with the 
 
 import numpy as np
 import pytest
+from helpers import NARROW, N
 from scipy.stats import spearmanr
 from sklearn.metrics import roc_auc_score
 
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.experiments import TrackingConfig, run_tracking
+from gpfl_drake.gp_model import GPInverseDynamics
 from gpfl_drake.laws import commanded_acceleration
 from gpfl_drake.metrics import tracking_metrics
-from gpfl_drake.novelty import (Hysteresis, NoveltyScore, component_query_inputs, data_weights, lengthscale_weights,
-                                nearest_squared_distance)
+from gpfl_drake.novelty import Hysteresis, NoveltyScore, component_query_inputs, data_weights, lengthscale_weights, nearest_squared_distance
 from gpfl_drake.paper.study import gp_controller
 from gpfl_drake.plant import NOMINAL_Q0
 from gpfl_drake.residual import ResidualInverseDynamics
-from helpers import NARROW, N
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
@@ -141,8 +141,10 @@ def test_bad_scorer_inputs_are_refused_by_name(random_scorer, change, message):
 
 
 def test_a_scorer_is_made_from_the_training_data_of_a_learned_model_only(gp_models, exact_model):
-    gp = gp_models["se"]
-    residual = ResidualInverseDynamics(exact_model, gp)  # what the sum means does not matter here, only whose data it has
+    gp = gp_models["se"]  # recorded as a residual of the exact model: only whose data it has matters here
+    gp = GPInverseDynamics(gp.posterior, gp.kernel_name, gp.joint_names, gp.joint_types, gp.fingerprint,
+                           {"dataset_meta": {"target": "residual", "residual_of": exact_model.fingerprint}})
+    residual = ResidualInverseDynamics(exact_model, gp)
     assert np.array_equal(NoveltyScore.from_model(residual).X, gp.posterior.X)
     with pytest.raises(TypeError, match="the model of a novelty score must be a LearnedInverseDynamicsModel .*"
                                         "ExactInverseDynamics has no training_inputs, kernel_name$"):

@@ -164,3 +164,65 @@ def test_what_is_not_a_regular_file_is_named(tmp_path):
         read(fifo)  # refused from its kind, without opening it (which would block)
     with pytest.raises(FileNotFoundError, match="test file not found"):
         read(tmp_path / "nope.npz")
+
+
+def test_an_empty_array_counts_every_declared_dimension(tmp_path):
+    """An array of shape (0, k) holds nothing but tells a reader "k": it counts as k entries, so
+    a huge k is refused before anything is read; an empty array of modest shape still loads."""
+    path = tmp_path / "empty.npz"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("header.npy", npy_header_only((), "<U64"))
+        z.writestr("x.npy", npy_header_only((0, 2**40)))
+    with pytest.raises(FileError, match="more than the cap") as err:
+        read(path)
+    assert "x.npy" in str(err.value) and "(0, 1099511627776)" in str(err.value) and "empty array" in str(err.value)
+    fine = npzfile.write(tmp_path / "fine.npz", HEADER, {"x": np.zeros((0, 7))})
+    assert read(fine)[1]["x"].shape == (0, 7)
+
+
+def test_a_header_is_capped_on_its_own(tmp_path):
+    path = tmp_path / "big_header.npz"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("header.npy", npy_header_only((), f"<U{5 * 2**20}"))  # 20 MiB of characters declared
+    with pytest.raises(FileError, match="header of 20.0 MiB"):
+        read(path)
+
+
+def test_check_sees_the_declared_shapes_before_any_array_is_read(tmp_path):
+    """``check`` gets the header and the declared shapes and dtypes; what it raises refuses the file,
+    also one whose array data is missing (so nothing of the array was read before it)."""
+    seen = []
+
+    def check(header, declared):
+        seen.append((header, declared))
+        if declared["x"][0][0] > 2:
+            raise FileError("x has too many rows")
+
+    path = npzfile.write(tmp_path / "f.npz", HEADER, {"x": np.zeros((2, 3), dtype=np.float32), "n": np.arange(4, dtype=np.int64)})
+    read(path, check=check)
+    assert seen == [(HEADER, {"x": ((2, 3), np.dtype(np.float32)), "n": ((4,), np.dtype(np.int64))})]
+    hollow = tmp_path / "hollow.npz"
+    with zipfile.ZipFile(hollow, "w") as z:
+        out = io.BytesIO()
+        np.save(out, np.array(json.dumps(HEADER)))
+        z.writestr("header.npy", out.getvalue())
+        z.writestr("x.npy", npy_header_only((5, 3)))  # declared, no data
+    with pytest.raises(FileError, match="x has too many rows"):
+        read(hollow, check=check)
+
+
+def test_a_write_gives_the_umasks_mode_without_touching_the_process_umask(tmp_path, monkeypatch):
+    """The file gets mode 0644 less the umask, applied by the system: the umask, shared by every
+    thread of the process, is never changed (a thread creating a file meanwhile would get mode 0666)."""
+    def no_umask(mask):
+        raise AssertionError(f"os.umask({mask:o}) called by a write")
+
+    previous = os.umask(0o027)
+    monkeypatch.setattr(os, "umask", no_umask)
+    try:
+        path = npzfile.write(tmp_path / "f.npz", HEADER, {"x": np.ones(2)})
+    finally:
+        monkeypatch.undo()
+        os.umask(previous)
+    assert os.stat(path).st_mode & 0o777 == 0o640
+    np.testing.assert_array_equal(read(path)[1]["x"], np.ones(2))

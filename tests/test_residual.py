@@ -2,6 +2,7 @@
 the sums of components; the residual's data, fingerprints and refusals; on noise-free data from a
 robot with a payload the residual model beats the nominal model."""
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -12,21 +13,29 @@ from gpfl_drake.dynamics import IncompatibleModelError
 from gpfl_drake.gp import GPPosterior, TrainingOptions
 from gpfl_drake.gp_model import GPInverseDynamics
 from gpfl_drake.metrics import nmse_percent
-from gpfl_drake.mismatch.options import Payload, TrueRobot
+from gpfl_drake.mismatch.friction import JointFrictionModel
+from gpfl_drake.mismatch.options import JointFriction, Payload, TrueRobot
 from gpfl_drake.mismatch.world import TrueWorld, nominal_model
 from gpfl_drake.plant import PlantOptions, joint_types
-from gpfl_drake.residual import ResidualInverseDynamics, residual_dataset, train_residual
+from gpfl_drake.residual import ResidualInverseDynamics, nominal_fingerprint_of, residual_dataset, train_residual
 from gpfl_drake.systems import ModelBasedController
 from helpers import NARROW, N, controller_torque, inputs_near_data
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
 
 
-def zeroed(model: GPInverseDynamics) -> GPInverseDynamics:
-    """The same GP with α = 0: a posterior mean of exactly zero everywhere."""
+def recorded_as_residual(model: GPInverseDynamics, nominal, alpha=None) -> GPInverseDynamics:
+    """The same GP (with ``alpha`` if given) whose training record says its targets are residuals of
+    ``nominal``, as :func:`residual_dataset` writes it: for tests of the sum's arithmetic only."""
     p = model.posterior
-    return GPInverseDynamics(GPPosterior(p.kernel, p.X, p.Y, p.noise_var, alpha=np.zeros_like(p.alpha)), model.kernel_name,
-                             model.joint_names, model.joint_types, model.fingerprint)
+    posterior = p if alpha is None else GPPosterior(p.kernel, p.X, p.Y, p.noise_var, alpha=alpha)
+    return GPInverseDynamics(posterior, model.kernel_name, model.joint_names, model.joint_types, model.fingerprint,
+                             {"dataset_meta": {"target": "residual", "residual_of": nominal.fingerprint}})
+
+
+def zeroed(model: GPInverseDynamics, nominal) -> GPInverseDynamics:
+    """The same GP with α = 0: a posterior mean of exactly zero everywhere."""
+    return recorded_as_residual(model, nominal, alpha=np.zeros_like(model.posterior.alpha))
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +45,7 @@ def nominal():
 
 @pytest.mark.parametrize("kernel", ["se", "gip"])
 def test_a_zero_gp_residual_is_the_nominal_model_exactly(gp_models, nominal, kernel, rng):
-    model = ResidualInverseDynamics(nominal, zeroed(gp_models[kernel]))
+    model = ResidualInverseDynamics(nominal, zeroed(gp_models[kernel], nominal))
     step, nominal_step = model.evaluator(), nominal.evaluator()
     for _ in range(3):
         q, v, r, rd, rdd = inputs_near_data(rng)
@@ -56,7 +65,7 @@ def test_a_zero_gp_residual_is_the_nominal_model_exactly(gp_models, nominal, ker
 
 @pytest.mark.parametrize("kernel", ["se", "gip"])
 def test_components_are_the_sums_of_the_nominal_and_the_gp_components(gp_models, nominal, kernel, rng):
-    gp = gp_models[kernel]
+    gp = recorded_as_residual(gp_models[kernel], nominal)
     model = ResidualInverseDynamics(nominal, gp)
     q, v, _, _, a = inputs_near_data(rng)
     c, cn, cg = model.components(q, v), nominal.components(q, v), gp.components(q, v)  # eq. 8-10 on the GP
@@ -71,22 +80,81 @@ def test_components_are_the_sums_of_the_nominal_and_the_gp_components(gp_models,
 
 
 def test_residual_dataset_holds_the_residual_and_records_the_nominal(tiny_dataset, nominal):
-    data = dataclasses.replace(tiny_dataset, joint_types=joint_types(nominal.plant), plant_fingerprint="ab" * 32)
+    world = dict(tiny_dataset.meta, nominal_fingerprint="cd" * 32)  # what a world describes, as TrueWorld does
+    data = dataclasses.replace(tiny_dataset, joint_types=joint_types(nominal.plant), plant_fingerprint="ab" * 32, meta=world)
     res = residual_dataset(data, nominal)
     assert np.allclose(res.tau + nominal.inverse_dynamics(res.q, res.v, res.vdot), data.tau, rtol=1e-12, atol=1e-9)
-    assert res.meta["nominal_fingerprint"] == nominal.fingerprint and res.meta["target"] == "residual"
+    assert res.meta["residual_of"] == nominal.fingerprint and res.meta["target"] == "residual"
+    assert res.meta["nominal_fingerprint"] == "cd" * 32  # the world's description, kept as it was
     assert (res.plant_fingerprint, res.joint_types) == ("ab" * 32, ("revolute",) * N)  # the robot's, kept
     assert "target" not in data.meta  # the original is untouched
+    with pytest.raises(ValueError, match="already residuals"):
+        residual_dataset(res, nominal)
+    anonymous = copy.copy(nominal)
+    anonymous.fingerprint = ""
+    with pytest.raises(ValueError, match="has no fingerprint"):
+        residual_dataset(data, anonymous)
 
 
 def test_a_residual_learned_against_another_nominal_model_is_refused(tiny_dataset, nominal):
     options = TrainingOptions(subset_size=40, max_iterations=2, verbose=False)
     model = train_residual(tiny_dataset, nominal, "gip", options=options)
+    assert model.residual.info["dataset_meta"]["residual_of"] == nominal.fingerprint  # the model's record
     ResidualInverseDynamics(nominal_model(), model.residual)  # the same URDF and options: accepted
-    with pytest.raises(IncompatibleModelError, match="learned against another nominal model"):
-        ResidualInverseDynamics(nominal_model(PlantOptions(joint_damping=0.1)), model.residual)
+    other = nominal_model(PlantOptions(joint_damping=0.1))
+    with pytest.raises(IncompatibleModelError, match="learned against another nominal model") as err:
+        ResidualInverseDynamics(other, model.residual)
+    assert nominal.fingerprint in str(err.value) and other.fingerprint in str(err.value)
     with pytest.raises(TypeError, match="the residual model must be an InverseDynamicsModel .*object has no joint_names"):
         ResidualInverseDynamics(nominal, object())
+
+
+@pytest.mark.parametrize("meta", ["collected", "true_world"])
+def test_a_model_of_the_full_torque_is_refused_as_a_residual(gp_models, tiny_dataset, nominal, meta, tmp_path):
+    """A GP trained on measured torques already holds the nominal torque: added to the nominal model
+    it would count it twice. Its data's metadata may name the nominal plant (TrueWorld's
+    description does), which does not make its targets residuals. Also after a round trip through
+    a model file."""
+    gp = gp_models["se"]
+    X = gp.posterior.X[:20]
+    q, v, a = X[:, :N], X[:, N : 2 * N], X[:, 2 * N :]
+    full_torque = nominal.inverse_dynamics(q, v, a)  # its data are the nominal robot's: its targets are this torque
+    assert np.linalg.norm(gp.inverse_dynamics(q, v, a) - full_torque) < 0.05 * np.linalg.norm(full_torque)
+    dataset_meta = dict(tiny_dataset.meta, **({"nominal_fingerprint": nominal.fingerprint} if meta == "true_world" else {}))
+    full = GPInverseDynamics(gp.posterior, gp.kernel_name, gp.joint_names, gp.joint_types, gp.fingerprint,
+                             dict(gp.info, dataset_meta=dataset_meta))
+    for model in (full, GPInverseDynamics.load(full.save(tmp_path / "full.npz"))):
+        with pytest.raises(IncompatibleModelError, match="not trained on residuals of a nominal model") as err:
+            ResidualInverseDynamics(nominal, model)
+        assert "recorded fingerprint: none" in str(err.value) and nominal.fingerprint in str(err.value)
+        assert "retrain" in str(err.value)
+
+
+def test_a_residual_model_file_from_before_residual_of_is_recognised(gp_models, nominal, tmp_path):
+    """Files from before ``residual_of`` record a residual as ``target = "residual"`` with the
+    nominal's fingerprint as ``nominal_fingerprint``: that is a residual of that nominal model."""
+    gp = gp_models["se"]
+    for fingerprint, accepted in ((nominal.fingerprint, True), ("ef" * 32, False)):
+        old = GPInverseDynamics(gp.posterior, gp.kernel_name, gp.joint_names, gp.joint_types, gp.fingerprint,
+                                {"dataset_meta": {"target": "residual", "nominal_fingerprint": fingerprint}})
+        loaded = GPInverseDynamics.load(old.save(tmp_path / "old.npz"))
+        assert nominal_fingerprint_of(loaded) == fingerprint
+        if accepted:
+            ResidualInverseDynamics(nominal, loaded)
+        else:
+            with pytest.raises(IncompatibleModelError, match="learned against another nominal model"):
+                ResidualInverseDynamics(nominal, loaded)
+
+
+def test_an_analytic_residual_is_checked_by_what_it_declares(nominal):
+    """The friction model is not learned: it declares the nominal model it belongs to (or none)."""
+    friction = JointFriction(coulomb=(1.0,) * N, viscous=(0.2,) * N, width=0.05)
+    q = np.linspace(-0.5, 0.5, N)
+    for declared in ("", nominal.fingerprint):
+        model = ResidualInverseDynamics(nominal, JointFrictionModel(friction, nominal.joint_names, "", declared))
+        np.testing.assert_allclose(model.inverse_dynamics(q, q, q), nominal.inverse_dynamics(q, q, q) + friction.torque(q), rtol=1e-15)
+    with pytest.raises(IncompatibleModelError, match="made against another nominal model"):
+        ResidualInverseDynamics(nominal, JointFrictionModel(friction, nominal.joint_names, "", "ef" * 32))
 
 
 def test_on_noise_free_data_the_residual_model_beats_the_nominal_model(nominal):
