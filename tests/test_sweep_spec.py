@@ -1,6 +1,9 @@
-"""Tests of gpfl_drake.sweep.spec: the spec files load, and a bad spec is refused by name before any work."""
+"""Tests of gpfl_drake.sweep.spec: the spec files load, and a bad spec is refused by name before any work:
+a name that is not a plain folder name, more tasks than the limit (counted from the axes, before any
+expansion), a reference seed that leaves the joint limits (found fast, as the reference's own check finds it)."""
 
 import copy
+import time
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
@@ -10,7 +13,12 @@ from pathlib import Path
 import pytest
 
 from gpfl_drake.app.learning import LearningConfig
-from gpfl_drake.sweep.spec import AXES, CONTROLLERS, Grid, SpecError, load_spec, parse_spec
+from gpfl_drake.experiments import TrackingConfig
+from gpfl_drake.plant import joint_limits, make_controller_plant
+from gpfl_drake.sweep import spec as spec_module
+from gpfl_drake.sweep.spec import AXES, CONTROLLERS, MAX_TASKS, Grid, SpecError, load_spec, parse_spec, task_count
+from gpfl_drake.sweep.tasks import expand
+from gpfl_drake.trajectories import PaperReference
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 TINY = tomllib.loads((SWEEPS / "tiny.toml").read_text())
@@ -113,3 +121,102 @@ def test_unreadable_files_are_refused_by_name(tmp_path):
 
 def test_every_controller_of_the_study_can_be_swept():
     assert CONTROLLERS == ("exact FL", "GP-FL", "GP-FL-DCE", "FF-PD")
+
+
+@pytest.mark.parametrize("grids", [
+    [{}],
+    [{"controllers": ["exact FL", "FF-PD"], "omegas": [50.0, 100.0], "train_seeds": [1, 2], "torque_noise": [0.0, 0.1]}],
+    [{"controllers": ["GP-FL"], "kernels": ["gip"], "mismatch": ["none", "default"], "amplitudes": [0.3, 0.6], "reference_seeds": [0]}],
+    [{"controllers": ["exact FL"], "experiments": ["initial_error"], "omegas": [50.0, 80.0, 100.0], "reference_seeds": [4, 5]}],
+])
+def test_the_task_count_from_the_axes_is_that_of_the_expansion(grids):
+    data = copy.deepcopy(TINY)
+    data["grid"] = [dict(TINY["grid"], **g) for g in grids]
+    spec = parse_spec(data)
+    assert task_count(spec) == len(expand(spec))
+
+
+def test_the_task_count_of_overlapping_grids_is_an_upper_bound():
+    data = copy.deepcopy(TINY)
+    data["grid"] = [dict(TINY["grid"]), dict(TINY["grid"], reference_seeds=[1, 2])]
+    spec = parse_spec(data)
+    assert len(expand(spec)) == 30 and task_count(spec) == 40  # seed 1's 10 tasks are in both
+
+
+def test_a_huge_grid_is_refused_by_its_count_before_anything_is_built(monkeypatch):
+    built = []
+    monkeypatch.setattr(PaperReference, "check_limits", lambda *a, **k: built.append("reference"))
+    monkeypatch.setattr(LearningConfig, "__post_init__", lambda *a: built.append("learning"))
+    data = with_("grid.reference_seeds", list(range(300)))
+    data["grid"].update(train_seeds=list(range(300)), amplitudes=[0.1 + 0.001 * k for k in range(300)],
+                        controllers=["exact FL", "GP-FL"], kernels=["se"], experiments=["no_error"])
+    start = time.perf_counter()
+    with pytest.raises(SpecError) as info:
+        parse_spec(data, source="huge.toml")
+    assert time.perf_counter() - start < 5 and not built
+    # exact FL: 300 reference seeds; GP-FL: 300 reference seeds × 300 training seeds × 300 amplitudes
+    message = str(info.value)
+    assert "27,000,300 tasks" in message and f"more than the limit of {MAX_TASKS:,}" in message and "--allow-large" in message
+    assert f"about {27_000_300 * spec_module.TASK_BYTES / 2**30:.2f} GiB" in message
+
+
+def test_a_huge_list_of_reference_seeds_is_refused_in_a_second():
+    start = time.perf_counter()
+    with pytest.raises(SpecError, match="2,000,000 tasks"):  # per seed: 2 exact FL, 2 × 2 × 2 GP runs
+        parse_spec(with_("grid.reference_seeds", list(range(200_000))))
+    assert time.perf_counter() - start < 5
+
+
+def test_the_task_limit_is_the_callers(tmp_path):
+    with pytest.raises(SpecError, match="the grids expand to 20 tasks .* more than the limit of 19"):
+        parse_spec(with_("name", "tiny"), max_tasks=19)
+    assert len(expand(parse_spec(with_("name", "tiny"), max_tasks=20))) == 20
+    assert parse_spec(with_("grid.reference_seeds", list(range(6000))), max_tasks=None).grids[0].reference_seeds[-1] == 5999
+    with pytest.raises(SpecError, match="more than the limit of 10"):
+        load_spec(SWEEPS / "tiny.toml", max_tasks=10)
+    with pytest.raises(TypeError, match="max_tasks must be an integer"):
+        parse_spec(TINY, max_tasks=1.5)
+
+
+@pytest.mark.parametrize("name", ["../../../x", "/tmp/x", "a/b", ".hidden", "..", "", "a b", "x" * 101, "tiny\n", "é"])
+def test_a_name_that_is_not_a_plain_folder_name_is_refused(name):
+    with pytest.raises(SpecError, match="is not a plain name"):
+        parse_spec(with_("name", name), source="bad.toml")
+
+
+def test_plain_names_and_file_stems(tmp_path):
+    assert parse_spec(with_("name", "claims_v2.1-b")).name == "claims_v2.1-b"
+    assert parse_spec(with_("name", "x" * 100)).name == "x" * 100
+    data = with_("name", ...)
+    assert parse_spec(data, name="from-the-stem").name == "from-the-stem"
+    text = (SWEEPS / "tiny.toml").read_text().replace('name = "tiny"\n', "")
+    (tmp_path / "my sweep.toml").write_text(text)
+    with pytest.raises(SpecError, match="the file name 'my sweep' .* is not a plain name.*set name ="):
+        load_spec(tmp_path / "my sweep.toml")
+
+
+def test_reference_seeds_are_refused_as_the_references_own_check_refuses_them(monkeypatch):
+    """Past 5.42 s joint 4's reference may reach its limit (A t = 0.165 t rad against 0.894 rad of room):
+    the seeds the spec refuses at 5.6 s are those that check_limits refuses, and only the seeds that
+    come near a limit are checked by it."""
+    horizon, seeds = 5.6, range(12, 28)
+    lower, upper = joint_limits(make_controller_plant())
+    truth = []
+    for seed in seeds:
+        try:
+            TrackingConfig(duration=horizon, seed=seed).reference().check_limits(lower, upper, horizon)
+        except ValueError:
+            truth.append(seed)
+    good = [s for s in seeds if s not in truth]
+    assert truth and good  # both kinds among these seeds
+    checked = []
+    real = PaperReference.check_limits
+    monkeypatch.setattr(PaperReference, "check_limits", lambda self, *a, **k: checked.append(1) or real(self, *a, **k))
+    parse_spec(with_("tracking.duration", horizon) | {"grid": dict(TINY["grid"], reference_seeds=good)})
+    assert len(checked) < len(good)
+    for bad in truth:
+        with pytest.raises(SpecError, match=f"grid.reference_seeds: seed {bad}: the reference leaves the joint limits"):
+            parse_spec(with_("tracking.duration", horizon) | {"grid": dict(TINY["grid"], reference_seeds=[*good, bad])})
+    checked.clear()
+    parse_spec(with_("grid.reference_seeds", list(range(200))), max_tasks=None)  # 0.3 s: no reference can reach a limit
+    assert not checked

@@ -1,10 +1,12 @@
 """Tests of gpfl_drake.sweep.summary: Wilson intervals against the quadratic they solve, tables in the
-layout of docs/results.md, figures."""
+layout of docs/results.md, figures, infinite steady-state errors."""
+
+import json
 
 import numpy as np
 import pytest
 
-from gpfl_drake.sweep.summary import group_stats, paired_agreement, per_seed_table, rates_table, seed_cell, wilson, write_summary
+from gpfl_drake.sweep.summary import group_stats, paired_agreement, per_seed_table, quantile, rates_table, seed_cell, wilson, write_summary
 
 DEG = 180 / np.pi
 
@@ -92,3 +94,26 @@ def test_paired_agreement_compares_the_same_runs_of_two_controllers():
     b = [row("GP-FL-DCE", "gip", "no_error", s, failed=s == 0, time=4.54, late=0.2 + 0.01 * (s == 2)) for s in range(3)]
     b.append(row("GP-FL-DCE", "gip", "no_error", 9))  # no partner
     assert paired_agreement(a + b, "GP-FL (GIP)", "GP-FL-DCE (GIP)") == (2, 3)
+
+
+def test_an_infinite_steady_state_error_is_printed_as_inf_and_counted(tmp_path):
+    """Runs that track with 0.1°, 0.2° and two infinite errors: by linear interpolation between the order
+    statistics, the lower quartile is 0.1 + 0.75 × 0.1 = 0.175 and the median and upper quartile lie
+    between a value and infinity, or between two infinities: infinite, not NaN."""
+    rows = [row("GP-FL", "se", "no_error", s, late=late) for s, late in enumerate([0.2, float("inf"), 0.1, float("inf")])]
+    s = group_stats(rows)
+    assert s["steady_deg_q1_median_q3"] == [pytest.approx(0.175), float("inf"), float("inf")] and s["infinite"] == 2
+    assert np.percentile([0.1, 0.2, 1e300, 1e300], 25) == pytest.approx(0.175)  # the same rule on finite stand-ins
+    assert "| no_error | GP-FL (SE) | 0/4 | 0.00 [0.00, 0.49] | inf (0.175–inf), n = 4, 2 infinite | 0 |" in rates_table(rows)
+    one = group_stats(rows[1:2])  # a single infinite value
+    assert one["steady_deg_q1_median_q3"] == [float("inf")] * 3
+    files = write_summary(rows, tmp_path, "inf")
+    stats = json.loads(files["json"].read_text())  # strict JSON: no Infinity
+    assert stats[0]["steady_deg_q1_median_q3"] == [pytest.approx(0.175), "inf", "inf"] and stats[0]["infinite"] == 2
+
+
+def test_finite_quartiles_are_numpys():
+    values = [0.3, 0.1, 0.25, 0.7, 0.05, 0.5]
+    rows = [row("GP-FL", "se", "no_error", s, late=v) for s, v in enumerate(values)]
+    assert group_stats(rows)["steady_deg_q1_median_q3"] == np.percentile(values, [25, 50, 75]).tolist()
+    assert [quantile(values, q) for q in (0.25, 0.5, 0.75)] == pytest.approx(np.percentile(values, [25, 50, 75]), abs=1e-15)

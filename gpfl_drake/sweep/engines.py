@@ -15,14 +15,21 @@ All three go through joblib's backend mechanism, so the tasks are the same funct
 today) runs the tasks in waves of ``2 × workers`` and yields each wave as it completes, so an
 interruption loses at most the wave in flight. Workers on other machines must see the same cache
 folder (models, compiled kernels) at the same path, and have the same library installed.
+
+An engine is checked when it is made: at most :data:`WORKERS_PER_CORE` local workers per core of
+this machine, and a scheduler address of the backend's form (Dask: ``[tcp://]HOST:PORT``; Ray:
+``auto``, ``local`` or ``[ray://]HOST:PORT``). :meth:`Engine.check_available` imports the
+backend's packages, so that a missing one is found before any model is trained.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
+from urllib.parse import urlsplit
 
 import joblib
 
@@ -30,6 +37,44 @@ from gpfl_drake.validation import integer
 
 #: Engine names (``--backend``).
 BACKENDS = ("joblib", "dask", "ray")
+#: Local worker processes per core at most: more only wait for a core, each with its own memory.
+WORKERS_PER_CORE = 4
+#: Address schemes of a Dask scheduler (``distributed``'s comm protocols).
+DASK_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+#: What each backend needs installed (the ``cluster`` extra): module → what it is.
+REQUIREMENTS = {"joblib": (), "dask": ("distributed", "joblib._dask"), "ray": ("ray", "ray.util.joblib")}
+
+
+class EngineUnavailable(ValueError):
+    """The engine's backend is not installed here (or does not import)."""
+
+
+def max_workers() -> int:
+    """The most local workers an engine may have: :data:`WORKERS_PER_CORE` per core of this machine."""
+    return WORKERS_PER_CORE * (os.cpu_count() or 1)
+
+
+def _host_port(address: str, schemes: tuple[str, ...], default: str) -> bool:
+    """Whether ``address`` is ``[scheme://]HOST:PORT`` with a scheme of ``schemes`` and a port in 1-65535."""
+    parts = urlsplit(address if "://" in address else f"{default}://{address}")
+    try:
+        port = parts.port
+    except ValueError:
+        return False
+    return (parts.scheme in schemes and bool(parts.hostname) and port is not None and 0 < port < 65536
+            and not parts.path and not parts.query and not parts.fragment and not parts.username)
+
+
+def check_scheduler(backend: str, address: str) -> str:
+    """``address`` if it is a scheduler address of ``backend``'s form (see the module notes), else a ValueError."""
+    if backend == "dask":
+        if not _host_port(address, DASK_SCHEMES, "tcp"):
+            raise ValueError(f"scheduler {address!r} is not a Dask scheduler address: expected [SCHEME://]HOST:PORT with SCHEME "
+                             f"one of {list(DASK_SCHEMES)} (default tcp) and PORT in 1-65535, e.g. tcp://10.0.0.5:8786")
+    elif address not in ("auto", "local") and not _host_port(address, ("ray",), "ray"):
+        raise ValueError(f"scheduler {address!r} is not a Ray address: expected auto, local, or [ray://]HOST:PORT with PORT "
+                         "in 1-65535, e.g. 10.0.0.5:6379")
+    return address
 
 
 @dataclass(frozen=True)
@@ -44,8 +89,23 @@ class Engine:
         if self.backend not in BACKENDS:
             raise ValueError(f"unknown backend {self.backend!r}; choose from {list(BACKENDS)}")
         object.__setattr__(self, "workers", integer(self.workers, "workers", minimum=1))
-        if self.scheduler is not None and (self.backend == "joblib" or not isinstance(self.scheduler, str) or not self.scheduler):
-            raise ValueError(f"a scheduler address is for the dask or ray backend, got {self.scheduler!r} with {self.backend!r}")
+        if self.workers > max_workers():
+            raise ValueError(f"workers {self.workers} is more than {WORKERS_PER_CORE} per core: this machine has "
+                             f"{os.cpu_count() or 1} cores, so at most {max_workers()} local workers")
+        if self.scheduler is not None:
+            if self.backend == "joblib" or not isinstance(self.scheduler, str) or not self.scheduler:
+                raise ValueError(f"a scheduler address is for the dask or ray backend, got {self.scheduler!r} with {self.backend!r}")
+            check_scheduler(self.backend, self.scheduler)
+
+    def check_available(self) -> None:
+        """Import what the backend needs (:data:`REQUIREMENTS`), or raise :class:`EngineUnavailable`
+        naming the package and how to install it; call it before any work."""
+        for module in REQUIREMENTS[self.backend]:
+            try:
+                importlib.import_module(module)
+            except Exception as exc:  # not installed, or broken: either way it cannot run the tasks
+                raise EngineUnavailable(f"the {self.backend} backend needs {module.split('.')[0]}, which does not import here ({exc}); "
+                                        'install the cluster extra (pip install -e ".[cluster]") or choose another backend') from None
 
     def threads_per_task(self) -> int:
         """numba and torch threads per task: this machine's cores shared among local workers; one on a cluster."""

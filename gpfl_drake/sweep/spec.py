@@ -33,20 +33,26 @@ and the sweep is the union of its grids (``[grid]`` for one, ``[[grid]]`` repeat
 
 An axis left out takes the default shown in :data:`AXES`. Unknown keys, unknown names, empty axes,
 repeated values and values of the wrong type are refused with a :class:`SpecError` that names the
-file and the key; so is a setting that the library's own configurations refuse (a LearningConfig,
-TrackingConfig or PlantOptions is built for every point), and a reference that leaves the joint
-limits over the horizon.
+file and the key; so is a name that is not a plain folder name (:data:`NAME_PATTERN`: the results go
+to ``out/sweeps/<name>``), a spec of more than ``max_tasks`` tasks (:data:`MAX_TASKS`, counted from
+the axes by :func:`task_count` before anything is expanded, with the memory they would take), a
+setting that the library's own configurations refuse (a LearningConfig, TrackingConfig or
+PlantOptions is built for every point), and a reference that leaves the joint limits over the horizon.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import re
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from gpfl_drake.app.controllers import EXACT, EXPERIMENTS, GP_CONTROLLERS
 from gpfl_drake.app.learning import LearningConfig
-from gpfl_drake.experiments import TrackingConfig, check_fits_in_memory
+from gpfl_drake.experiments import TrackingConfig, _available_memory, check_fits_in_memory
 from gpfl_drake.gp_model import KERNELS
 from gpfl_drake.plant import PlantOptions, joint_limits, make_controller_plant
 from gpfl_drake.sweep.scenarios import MISMATCH_SCENARIOS
@@ -54,6 +60,16 @@ from gpfl_drake.validation import boolean, integer, real
 
 #: Every controller a sweep can run: the true-model baseline and the GP controllers.
 CONTROLLERS = (EXACT, *GP_CONTROLLERS)
+#: Tasks a spec may have unless the caller allows more (``max_tasks``; ``--allow-large`` on the
+#: command line): about 40 hours of runs on one worker at 1.5 s per task.
+MAX_TASKS = 100_000
+#: Memory one task takes in the sweep's parent [bytes], rounded up from a measurement: its row as
+#: read back from the results file, twice (before and after the run; about 7.4 kB each), and its
+#: Task with its configuration (about 2 kB).
+TASK_BYTES = 20_000
+#: A spec's name, the folder of its results (``out/sweeps/<name>``): letters, digits, ``-``, ``_``
+#: and ``.``, not starting with a dot, at most 100 characters.
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}")
 
 
 class SpecError(ValueError):
@@ -86,7 +102,7 @@ def _positive(value, name):
 AXES = {
     "reference_seeds": (_integer, (0,)),
     "train_seeds": (_integer, (1,)),
-    "amplitudes": (_positive, (0.3,)),
+    "amplitudes": (_positive, (LearningConfig.amplitude,)),
     "torque_noise": (_real, (0.0,)),
     "mismatch": (_names(MISMATCH_SCENARIOS), ("none",)),
     "omegas": (_positive, (100.0,)),
@@ -137,6 +153,49 @@ class SweepSpec:
     description: str = ""
 
 
+def grid_tasks(grid: Grid) -> int:
+    """The tasks of one grid, counted from its axes (what :func:`~gpfl_drake.sweep.tasks.expand`
+    makes of it alone): the exact baseline has no model, FF-PD no ω."""
+    models = len(grid.train_seeds) * len(grid.amplitudes) * len(grid.torque_noise) * len(grid.kernels)
+    runs = len(grid.experiments) * len(grid.mismatch) * len(grid.reference_seeds)
+    count = 0
+    for controller in grid.controllers:
+        if controller == EXACT:
+            count += runs * len(grid.omegas)
+        elif GP_CONTROLLERS[controller] == "ff_pd":
+            count += runs * models
+        else:
+            count += runs * len(grid.omegas) * models
+    return count
+
+
+def task_count(grids) -> int:
+    """The tasks of a spec's grids (a :class:`SweepSpec` or its grids), counted without expanding
+    them: exact for one grid, an upper bound for several (grids that overlap share their tasks)."""
+    grids = grids.grids if isinstance(grids, SweepSpec) else tuple(grids)
+    return sum(grid_tasks(g) for g in grids)
+
+
+def check_size(grids, max_tasks: int | None = MAX_TASKS, source: str = "<spec>") -> int:
+    """The task count of ``grids`` (:func:`task_count`), or a :class:`SpecError` with the count and
+    the memory its tasks would take when there are more than ``max_tasks`` (None: no limit), or when
+    they would not fit in the memory available (whatever ``max_tasks``)."""
+    grids = grids.grids if isinstance(grids, SweepSpec) else tuple(grids)
+    if max_tasks is not None:
+        max_tasks = integer(max_tasks, "max_tasks", minimum=1)
+    count = task_count(grids)
+    need = count * TASK_BYTES
+    size = f"{'up to ' if len(grids) > 1 else ''}{count:,} tasks (about {need / 2**30:.2f} GiB to hold them in memory)"
+    if max_tasks is not None and count > max_tasks:
+        _refuse(source, f"the grids expand to {size}, more than the limit of {max_tasks:,}: split the sweep into smaller "
+                        "specs, or allow more (max_tasks; --allow-large on the command line)")
+    have = _available_memory()
+    if have is not None and need > have:
+        _refuse(source, f"the grids expand to {size}, more than the {have / 2**30:.2f} GiB of memory available: "
+                        "split the sweep into smaller specs")
+    return count
+
+
 def _refuse(source: str, message: str):
     raise SpecError(f"{source}: {message}")
 
@@ -168,19 +227,33 @@ def _grid(table: dict, name: str, source: str) -> Grid:
             checked = tuple(check(v, f"{name}.{axis}[{k}]") for k, v in enumerate(items))
         except (TypeError, ValueError) as exc:
             _refuse(source, str(exc))
-        repeated = sorted({v for v in checked if checked.count(v) > 1}, key=str)
+        repeated = [v for v, n in Counter(checked).items() if n > 1]
         if repeated:
             _refuse(source, f"{name}.{axis} repeats {repeated[0]!r}")
         values[axis] = checked
     return Grid(**values)
 
 
-def parse_spec(data: dict, source: str = "<spec>", name: str = "sweep") -> SweepSpec:
-    """A :class:`SweepSpec` from the parsed TOML ``data`` (``source`` names it in errors)."""
+def check_name(name, source: str = "<spec>", stem: bool = False) -> str:
+    """``name`` if it is a plain folder name (:data:`NAME_PATTERN`), else a :class:`SpecError`
+    (``stem``: the name is the spec file's stem, not a ``name`` key)."""
+    if isinstance(name, str) and NAME_PATTERN.fullmatch(name):
+        return name
+    what = f"the file name {name!r} (the spec's name when it has no name key)" if stem else f"name {name!r}"
+    _refuse(source, f"{what} is not a plain name: use letters, digits, '-', '_' and '.', not starting with a dot, "
+                    "at most 100 characters (it names the results folder out/sweeps/<name>)"
+                    + ("; set name = \"...\" in the spec" if stem else ""))
+
+
+def parse_spec(data: dict, source: str = "<spec>", name: str = "sweep", max_tasks: int | None = MAX_TASKS) -> SweepSpec:
+    """A :class:`SweepSpec` from the parsed TOML ``data`` (``source`` names it in errors; ``name`` is
+    its name when ``data`` has none). A spec of more than ``max_tasks`` tasks (None: no limit) is
+    refused (:func:`check_size`) before its points are built."""
     _unknown(data, _TOP, "", source, {"grids": "write [[grid]] for a list of grids"})
     for key in ("name", "description"):
         if key in data and not isinstance(data[key], str):
             _refuse(source, f"{key} must be a string, got {data[key]!r}")
+    name = check_name(data["name"], source) if "name" in data else check_name(name, source, stem=True)
     fixed = {}
     for table, checks in FIXED.items():
         values = _table(data.get(table, {}), table, source)
@@ -201,6 +274,7 @@ def parse_spec(data: dict, source: str = "<spec>", name: str = "sweep") -> Sweep
         _refuse(source, "grid is empty: the sweep would have no tasks")
     grids = tuple(_grid(_table(t, "grid" if len(tables) == 1 else f"grid[{k}]", source), "grid" if len(tables) == 1 else f"grid[{k}]", source)
                   for k, t in enumerate(tables))
+    check_size(grids, max_tasks, source)
     tracking = dict(fixed["tracking"])
     transient = tracking.pop("transient", 1.0)
     try:
@@ -208,7 +282,7 @@ def parse_spec(data: dict, source: str = "<spec>", name: str = "sweep") -> Sweep
         base = TrackingConfig(**tracking, plant=plant)
     except (TypeError, ValueError) as exc:
         _refuse(source, str(exc))
-    spec = SweepSpec(name=data.get("name", name), grids=grids, learning=learning, tracking=base, transient=transient,
+    spec = SweepSpec(name=name, grids=grids, learning=learning, tracking=base, transient=transient,
                      description=data.get("description", ""))
     _check_points(spec, source)
     return spec
@@ -226,11 +300,7 @@ def _check_points(spec: SweepSpec, source: str) -> None:
     lower, upper = joint_limits(plant)
     for k, grid in enumerate(spec.grids):
         where = "grid" if len(spec.grids) == 1 else f"grid[{k}]"
-        for seed in grid.reference_seeds:
-            try:
-                dataclasses.replace(spec.tracking, seed=seed).reference().check_limits(lower, upper, spec.tracking.duration)
-            except ValueError as exc:
-                _refuse(source, f"{where}.reference_seeds: seed {seed}: {exc}")
+        _check_references(spec.tracking, grid.reference_seeds, lower, upper, where, source)
         for omega in grid.omegas:
             try:
                 dataclasses.replace(spec.tracking, omega=omega)
@@ -246,8 +316,60 @@ def _check_points(spec: SweepSpec, source: str) -> None:
                             _refuse(source, f"{where}: train seed {seed}, amplitude {amplitude}, torque noise {noise}: {exc}")
 
 
-def load_spec(path) -> SweepSpec:
-    """Read and check the TOML spec file at ``path`` (:class:`SpecError` naming the file and key)."""
+#: Distance from a joint limit [rad] within which a reference point is checked by the reference's own
+#: check, not by the quick one (far above the rounding of either).
+_SLACK = 1e-9
+#: Time step [s] of the grid on which references are checked (both checks use it).
+_DT = 1e-4
+#: Reference points the quick check evaluates at once (its memory bound: 3 × 8 B × this).
+_CHUNK = 1 << 20
+
+
+def _check_references(tracking: TrackingConfig, seeds, lower, upper, where: str, source: str) -> None:
+    """Refuse the first seed (in the grid's order) whose reference leaves the joint limits within
+    the horizon, with the message of :meth:`~gpfl_drake.trajectories.PaperReference.check_limits`.
+
+    ``r_j(t) = q0_j + A t sin(2π F_j t)`` is within ``A t`` of ``q0_j``, so before ``t = room_j / A``
+    (``room_j``: the distance from ``q0_j`` to joint j's nearer limit) it cannot leave them, whatever
+    the seed: no seed is drawn when ``A × horizon`` fits on every joint, and otherwise only the rest
+    of the horizon of the joints it does not fit is evaluated, on ``check_limits``' time grid (step
+    :data:`_DT`), for many seeds at once. A seed that comes within :data:`_SLACK` of a limit there is checked by
+    ``check_limits`` itself, which refuses it (or finds it inside after all)."""
+    base = tracking.reference()
+    q0, rate, horizon = base.q0, base.amplitude_rate, tracking.duration
+    lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    room = np.minimum(q0 - lower, upper - q0) - _SLACK
+    risky = np.flatnonzero(rate * horizon >= room)
+    if not risky.size:
+        return
+    count = int(np.floor(horizon / _DT + 0.5)) + 1  # check_limits' grid: t = k dt, k = 0 … count − 1
+    # before step first[j], A t < room_j: joint j cannot be near a limit
+    first = {j: max(0, min(count, int(np.floor(room[j] / (rate * _DT))) - 1)) for j in risky}
+    window = max(1, sum(count - k for k in first.values()))
+    step = max(1, _CHUNK // window)
+    seeds = list(seeds)
+    for begin in range(0, len(seeds), step):
+        chunk = seeds[begin:begin + step]
+        references = [dataclasses.replace(tracking, seed=seed).reference() for seed in chunk]
+        frequencies = np.array([r.frequencies for r in references])
+        near = np.zeros(len(chunk), dtype=bool)
+        for j, k in first.items():
+            t = np.arange(k, count) * _DT
+            w = 2 * np.pi * frequencies[:, j, None]
+            r = q0[j] + rate * t * np.sin(w * t)
+            near |= np.any((r <= lower[j] + _SLACK) | (r >= upper[j] - _SLACK), axis=1)
+        for seed, reference, close in zip(chunk, references, near):
+            if not close:
+                continue
+            try:
+                reference.check_limits(lower, upper, horizon, dt=_DT)
+            except ValueError as exc:
+                _refuse(source, f"{where}.reference_seeds: seed {seed}: {exc}")
+
+
+def load_spec(path, max_tasks: int | None = MAX_TASKS) -> SweepSpec:
+    """Read and check the TOML spec file at ``path`` (:class:`SpecError` naming the file and key);
+    a spec of more than ``max_tasks`` tasks (None: no limit) is refused."""
     try:
         import tomllib
     except ImportError:  # Python 3.10
@@ -263,4 +385,4 @@ def load_spec(path) -> SweepSpec:
         raise SpecError(f"{path}: no such spec file") from None
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise SpecError(f"{path}: not a readable TOML file ({exc})") from None
-    return parse_spec(data, str(path), path.stem)
+    return parse_spec(data, str(path), path.stem, max_tasks)

@@ -4,8 +4,9 @@ A *group* is one controller (with its kernel) in one experiment at one setting (
 torque noise, ω, mismatch scenario); its runs are the reference and training seeds. Per group:
 the failure rate ``k/n`` with its 95 % Wilson score interval, and the median and interquartile
 range of the steady-state error (max |e| for t > the transient, worst joint, degrees) of the runs
-that track (a failed run's "steady state" is the arm at a joint limit). Tasks that raised are
-counted apart (``errors``), never as runs. Setting columns appear only when the rows vary in them;
+that track (a failed run's "steady state" is the arm at a joint limit); an infinite error is a value
+like any other (the quartiles it reaches are infinite, and the table counts such runs). Tasks that
+raised, and rows that cannot be summarized, are counted apart (``errors``), never as runs. Setting columns appear only when the rows vary in them;
 the exact baseline has no training setting and FF-PD no ω ("–").
 """
 
@@ -83,15 +84,35 @@ def groups(rows) -> dict:
     return out
 
 
+def quantile(values, q: float) -> float:
+    """The ``q`` quantile of ``values`` by linear interpolation between order statistics (numpy's
+    default method, for values that may be infinite), with infinite values as limits: between a finite value and infinity it is infinite,
+    between two equal infinities that infinity (where numpy's arithmetic gives NaN)."""
+    v = np.sort(np.asarray(values, dtype=float))
+    h = (v.size - 1) * q
+    k = int(math.floor(h))
+    a, b, frac = v[k], v[min(k + 1, v.size - 1)], h - k
+    if frac == 0 or a == b:
+        return float(a)
+    return float(a + (b - a) * frac)
+
+
 def group_stats(rows) -> dict:
-    """Runs, failures, Wilson interval and steady-state error quartiles [deg] of one group's rows."""
+    """Runs, failures, Wilson interval and steady-state error quartiles [deg] of one group's rows
+    (``infinite``: how many of the runs that track have an infinite steady-state error)."""
     ok = [r for r in rows if r["status"] == "ok"]
     failed = sum(r["metrics"]["failed"] for r in ok)
     steady = np.array([r["metrics"]["worst_max_error_after_deg"] for r in ok if not r["metrics"]["failed"]
                        and r["metrics"]["worst_max_error_after_deg"] is not None], dtype=float)
-    quartiles = np.percentile(steady, [25, 50, 75]).tolist() if steady.size else None
+    if not steady.size:
+        quartiles = None
+    elif np.all(np.isfinite(steady)):
+        quartiles = np.percentile(steady, [25, 50, 75]).tolist()
+    else:
+        quartiles = [quantile(steady, q) for q in (0.25, 0.5, 0.75)]
     return {"runs": len(ok), "failed": failed, "rate": failed / len(ok) if ok else None, "wilson95": wilson(failed, len(ok)),
-            "tracking": int(steady.size), "steady_deg_q1_median_q3": quartiles, "errors": len(rows) - len(ok)}
+            "tracking": int(steady.size), "infinite": int(np.isinf(steady).sum()), "steady_deg_q1_median_q3": quartiles,
+            "errors": len(rows) - len(ok)}
 
 
 def paired_agreement(rows, a: str, b: str, tol_deg: float = 1e-3) -> tuple[int, int]:
@@ -129,6 +150,8 @@ def rates_table(rows) -> str:
         rate = "–" if s["rate"] is None else f"{s['rate']:.2f} [{s['wilson95'][0]:.2f}, {s['wilson95'][1]:.2f}]"
         q = s["steady_deg_q1_median_q3"]
         steady = "–" if q is None else f"{q[1]:.3f} ({q[0]:.3f}–{q[2]:.3f}), n = {s['tracking']}"
+        if s["infinite"]:
+            steady += f", {s['infinite']} infinite"
         cells = [experiment, label, *map(_value, setting), f"{s['failed']}/{s['runs']}", rate, steady, str(s["errors"])]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -216,8 +239,20 @@ def boxplot(rows, experiment: str, path) -> Path:
     return save(fig, path)
 
 
+def _json_safe(value):
+    """``value`` with every non-finite float as the string ``"inf"``, ``"-inf"`` or ``"nan"`` (JSON has no such numbers)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def write_summary(rows, folder, title: str, description: str = "") -> dict:
-    """``summary.md`` (both tables), ``summary.json`` (group statistics) and ``boxplot_<experiment>.png`` in ``folder``."""
+    """``summary.md`` (both tables), ``summary.json`` (group statistics; a non-finite number as the
+    string ``"inf"``) and ``boxplot_<experiment>.png`` in ``folder``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     experiments = _experiments(rows)
@@ -227,5 +262,5 @@ def write_summary(rows, folder, title: str, description: str = "") -> dict:
     (folder / "summary.md").write_text("\n".join(text) + "\n")
     names = _varying(rows, SETTINGS)
     stats = [{"experiment": k[0], "controller": k[1], "setting": dict(zip(names, k[2:])), **group_stats(v)} for k, v in groups(rows).items()]
-    (folder / "summary.json").write_text(json.dumps(stats, indent=1) + "\n")
+    (folder / "summary.json").write_text(json.dumps(_json_safe(stats), indent=1, allow_nan=False) + "\n")
     return {"markdown": folder / "summary.md", "json": folder / "summary.json", "figures": figures}

@@ -24,6 +24,7 @@ import threading
 import time
 import traceback
 from dataclasses import asdict, dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -62,11 +63,15 @@ class Task:
     plant: PlantOptions
     learning: LearningConfig | None
 
-    def config(self) -> dict:
-        """The configuration as plain JSON values (what the id hashes and the row records)."""
-        return json.loads(json.dumps(asdict(self), sort_keys=True))
+    @cached_property
+    def _config_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
 
-    @property
+    def config(self) -> dict:
+        """The configuration as plain JSON values (what the id hashes and the row records); a new dict each call."""
+        return json.loads(self._config_json)
+
+    @cached_property
     def task_id(self) -> str:
         text = json.dumps({"config": self.config(), "version": __version__}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
