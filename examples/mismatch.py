@@ -18,27 +18,34 @@ from dataclasses import replace
 from pathlib import Path
 
 from gpfl_drake.app.cli import configure_logging
+from gpfl_drake.experiments import check_fits_in_memory
 from gpfl_drake.mismatch.ablation import run_ablation, run_targets
-from gpfl_drake.mismatch.options import default_robot
+from gpfl_drake.mismatch.options import MAX_PAYLOAD, default_robot
 from gpfl_drake.mismatch.report import write_ablation_report, write_payload_report, write_study_report, write_target_report
-from gpfl_drake.mismatch.study import MismatchConfig, payload_sweep, run_mismatch_study
+from gpfl_drake.mismatch.study import MismatchConfig, payload_sweep, run_mismatch_study, with_payload_mass
+from gpfl_drake.plant import joint_limits, make_controller_plant
 from gpfl_drake.validation import writable_folder
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--payload", type=float, default=5.0, help="payload mass [kg] of the true robot")
-    p.add_argument("--friction-scale", type=float, default=1.0, help="times the identified friction of Stürz et al. (2017)")
-    p.add_argument("--omegas", type=float, nargs="+", default=[10.0, 30.0, 100.0], help="ω of the FL gains (must hold 100)")
+    p.add_argument("--payload", type=float, default=5.0, help=f"payload mass [kg] of the true robot (0 to {MAX_PAYLOAD:g})")
+    p.add_argument("--friction-scale", type=float, default=1.0,
+                   help="times the identified friction of Stürz et al. (2017); refused where a joint's friction exceeds its effort limit")
+    p.add_argument("--omegas", type=float, nargs="+", default=[10.0, 30.0, 100.0],
+                   help="ω of the FL gains [rad/s] (must hold 100); each at most what the 1 ms loop realises, half the ω at which "
+                        "the sampled loop goes unstable (ω·dt = 2/(ζ + √(ζ² + 1))): 236 rad/s at ζ = 2")
     p.add_argument("--low-omega", type=float, default=10.0, help="the compliant ω of the summary table")
     p.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
     p.add_argument("--train-duration", type=float, default=15.0, help="seconds of training data (100 samples per s)")
     p.add_argument("--test-duration", type=float, default=10.0)
     p.add_argument("--subset", type=int, default=250, help="points for the hyperparameter search")
     p.add_argument("--iterations", type=int, default=50, help="L-BFGS iterations")
-    p.add_argument("--horizon", type=float, default=5.0, help="tracking horizon [s]")
+    p.add_argument("--horizon", type=float, default=5.0,
+                   help="tracking horizon [s]; the paper's reference must stay inside the joint limits over it, and its logs fit in memory")
     p.add_argument("--payload-sweep", action="store_true", help="also sweep the payload mass (0, 3.5, 7, 10.5, 14 kg)")
-    p.add_argument("--masses", type=float, nargs="+", default=[0.0, 3.5, 7.0, 10.5, 14.0])
+    p.add_argument("--masses", type=float, nargs="+", default=[0.0, 3.5, 7.0, 10.5, 14.0],
+                   help=f"payload masses of --payload-sweep [kg], each 0 to {MAX_PAYLOAD:g}, none twice")
     p.add_argument("--ablation", action="store_true", help="only the ablation of the levers (ablation.json, mismatch_ablation.png)")
     p.add_argument("--targets", action="store_true", help="only the chosen model against nominal FL on both scenarios (targets.json)")
     p.add_argument("--cache", type=Path, default=Path("cache/mismatch"), help="data sets and models of --ablation/--targets")
@@ -53,6 +60,23 @@ def main(argv=None) -> int:
                                 low_omega=args.low_omega, kernels=tuple(args.kernels), train_duration=args.train_duration,
                                 test_duration=args.test_duration, subset_size=args.subset, max_iterations=args.iterations,
                                 horizon=args.horizon)
+        plant = make_controller_plant(config.plant)
+        tracking = config.tracking(100.0)
+        try:
+            check_fits_in_memory(tracking, plant.num_positions())
+            tracking.reference().check_limits(*joint_limits(plant), config.horizon)
+        except ValueError as exc:
+            raise ValueError(f"--horizon {args.horizon:g}: {exc}") from None
+        if args.payload_sweep:
+            masses = []
+            for m in args.masses:
+                try:
+                    masses.append(with_payload_mass(config.robot, m).payload.mass)
+                except ValueError as exc:
+                    raise ValueError(f"--masses {m:g}: {exc}") from None
+            repeated = sorted({m for m in masses if masses.count(m) > 1})
+            if repeated:
+                raise ValueError(f"--masses names {', '.join(f'{m:g}' for m in repeated)} kg more than once")
         writable_folder(args.out, "--out")
     except (TypeError, ValueError) as exc:
         p.error(str(exc))

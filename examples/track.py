@@ -36,8 +36,11 @@ def main(argv=None) -> int:
     p.add_argument("--exact-only", action="store_true", help="run only the exact-model baseline (no GP training)")
     p.add_argument("--seed", type=int, default=0, help="seed of the reference frequencies F_j ~ N(0.5, 1)")
     p.add_argument("--duration", type=float, default=5.0, help="horizon [s]")
-    p.add_argument("--omega", type=float, default=100.0, help="Kp = ω² I, Kd = 2 ζ ω I")
-    p.add_argument("--zeta", type=float, default=2.0)
+    p.add_argument("--omega", type=float, default=100.0,
+                   help="Kp = ω² I, Kd = 2 ζ ω I [rad/s]. At most what the 1 ms loop realises: the sampled loop (torque from the "
+                        "state at the step, one semi-implicit Euler step of the plant) goes unstable at ω·dt = 2/(ζ + √(ζ² + 1)), "
+                        "so ω·dt is kept to half that: ω ≤ 236 rad/s at ζ = 2 (618 at ζ = 0.5); and ω² must not underflow")
+    p.add_argument("--zeta", type=float, default=2.0, help="damping ratio ζ of the FL loop (> 0; it sets the largest --omega)")
     add_learning_arguments(p)
     p.add_argument("--cache", type=Path, default=Path("cache"), help="folder for data sets and model files")
     p.add_argument("--no-cache", action="store_true", help="collect and train anew, write nothing to the cache")

@@ -5,6 +5,7 @@ The paper's study of every controller in both experiments is :mod:`gpfl_drake.pa
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from dataclasses import dataclass, field
@@ -16,13 +17,15 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from gpfl_drake.laws import pd_gains
+from gpfl_drake.laws import REALISABLE_FRACTION, max_realisable_omega, pd_gains, sampled_loop_limit
 from gpfl_drake.plant import NOMINAL_Q0, PlantOptions, joint_limits, joint_names
 from gpfl_drake.progress import advance
-from gpfl_drake.systems import ModelBasedController, ReferenceSource
+from gpfl_drake.systems import ImplausibleStateError, ModelBasedController, ReferenceSource
 from gpfl_drake.trajectories import PaperReference
 from gpfl_drake.validation import integer, real, real_vector
 from gpfl_drake.world import NominalWorld, World, WorldFactory, check_world
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -39,7 +42,10 @@ class TrackingConfig:
     seed : int
         Seed of the reference frequencies ``F_j ~ N(0.5, 1)``.
     omega, zeta : float
-        ``Kp = ω² I``, ``Kd = 2 ζ ω I`` (100 and 2 in the paper).
+        ``Kp = ω² I``, ``Kd = 2 ζ ω I`` (100 and 2 in the paper). ``ω`` is refused beyond what the
+        plant's sampled loop realises, ``ω·dt ≤ REALISABLE_FRACTION · 2 / (ζ + √(ζ² + 1))``
+        (:func:`gpfl_drake.laws.max_realisable_omega`: half the ω at which the loop goes unstable;
+        236 rad/s at ζ = 2 and 1 ms), and where a gain underflows (:func:`gpfl_drake.laws.pd_gains`).
     q0 : ndarray [n]
         Reference start configuration.
     plant : PlantOptions
@@ -71,6 +77,16 @@ class TrackingConfig:
             raise TypeError(f"TrackingConfig.plant must be a PlantOptions, got {self.plant!r}")
         if self.duration < self.plant.time_step:
             raise ValueError(f"TrackingConfig.duration {self.duration} s is shorter than one plant step ({self.plant.time_step} s)")
+        dt = self.plant.time_step
+        if self.omega > max_realisable_omega(self.zeta, dt):
+            raise ValueError(f"TrackingConfig.omega {self.omega:g} rad/s is more than the {dt:g} s loop realises at ζ = {self.zeta:g}: "
+                             f"ω·dt = {self.omega * dt:.3g}, above {REALISABLE_FRACTION:g} × 2/(ζ + √(ζ² + 1)) = "
+                             f"{REALISABLE_FRACTION * sampled_loop_limit(self.zeta):.3g} (the sampled loop goes unstable at "
+                             f"ω·dt = {sampled_loop_limit(self.zeta):.3g}); the largest ω is {max_realisable_omega(self.zeta, dt):.4g} rad/s")
+        try:
+            self.gains()
+        except ValueError as exc:
+            raise ValueError(f"TrackingConfig: {exc}") from None
 
     def reference(self) -> PaperReference:
         return PaperReference.from_seed(self.q0, self.seed)
@@ -116,6 +132,9 @@ class TrackingResult:
     """What one simulation produced. Arrays are sampled every plant step, ``t[k] = k dt``.
 
     ``q, v, r, rd, rdd, tau`` are [T, n]; ``tau[k]`` is the torque applied from ``t[k]`` to ``t[k+1]``.
+    ``stopped`` is None for a run that reached its horizon, else why the controller stopped it (an
+    :class:`~gpfl_drake.systems.ImplausibleStateError`: a state or torque beyond its plausibility
+    bounds); the arrays then end at the last completed step.
     ``controller`` names the control scheme (``"exact FL"``, ``"GP-FL"``, ``"GP-FL-DCE"``, ``"FF-PD"``,
     or the system's name), ``kernel`` the GP kernel (``"se"``, ``"gip"``) or None for a model without one.
     """
@@ -131,6 +150,7 @@ class TrackingResult:
     tau: np.ndarray
     joint_names: tuple[str, ...]
     wall_time: float
+    stopped: str | None = None
 
     @property
     def label(self) -> str:
@@ -202,10 +222,15 @@ def run_tracking(
         simulator.set_target_realtime_rate(1.0)
         if recording is not None:
             visualizer.StartRecording()
-    simulator.Initialize()
     start = time.perf_counter()
     dt = config.plant.time_step
-    advance(simulator, config.duration, f"simulating {label or system.get_name()}", progress, steps=min(50, round(config.duration / dt)))
+    stopped = None
+    try:
+        simulator.Initialize()
+        advance(simulator, config.duration, f"simulating {label or system.get_name()}", progress, steps=min(50, round(config.duration / dt)))
+    except ImplausibleStateError as exc:  # a diverging run: keep what was logged up to the stop
+        stopped = str(exc)
+        log.warning(f"{label or system.get_name()}: run stopped at t = {simulator.get_context().get_time():g} s: {stopped}")
     wall = time.perf_counter() - start
     if recording is not None:
         visualizer.StopRecording()
@@ -213,7 +238,7 @@ def run_tracking(
         path = Path(recording)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(meshcat.StaticHtml())
-    return _result(logs, simulator.get_context(), added.plant, label or system.get_name(), kernel, wall)
+    return _result(logs, simulator.get_context(), added.plant, label or system.get_name(), kernel, wall, stopped)
 
 
 def _check_config(config: TrackingConfig, plant) -> tuple[np.ndarray, np.ndarray]:
@@ -260,11 +285,13 @@ def _start_at(simulator, plant, reference, config: TrackingConfig, lower, upper)
     plant.SetVelocities(plant_context, rd0)
 
 
-def _result(logs: dict, context, plant, label: str, kernel: str | None, wall: float) -> TrackingResult:
+def _result(logs: dict, context, plant, label: str, kernel: str | None, wall: float, stopped: str | None = None) -> TrackingResult:
     """The logged run as a :class:`TrackingResult` (the reference as the controller was given it)."""
     n = plant.num_positions()
-    x = logs["x"].FindLog(context)
-    xd, rdd = logs["r"].FindLog(context).data(), logs["a"].FindLog(context).data()
-    return TrackingResult(controller=label, kernel=kernel, t=x.sample_times(), q=x.data()[:n].T.copy(), v=x.data()[n:].T.copy(),
-                          r=xd[:n].T.copy(), rd=xd[n:].T.copy(), rdd=rdd.T.copy(), tau=logs["u"].FindLog(context).data().T.copy(),
-                          joint_names=joint_names(plant), wall_time=wall)
+    x, u, r, a = (logs[k].FindLog(context) for k in "xura")
+    T = min(log_.num_samples() for log_ in (x, u, r, a))  # a stopped run's logs can end a sample apart
+    xd, rdd = r.data()[:, :T], a.data()[:, :T]
+    return TrackingResult(controller=label, kernel=kernel, t=x.sample_times()[:T].copy(), q=x.data()[:n, :T].T.copy(),
+                          v=x.data()[n:, :T].T.copy(), r=xd[:n].T.copy(), rd=xd[n:].T.copy(), rdd=rdd.T.copy(),
+                          tau=u.data()[:, :T].T.copy(),
+                          joint_names=joint_names(plant), wall_time=wall, stopped=stopped)

@@ -12,6 +12,9 @@ paper Section II-A), which makes the closed loop ``ë + Kd ė + Kp e = 0`` when 
 
 from __future__ import annotations
 
+import math
+import sys
+
 import numpy as np
 
 from gpfl_drake.dynamics import component_queries
@@ -130,10 +133,44 @@ def make_law(law):
 
 
 def pd_gains(omega: float = 100.0, zeta: float = 2.0, num_joints: int = 7) -> tuple[np.ndarray, np.ndarray]:
-    """``Kp = ω² I`` and ``Kd = 2 ζ ω I`` as diagonal vectors (paper Section II-A)."""
+    """``Kp = ω² I`` and ``Kd = 2 ζ ω I`` as diagonal vectors (paper Section II-A).
+
+    Both gains must be positive normal numbers: an ``ω`` whose ``ω²`` underflows to zero (below
+    about 1.5e-154) or overflows (above about 1.3e154) is refused, naming ``ω`` and ``ζ``.
+    """
     omega, zeta = real(omega, "omega", positive=True), real(zeta, "zeta", positive=True)
     num_joints = integer(num_joints, "num_joints", minimum=1)
-    return np.full(num_joints, omega**2), np.full(num_joints, 2.0 * zeta * omega)
+    kp, kd = omega * omega, 2.0 * zeta * omega
+    tiny = sys.float_info.min
+    if not (tiny <= kp < math.inf and tiny <= kd < math.inf):
+        raise ValueError(f"omega {omega:g} and zeta {zeta:g} give Kp = ω² = {kp:g} and Kd = 2ζω = {kd:g}; both gains must be "
+                         f"positive normal numbers (at least {tiny:.3g}, and finite)")
+    return np.full(num_joints, kp), np.full(num_joints, kd)
+
+
+def sampled_loop_limit(zeta: float) -> float:
+    """The ``ω·dt`` at which the sampled feedback-linearization loop goes unstable, ``2 / (ζ + √(ζ² + 1))``.
+
+    With an exact model the torque computed from the state at step ``k`` and one semi-implicit
+    Euler step of the plant (``v⁺ = v + dt a``, ``q⁺ = q + dt v⁺``, as Drake's discrete
+    MultibodyPlant) make the error obey ``e⁺ = e + dt ė⁺``, ``ė⁺ = ė − dt (ω² e + 2ζω ė)``: the
+    characteristic polynomial ``z² − (2 − x² − 2ζx) z + (1 − 2ζx)``, ``x = ω dt``, has both roots in
+    the unit circle (Jury) exactly when ``x² + 4ζx < 4``, i.e. ``x < 2(√(ζ² + 1) − ζ)`` (which is
+    also below ``1/ζ``, the condition on the constant term). 0.472 at ζ = 2: ω = 472 rad/s at 1 ms.
+    """
+    zeta = real(zeta, "zeta", positive=True)
+    return 2.0 / (zeta + math.sqrt(zeta * zeta + 1.0))
+
+
+#: The fraction of :func:`sampled_loop_limit` up to which a sampled loop is said to realise its
+#: continuous design ``ë + 2ζω ė + ω² e = 0``: at most half the ``ω`` at which it goes unstable.
+REALISABLE_FRACTION = 0.5
+
+
+def max_realisable_omega(zeta: float, dt: float) -> float:
+    """The largest ``ω`` [rad/s] a loop sampled every ``dt`` seconds realises with damping ``ζ``:
+    ``REALISABLE_FRACTION · sampled_loop_limit(ζ) / dt`` (236 rad/s at ζ = 2 and 1 ms)."""
+    return REALISABLE_FRACTION * sampled_loop_limit(zeta) / real(dt, "dt", positive=True)
 
 
 def resolve_gains(kp, kd, n: int) -> tuple[np.ndarray, np.ndarray]:

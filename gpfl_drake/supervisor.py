@@ -368,11 +368,13 @@ class Supervisor(Diagram):
         The calibration of thresholds not given in the modes (:meth:`~gpfl_drake.novelty.NoveltyScore.thresholds`).
     joint_names, plant_fingerprint :
         Refuse a model for another robot (as :class:`~gpfl_drake.systems.ModelBasedController`).
+    bounds : PlausibilityBounds, optional
+        Each mode's controller's (as :class:`~gpfl_drake.systems.ModelBasedController`'s).
     """
 
     def __init__(self, model, modes=None, kp=None, kd=None, dwell: float = DWELL, period: float = 1e-3, scorer=None,
                  quantile: float = QUANTILE, margin: float = MARGIN, folds: int = FOLDS, joint_names=None,
-                 plant_fingerprint=None, name: str = "supervisor"):
+                 plant_fingerprint=None, name: str = "supervisor", bounds=None):
         super().__init__()
         check_protocol(model, LearnedInverseDynamicsModel, "the supervisor's model")
         real(dwell, "dwell", positive=True)  # refused before any calibration work
@@ -400,7 +402,8 @@ class Supervisor(Diagram):
         for j, m in enumerate(modes):
             mkp, mkd = (kp, kd) if m.kp is None and m.kd is None else (m.kp, m.kd)
             c = builder.AddSystem(ModelBasedController(model, m.law, mkp, mkd, joint_names=joint_names,
-                                                       plant_fingerprint=plant_fingerprint, name=f"{name}: {m.name}"))
+                                                       plant_fingerprint=plant_fingerprint, name=f"{name}: {m.name}",
+                                                       bounds=bounds))
             builder.Connect(c.GetOutputPort("generalized_force"), switch.GetInputPort(f"generalized_force_{j}"))
             controllers.append(c)
         builder.Connect(monitor.GetOutputPort("novelty"), switch.GetInputPort("novelty"))

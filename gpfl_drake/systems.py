@@ -10,6 +10,9 @@ applied over step n is computed from the state at step n (no added delay).
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -18,7 +21,181 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 from gpfl_drake.dynamics import (InverseDynamicsModel, ProbabilisticInverseDynamicsModel, StepEvaluator, all_finite, check_compatible,
                                  check_protocol, missing_members)
 from gpfl_drake.laws import make_law, resolve_gains
+from gpfl_drake.plant import PlantOptions, joint_names as plant_joint_names, make_controller_plant
 from gpfl_drake.validation import integer, real
+
+#: Defaults of :class:`PlausibilityBounds` (the reasons are in its docstring): how far beyond its
+#: joint limits a position may be [rad], and the multiples of the plant's velocity, acceleration
+#: and effort limits beyond which a velocity, a desired acceleration or a torque is refused.
+POSITION_MARGIN = 1.0
+VELOCITY_FACTOR = 500.0
+ACCELERATION_FACTOR = 1000.0
+EFFORT_FACTOR = 1e4
+
+
+class ImplausibleStateError(RuntimeError):
+    """A controller's input or torque is outside its :class:`PlausibilityBounds` (or not finite):
+    the simulation has stopped describing a robot. The message names the time, the port and the joint."""
+
+
+def _limit_vector(value, name: str, n: int | None, *, positive: bool) -> tuple[float, ...]:
+    """``value`` as a tuple of floats (``+inf`` allowed: a limit the plant does not know), refused by name."""
+    arr = np.asarray(value)
+    if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)) or arr.ndim != 1:
+        raise TypeError(f"PlausibilityBounds.{name} must be a vector of numbers, got {value!r}")
+    arr = arr.astype(float)
+    if n is not None and arr.shape != (n,):
+        raise ValueError(f"PlausibilityBounds.{name} must have {n} entries (one per joint), got {arr.shape[0]}")
+    if np.isnan(arr).any():
+        raise ValueError(f"PlausibilityBounds.{name} has NaN entries: {arr.tolist()}")
+    if positive and not np.all(arr > 0):
+        raise ValueError(f"PlausibilityBounds.{name} must be > 0 on every joint (+inf where the plant knows no limit), got {arr.tolist()}")
+    return tuple(float(x) for x in arr)
+
+
+@dataclass(frozen=True)
+class PlausibilityBounds:
+    """Where a controller's inputs and torque stop describing a robot: the plant's limits, widened.
+
+    A :class:`ModelBasedController` refuses (:class:`ImplausibleStateError`, naming the time, the
+    port and the joint) a measured or desired position more than ``position_margin`` beyond the
+    joint limits, a measured or desired velocity beyond ``velocity_factor`` times the velocity
+    limit, a desired acceleration beyond ``acceleration_factor`` times the acceleration limit and
+    a computed torque beyond ``effort_factor`` times the effort limit. These are not limits the
+    robot is held to (nothing is clamped; effort limits are not enforced, docs/conventions.md):
+    they bound what a simulation can mean, far beyond every run the studies make. The defaults:
+
+    - ``position_margin`` = 1 rad (:data:`POSITION_MARGIN`): the plant enforces its joint limits
+      (measured: diverging runs stay inside them), and the largest position noise of
+      :class:`gpfl_drake.mismatch.SensorNoise` (0.1 rad) is a tenth of the margin.
+    - ``velocity_factor`` = 500 (:data:`VELOCITY_FACTOR`; 650-1180 rad/s on the iiwa14): a joint
+      turning 0.65-1.2 rad in one 1 ms step, beyond what the sampled loop resolves. Measured: the
+      paper's references reach 18 times the limits (reference seeds 0-1999, 5 s), runs that
+      diverge at ω = 100 (an indefinite M̂) 230 times.
+    - ``acceleration_factor`` = 1000 (:data:`ACCELERATION_FACTOR`; 8.6e3-1.6e4 rad/s² on the
+      iiwa14, on the ``drake:acceleration`` limits of the model file): ten times the fastest paper
+      reference (97 times the limits over seeds 0-1999) and the paper's own transient
+      (``Kp e0 = 1000 rad/s²``, 64-117 times).
+    - ``effort_factor`` = 1e4 (:data:`EFFORT_FACTOR`; 4e5-3.2e6 N·m on the iiwa14): the paper's
+      transient commands 32 times the limits (joint 3, ω = 100, 0.1 rad), diverging runs at ω = 100
+      2,300 times; a runaway loop passes the bound within a few steps.
+
+    Attributes
+    ----------
+    position_lower, position_upper : tuple of floats [n]
+        The joint limits [rad or m] (``±inf``: none; that joint's position is only checked to be finite).
+    velocity, acceleration, effort : tuple of floats [n]
+        The velocity [rad/s], acceleration [rad/s²] and effort [N·m] limits, > 0 (``inf``: none,
+        only finiteness is checked).
+    joint_names : tuple of str or None
+        The joints the limits are for; a controller refuses bounds for other joints than its model's.
+    position_margin, velocity_factor, acceleration_factor, effort_factor : float
+        As above; the margin ≥ 0 and each factor ≥ 1 (a bound inside the robot's own limits would
+        stop motions the robot can make).
+
+    :meth:`iiwa14` gives the shipped model file's limits (a controller's default), :meth:`from_plant`
+    any plant's, :meth:`unbounded` none (only finiteness is checked).
+    """
+
+    position_lower: tuple
+    position_upper: tuple
+    velocity: tuple
+    acceleration: tuple
+    effort: tuple
+    joint_names: tuple | None = None
+    position_margin: float = POSITION_MARGIN
+    velocity_factor: float = VELOCITY_FACTOR
+    acceleration_factor: float = ACCELERATION_FACTOR
+    effort_factor: float = EFFORT_FACTOR
+
+    def __post_init__(self):
+        put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        put("position_lower", _limit_vector(self.position_lower, "position_lower", None, positive=False))
+        n = len(self.position_lower)
+        if n == 0:
+            raise ValueError("PlausibilityBounds needs at least one joint")
+        put("position_upper", _limit_vector(self.position_upper, "position_upper", n, positive=False))
+        bad = [j for j in range(n) if not self.position_lower[j] < self.position_upper[j]]
+        if bad:
+            j = bad[0]
+            raise ValueError(f"PlausibilityBounds.position_lower must be below position_upper on every joint; joint {j + 1} has "
+                             f"[{self.position_lower[j]}, {self.position_upper[j]}]")
+        for name in ("velocity", "acceleration", "effort"):
+            put(name, _limit_vector(getattr(self, name), name, n, positive=True))
+        if self.joint_names is not None:
+            names = tuple(self.joint_names)
+            if len(names) != n or not all(isinstance(x, str) for x in names):
+                raise ValueError(f"PlausibilityBounds.joint_names must name the {n} joints, got {self.joint_names!r}")
+            put("joint_names", names)
+        put("position_margin", real(self.position_margin, "PlausibilityBounds.position_margin", nonnegative=True))
+        for name in ("velocity_factor", "acceleration_factor", "effort_factor"):
+            value = real(getattr(self, name), f"PlausibilityBounds.{name}", positive=True)
+            if value < 1.0:
+                raise ValueError(f"PlausibilityBounds.{name} must be >= 1 (a bound inside the robot's own limits would stop "
+                                 f"motions it can make), got {value:g}")
+            put(name, value)
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.position_lower)
+
+    @classmethod
+    def from_plant(cls, plant, effort=None, **factors) -> "PlausibilityBounds":
+        """The limits of a finalized ``MultibodyPlant``: its position, velocity (the larger of the
+        two sides) and acceleration limits, and ``effort`` [N·m] (default the plant's own effort
+        limits; a plant whose effort limits were removed, ``PlantOptions(enforce_effort_limits=False)``,
+        needs ``effort=gpfl_drake.plant.effort_limits(model_file)``). ``factors``: the margin and
+        factors, as the attributes."""
+        def sides(lower, upper):
+            return np.maximum(np.abs(np.asarray(lower, dtype=float)), np.abs(np.asarray(upper, dtype=float)))
+
+        if effort is None:
+            effort = np.asarray(plant.GetEffortUpperLimits(), dtype=float)
+            if not np.all(np.isfinite(effort)):
+                raise ValueError(f"the plant's effort limits are {effort.tolist()} (a plant built with "
+                                 "PlantOptions(enforce_effort_limits=False) has none); give effort=gpfl_drake.plant.effort_limits(model_file)")
+        return cls(position_lower=plant.GetPositionLowerLimits(), position_upper=plant.GetPositionUpperLimits(),
+                   velocity=sides(plant.GetVelocityLowerLimits(), plant.GetVelocityUpperLimits()),
+                   acceleration=sides(plant.GetAccelerationLowerLimits(), plant.GetAccelerationUpperLimits()),
+                   effort=effort, joint_names=plant_joint_names(plant), **factors)
+
+    @classmethod
+    def iiwa14(cls, **factors) -> "PlausibilityBounds":
+        """The limits written in the shipped iiwa14 model file (read once per process): a
+        :class:`ModelBasedController`'s default. ``factors``: the margin and factors, as the attributes."""
+        return dataclasses.replace(_iiwa14_bounds(), **factors)
+
+    @classmethod
+    def unbounded(cls, num_joints: int, joint_names=None) -> "PlausibilityBounds":
+        """No bounds: every input and the torque only checked to be finite (a robot whose limits are unknown)."""
+        n = integer(num_joints, "num_joints", minimum=1)
+        inf = (np.inf,) * n
+        return cls(position_lower=(-np.inf,) * n, position_upper=inf, velocity=inf, acceleration=inf, effort=inf,
+                   joint_names=joint_names)
+
+    def input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(centre, half_width)`` [5n] of the controller's inputs concatenated as ``[q, q̇, r, ṙ, r̈]``:
+        an input ``z`` is plausible where ``|z − centre| < half_width`` (false for NaN and ±inf; an
+        infinite half width, where a limit is unknown, leaves only finiteness). A joint with a
+        one-sided position limit is only checked to be finite."""
+        lo, hi = np.array(self.position_lower), np.array(self.position_upper)
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        lo, hi = np.where(finite, lo, 0.0), np.where(finite, hi, 0.0)
+        centre_q = 0.5 * (lo + hi)
+        half_q = np.where(finite, 0.5 * (hi - lo) + self.position_margin, np.inf)
+        half_v = self.velocity_factor * np.array(self.velocity)
+        half_a = self.acceleration_factor * np.array(self.acceleration)
+        zero = np.zeros(self.num_joints)
+        return np.concatenate([centre_q, zero, centre_q, zero, zero]), np.concatenate([half_q, half_v, half_q, half_v, half_a])
+
+    def torque_bound(self) -> np.ndarray:
+        """``effort_factor · effort`` [n]: a torque is plausible where ``|τ| <`` this."""
+        return self.effort_factor * np.array(self.effort)
+
+
+@functools.cache
+def _iiwa14_bounds() -> PlausibilityBounds:
+    return PlausibilityBounds.from_plant(make_controller_plant(PlantOptions(enforce_effort_limits=True)))
 
 
 class ModelBasedController(LeafSystem):
@@ -41,9 +218,18 @@ class ModelBasedController(LeafSystem):
     plant_fingerprint : str, optional
         ``gpfl_drake.plant.plant_fingerprint(plant)``; a GP model trained on a plant with another
         fingerprint (an iiwa7 has the iiwa14's joint names) is refused here too.
+    bounds : PlausibilityBounds, optional
+        Where the inputs and the torque stop describing a robot (:class:`PlausibilityBounds`:
+        positions 1 rad beyond the joint limits, velocities 500 and desired accelerations 1000
+        times their limits, torques 1e4 times the effort limits). Default
+        :meth:`PlausibilityBounds.iiwa14`, the shipped model file's limits, for a model of the
+        iiwa14's joints; for a model of other joints, finiteness only
+        (:meth:`PlausibilityBounds.unbounded`): give such a robot its own,
+        :meth:`PlausibilityBounds.from_plant`. Bounds for other joints than the model's are refused here.
 
-    Raises RuntimeError during simulation if an input or the computed torque is not finite. The
-    inputs are checked once per step, here; the evaluator checks nothing again.
+    Raises :class:`ImplausibleStateError` (a RuntimeError) during simulation, naming the time, the
+    port and the joint, if an input or the computed torque is outside ``bounds`` or not finite. The
+    inputs are checked once per step, here, in one fused test; the evaluator checks nothing again.
 
     The system holds only configuration. The GP models keep no per-call state (their fast
     evaluators allocate their own small outputs), so one GP controller may serve several contexts
@@ -53,13 +239,18 @@ class ModelBasedController(LeafSystem):
     """
 
     def __init__(self, model: InverseDynamicsModel, law="fl", kp=None, kd=None, joint_names=None, name=None,
-                 plant_fingerprint=None):
+                 plant_fingerprint=None, bounds: PlausibilityBounds | None = None):
         super().__init__()
         check_protocol(model, InverseDynamicsModel, "model")
         n = model.num_joints
         check_compatible(model, joint_names, plant_fingerprint)
         self._law = make_law(law)
         self._kp, self._kd = resolve_gains(kp, kd, n)
+        self._bounds = _check_bounds(bounds, model)
+        self._centre, self._half = self._bounds.input_bounds()
+        self._centred = bool(np.any(self._centre))  # the iiwa14's limits are symmetric: no shift to subtract
+        self._tau_bound = self._bounds.torque_bound()
+        self._tau_scale = 1.0 / self._tau_bound  # 0 where unbounded
         self._model = model
         self._evaluator = model.evaluator()  # built (and compiled) now, not inside the first step
         check_protocol(self._evaluator, StepEvaluator, f"the step evaluator of {type(model).__name__}")
@@ -78,23 +269,93 @@ class ModelBasedController(LeafSystem):
     def law(self):
         return self._law
 
+    @property
+    def bounds(self) -> PlausibilityBounds:
+        return self._bounds
+
     def _CalcTorque(self, context, output: BasicVector):
         n = self._n
         x = self._x.Eval(context)
         xd = self._xd.Eval(context)
         rdd = self._ad.Eval(context)
-        if not (all_finite(x) and all_finite(xd) and all_finite(rdd)):
-            for port, value in (("estimated_state", x), ("desired_state", xd), ("desired_acceleration", rdd)):
-                if not all_finite(value):
-                    raise RuntimeError(f"{self.get_name()}: input port {port} is not finite at t = {context.get_time()}: {value}")
+        z = np.concatenate((x, xd, rdd))  # one fused test of every input: |z − centre| < half (false for NaN, ±inf)
+        if self._centred:
+            z -= self._centre
+        np.abs(z, out=z)
+        if not (z < self._half).all():
+            self._refuse_inputs(context, x, xd, rdd)
         try:
             tau = self._law.torque(self._evaluator, x[:n], x[n:], xd[:n], xd[n:], rdd, self._kp, self._kd)
         except ArithmeticError as exc:  # an evaluator's intermediate overflowed on a finite but extreme input
             raise RuntimeError(f"{self.get_name()}: the torque cannot be computed at t = {context.get_time()} "
                                f"(state {x}, reference {xd}, {rdd}): {exc}") from exc
-        if not all_finite(tau):
-            raise RuntimeError(f"{self.get_name()}: computed torque is not finite at t = {context.get_time()}: {tau}")
+        w = tau * self._tau_scale  # Σ (τ_j / bound_j)² < 1 implies every |τ_j| < bound_j (false for NaN, ±inf)
+        if not (w.dot(w) < 1.0):
+            self._check_torque(context, tau, x, xd, rdd)
         output.SetFromVector(tau)
+
+    def _joint(self, j: int) -> str:
+        names = self._bounds.joint_names
+        return f"joint {j + 1} ({names[j]})" if names else f"joint {j + 1}"
+
+    def _refuse_inputs(self, context, x, xd, rdd):
+        """Raise :class:`ImplausibleStateError` for the first input entry outside the bounds (port order)."""
+        n, b, t = self._n, self._bounds, context.get_time()
+        z = np.concatenate((x, xd, rdd))
+        for port, value, offset in (("estimated_state", x, 0), ("desired_state", xd, 2 * n), ("desired_acceleration", rdd, 4 * n)):
+            if not all_finite(value):
+                raise ImplausibleStateError(f"{self.get_name()}: input port {port} is not finite at t = {t}: {value}")
+            for i in range(len(value)):
+                k = offset + i
+                if abs(z[k] - self._centre[k]) < self._half[k]:
+                    continue
+                j = i % n
+                if port == "desired_acceleration":
+                    what = (f"desired acceleration {z[k]:.4g} rad/s², beyond ±{self._half[k]:.4g} ({b.acceleration_factor:g} × its "
+                            f"{b.acceleration[j]:g} rad/s² limit)")
+                elif i >= n:
+                    symbol = "ṙ" if port == "desired_state" else "q̇"
+                    what = (f"velocity {symbol} = {z[k]:.4g} rad/s, beyond ±{self._half[k]:.4g} ({b.velocity_factor:g} × its "
+                            f"{b.velocity[j]:g} rad/s limit)")
+                else:
+                    symbol = "r" if port == "desired_state" else "q"
+                    what = (f"position {symbol} = {z[k]:.4g} rad, more than {b.position_margin:g} rad outside its joint limits "
+                            f"[{b.position_lower[j]:.4g}, {b.position_upper[j]:.4g}]")
+                raise ImplausibleStateError(f"{self.get_name()}: input port {port} is implausible at t = {t}: {self._joint(j)} {what} "
+                                            f"(PlausibilityBounds)")
+        raise AssertionError("the fused input test failed but no entry is outside the bounds")  # pragma: no cover
+
+    def _check_torque(self, context, tau, x, xd, rdd):
+        """The exact test behind the step's sufficient one: raise :class:`ImplausibleStateError` if
+        ``τ`` is not finite or some ``|τ_j| ≥ bound_j``; return if it is within the bounds after all."""
+        t, b = context.get_time(), self._bounds
+        tau = np.asarray(tau, dtype=float)
+        where = f"(state {x}, reference {xd}, {rdd})"
+        if not all_finite(tau):
+            raise ImplausibleStateError(f"{self.get_name()}: computed torque is not finite at t = {t}: {tau} {where}")
+        beyond = np.flatnonzero(~(np.abs(tau) < self._tau_bound))
+        if not beyond.size:
+            return
+        j = int(beyond[0])
+        raise ImplausibleStateError(f"{self.get_name()}: output port generalized_force is implausible at t = {t}: {self._joint(j)} "
+                                    f"torque {tau[j]:.4g} N·m, beyond ±{self._tau_bound[j]:.4g} ({b.effort_factor:g} × its "
+                                    f"{b.effort[j]:g} N·m effort limit) {where} (PlausibilityBounds)")
+
+
+def _check_bounds(bounds, model) -> PlausibilityBounds:
+    """``bounds`` for ``model``'s joints (default: the iiwa14's for a model of its joints, else finiteness
+    only), or an error naming what differs."""
+    names = tuple(model.joint_names) if getattr(model, "joint_names", None) is not None else None
+    if bounds is None:
+        default = PlausibilityBounds.iiwa14()
+        return default if names == default.joint_names else PlausibilityBounds.unbounded(model.num_joints, names)
+    if not isinstance(bounds, PlausibilityBounds):
+        raise TypeError(f"bounds must be a gpfl_drake.systems.PlausibilityBounds, got {bounds!r}")
+    if bounds.num_joints != model.num_joints:
+        raise ValueError(f"bounds are for {bounds.num_joints} joints, the model has {model.num_joints}")
+    if bounds.joint_names is not None and names is not None and bounds.joint_names != names:
+        raise ValueError(f"bounds are for the joints {bounds.joint_names}, the model for {names}")
+    return bounds
 
 
 class ReferenceSource(LeafSystem):

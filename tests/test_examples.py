@@ -52,6 +52,9 @@ def test_learn_scores_both_kernels_and_writes_its_outputs(tmp_path, capsys):
 
 @pytest.mark.parametrize("script, argv, message", [
     ("track", ["--omega", "-1"], "omega must be > 0"),
+    ("track", ["--omega", "1e-300"], "omega 1e-300 and zeta 2 give Kp = ω² = 0"),
+    ("track", ["--omega", "1e5"], "TrackingConfig.omega 100000 rad/s is more than the 0.001 s loop realises"),
+    ("track", ["--omega", "150", "--zeta", "5"], "the largest ω is 99.02 rad/s"),
     ("track", ["--duration", "nan"], "duration must be finite"),
     ("learn", ["--subset", "-5"], "subset_size must be >= 2"),
     ("learn", ["--noise", "-1"], "torque_noise_std must be >= 0"),
@@ -65,6 +68,35 @@ def test_bad_options_are_usage_errors_before_any_work(script, argv, message, cap
         load(script).main(argv + ["--no-cache"])
     assert exit_.value.code == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--payload-sweep", "--masses", "-1", "nan"], "--masses -1: payload mass must be >= 0, got -1.0"),
+    (["--payload-sweep", "--masses", "3.5", "nan"], "--masses nan: payload mass must be finite, got nan"),
+    (["--payload-sweep", "--masses", "3.5", "1e6"], "--masses 1e+06: Payload.mass 1e+06 kg is more than 42 kg"),
+    (["--payload-sweep", "--masses", "3.5", "3.5"], "--masses names 3.5 kg more than once"),
+    (["--horizon", "1e9"], "--horizon 1e+09: TrackingConfig.duration 1e+09 s needs about"),
+    (["--horizon", "60"], "--horizon 60: the reference leaves the joint limits"),
+    (["--omegas", "10", "100", "1e5"], "TrackingConfig.omega 100000 rad/s is more than the 0.001 s loop realises"),
+    (["--payload", "1e300"], "Payload.mass 1e+300 kg is more than 42 kg"),
+    (["--friction-scale", "1e300"], "JointFriction.coulomb on joint 1 is 3.1909e+299 N·m, more than 320 N·m"),
+])
+def test_mismatch_refuses_bad_options_before_any_work_and_writes_nothing(argv, message, tmp_path, capsys):
+    """Each used to fail after the study had run (a traceback from payload_sweep or run_tracking)
+    or to run on a robot that means nothing; now a usage error (exit code 2) before the study
+    starts, and --out is not even created."""
+    module = load("mismatch")
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the study started before the options were checked")
+
+    module.run_mismatch_study = module.payload_sweep = module.run_ablation = module.run_targets = no_work
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exit_:
+        module.main([*argv, "--out", str(out), "--quiet"])
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("script", ["track", "learn"])

@@ -273,6 +273,10 @@ TRACKING = [
     (dict(seed=-1), ValueError, "seed"),
     (dict(seed=1.5), TypeError, "seed"),
     (dict(omega=0.0), ValueError, "omega"),
+    (dict(omega=1e-300), ValueError, "TrackingConfig: omega 1e-300 and zeta 2 give Kp = ω² = 0"),
+    (dict(omega=1e5), ValueError, "TrackingConfig.omega 100000 rad/s is more than the 0.001 s loop realises at ζ = 2"),
+    (dict(omega=237.0), ValueError, "the largest ω is 236.1 rad/s"),
+    (dict(zeta=1e5), ValueError, "TrackingConfig.omega 100 rad/s is more than the 0.001 s loop realises at ζ = 100000"),
     (dict(zeta=True), TypeError, "zeta"),
     (dict(q0=[0.0, np.nan] + [0.0] * (N - 2)), ValueError, "q0"),
     (dict(plant={"time_step": 1e-3}), TypeError, "PlantOptions"),
@@ -283,6 +287,38 @@ TRACKING = [
 def test_tracking_config_refuses_bad_settings(kwargs, error, message):
     with pytest.raises(error, match=message):
         TrackingConfig(**kwargs)
+
+
+def test_the_omega_bound_follows_the_plant_step_and_the_damping():
+    """ω up to half the sampled loop's stability limit passes, at 1 ms and at 0.1 ms (ten times more)."""
+    from gpfl_drake.plant import PlantOptions
+
+    assert TrackingConfig(omega=236.0).omega == 236.0
+    assert TrackingConfig(omega=2360.0, plant=PlantOptions(time_step=1e-4)).omega == 2360.0
+    with pytest.raises(ValueError, match="the largest ω is 2361 rad/s"):
+        TrackingConfig(omega=2370.0, plant=PlantOptions(time_step=1e-4))
+    assert TrackingConfig(omega=600.0, zeta=0.5).zeta == 0.5  # less damping, a larger ω: 0.5 · 1.236 / 1 ms = 618 rad/s
+
+
+@pytest.mark.parametrize("zeta", [0.5, 2.0])
+def test_drakes_sampled_loop_goes_unstable_where_sampled_loop_limit_says(zeta):
+    """Exact FL in Drake's discrete plant (1 ms) with ω·dt at 0.95 and 1.05 of
+    ``laws.sampled_loop_limit(ζ)`` (gains given to the controller directly, past TrackingConfig's
+    bound, and without plausibility bounds, which would stop the unstable run): a 0.01 rad initial
+    error decays below a tenth of itself in 0.15 s, or grows beyond three times itself (the closed
+    form's ground truth: the simulated loop)."""
+    from gpfl_drake.laws import pd_gains, sampled_loop_limit
+    from gpfl_drake.systems import ModelBasedController, PlausibilityBounds
+
+    config = TrackingConfig(duration=0.15, initial_error=0.01)
+    exact = ExactInverseDynamics(make_controller_plant(config.plant))
+    unbounded = PlausibilityBounds.unbounded(N, exact.joint_names)
+    final = {}
+    for fraction in (0.95, 1.05):
+        omega = fraction * sampled_loop_limit(zeta) / config.plant.time_step
+        result = run_tracking(ModelBasedController(exact, "fl", *pd_gains(omega, zeta), bounds=unbounded), config)
+        final[fraction] = np.abs(result.error[-1]).max()
+    assert final[0.95] < 1e-3 and final[1.05] > 3e-2, final
 
 
 def test_tracking_refuses_an_initial_error_outside_the_joint_limits():

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from gpfl_drake.dynamics import DynamicsComponents, StepEvaluator
-from gpfl_drake.laws import FeedbackLinearization, FeedbackLinearizationDCE, FeedforwardPD, pd_gains, positive_definite
+from gpfl_drake.laws import (FeedbackLinearization, FeedbackLinearizationDCE, FeedforwardPD, max_realisable_omega, pd_gains,
+                             positive_definite, sampled_loop_limit)
 from helpers import N, PlainPath, inputs_near_data
 
 pytestmark = pytest.mark.usefixtures("single_thread_math")
@@ -133,6 +134,35 @@ def test_pd_gains():
     with pytest.raises(TypeError, match="omega"):
         pd_gains("100")
     assert pd_gains(np.array(100.0))[0][0] == 1e4  # a numpy number is a number
+
+
+@pytest.mark.parametrize("omega, zeta, gain", [(1e-300, 2.0, "Kp = ω² = 0 "), (1e-160, 2.0, "Kp = ω² = 9.99989e-321"),
+                                               (1e200, 2.0, "Kp = ω² = inf"), (100.0, 1e-310, "Kd = 2ζω = 2e-308")])
+def test_pd_gains_refuse_an_omega_whose_gains_underflow_or_overflow(omega, zeta, gain):
+    """ω = 1e-300 used to give Kp = 0 (refused only later, by the controller, as a bad kp), ω = 1e-160
+    a subnormal Kp and ω = 1e200 an OverflowError from ω**2; all are refused here, naming ω, ζ and the gain."""
+    with pytest.raises(ValueError) as err:
+        pd_gains(omega, zeta)
+    message = str(err.value)
+    assert message.startswith(f"omega {omega:g} and zeta {zeta:g} give ") and gain in message and "positive normal numbers" in message
+
+
+def test_sampled_loop_limit_is_where_the_closed_loop_matrix_leaves_the_unit_circle():
+    """The closed form against the eigenvalues of the error recursion ``e⁺ = e + dt ė⁺``,
+    ``ė⁺ = ė − dt (ω² e + 2ζω ė)``, written as a matrix (not from the Jury conditions)."""
+    def spectral_radius(x, zeta):  # x = ω dt
+        A = np.array([[1.0 - x * x, 1.0 - 2.0 * zeta * x], [-x * x, 1.0 - 2.0 * zeta * x]])  # rows: e⁺ (dt = 1), ė⁺
+        return max(abs(np.linalg.eigvals(A)))
+
+    for zeta in (0.1, 0.5, 1.0, 2.0, 10.0):
+        x = sampled_loop_limit(zeta)
+        assert spectral_radius(0.999 * x, zeta) < 1.0 < spectral_radius(1.001 * x, zeta), zeta
+    assert sampled_loop_limit(2.0) == pytest.approx(2.0 * (np.sqrt(5.0) - 2.0))
+    assert max_realisable_omega(2.0, 1e-3) == pytest.approx(1e3 * (np.sqrt(5.0) - 2.0))  # 236 rad/s
+    with pytest.raises(ValueError, match="zeta"):
+        sampled_loop_limit(0.0)
+    with pytest.raises(ValueError, match="dt"):
+        max_realisable_omega(2.0, -1e-3)
 
 
 def test_positive_definite_floors_only_the_eigenvalues_below_the_floor(rng):

@@ -9,6 +9,9 @@ import pytest
 from pydrake.multibody.tree import RotationalInertia
 
 from gpfl_drake.mismatch.options import (
+    IIWA14_EFFORT_LIMITS,
+    IIWA14_VELOCITY_LIMITS,
+    MAX_PAYLOAD,
     MIN_FRICTION_WIDTH,
     RATED_PAYLOAD,
     STURZ_2017_COULOMB,
@@ -55,6 +58,24 @@ from helpers import N
     (lambda: TrueRobot.from_dict({"payload": {}, "gravity": 9.8}), ValueError, "unknown TrueRobot option(s) ['gravity']"),
     (lambda: TrueRobot.from_dict({"friction": {"stiction": 1.0}}), ValueError, "unknown JointFriction option(s) ['stiction']"),
     (lambda: default_robot(friction_scale=-1.0), ValueError, "friction_scale must be >= 0"),
+    # finite but beyond where the simulation describes an iiwa 14
+    (lambda: Payload(mass=1e300), ValueError, "Payload.mass 1e+300 kg is more than 42 kg (3 times the iiwa 14's rated 14 kg)"),
+    (lambda: Payload(mass=42.01), ValueError, "Payload.mass 42.01 kg is more than 42 kg"),
+    (lambda: default_robot(payload_mass=100.0), ValueError, "Payload.mass 100 kg is more than 42 kg"),
+    (lambda: Payload(mass=1.0, com=(0.0, 0.0, 1e300)), ValueError, "Payload.com (0.0, 0.0, 1e+300) is 1e+300 m from the link's frame"),
+    (lambda: Payload(mass=1.0, inertia=(2.0, 2.0, 2.0, 0, 0, 0)), ValueError, "principal moment 2 kg·m², more than mass × (1 m)² = 1 kg·m²"),
+    (lambda: JointFriction(coulomb=(1e300,) * N), ValueError, "JointFriction.coulomb on joint 1 is 1e+300 N·m, more than 320 N·m (its effort limit)"),
+    (lambda: JointFriction(coulomb=(0.0,) * (N - 1) + (40.01,)), ValueError, "JointFriction.coulomb on joint 7 is 40.01 N·m, more than 40 N·m"),
+    (lambda: JointFriction(viscous=(0.0,) * (N - 1) + (17.0,)), ValueError,
+     "JointFriction.viscous on joint 7 is 17 N·m·s/rad, more than 16.98 N·m·s/rad (its effort limit 40 N·m over its velocity limit 2.356 rad/s)"),
+    (lambda: JointFriction(coulomb=(1.0, 1.0)), ValueError, "JointFriction.coulomb has 2 joints; the iiwa 14, whose effort limits bound it, has 7"),
+    (lambda: default_robot(friction_scale=1e300), ValueError, "JointFriction.coulomb on joint 1 is 3.1909e+299 N·m, more than 320 N·m"),
+    (lambda: SensorNoise(position_std=1e300), ValueError, "SensorNoise.position_std 1e+300 rad is more than 0.1 rad"),
+    (lambda: SensorNoise(position_std=0.11), ValueError, "SensorNoise.position_std 0.11 rad is more than 0.1 rad"),
+    (lambda: SensorNoise(velocity_std=1.5), ValueError, "SensorNoise.velocity_std 1.5 rad/s is more than 1 rad/s"),
+    (lambda: SensorNoise(torque_std=41.0), ValueError, "SensorNoise.torque_std 41 N·m is more than 40 N·m"),
+    (lambda: TrueRobot(link_mass_scale={"iiwa_link_2": 1e300}), ValueError, "link_mass_scale['iiwa_link_2'] is 1e+300, outside [0.1, 10]"),
+    (lambda: TrueRobot(link_mass_scale={"iiwa_link_2": 0.09}), ValueError, "link_mass_scale['iiwa_link_2'] is 0.09, outside [0.1, 10]"),
 ], ids=lambda x: x if isinstance(x, str) else "")
 def test_bad_values_are_refused_by_name(make, error, message):
     with pytest.raises(error) as err:
@@ -124,3 +145,37 @@ def test_default_scenario_holds_its_stated_values():
     assert (robot.noise.torque_std, robot.noise.position_std, robot.noise.velocity_std) == (0.2, 1e-5, 1e-4)
     assert default_robot(0.0).payload == Payload()
     assert default_robot(friction_scale=2.0).friction.coulomb == tuple(2.0 * c for c in STURZ_2017_COULOMB)
+
+
+def test_the_bounds_themselves_pass():
+    """Each bound is inclusive: a value on it is a robot still."""
+    assert Payload(mass=MAX_PAYLOAD).mass == 42.0
+    assert JointFriction(coulomb=IIWA14_EFFORT_LIMITS).coulomb == IIWA14_EFFORT_LIMITS
+    assert SensorNoise(torque_std=40.0, position_std=0.1, velocity_std=1.0).position_std == 0.1
+    assert dict(TrueRobot(link_mass_scale={"iiwa_link_1": 0.1, "iiwa_link_2": 10.0}).link_mass_scale) == {"iiwa_link_1": 0.1, "iiwa_link_2": 10.0}
+
+
+def test_the_iiwa14_limits_are_the_model_files_as_drake_reads_it():
+    from gpfl_drake.plant import effort_limits, make_controller_plant
+
+    np.testing.assert_array_equal(IIWA14_EFFORT_LIMITS, effort_limits())
+    np.testing.assert_array_equal(IIWA14_VELOCITY_LIMITS, make_controller_plant().GetVelocityUpperLimits())
+
+
+def test_the_heaviest_payload_is_one_joint_2_cannot_hold_and_the_rated_one_it_can():
+    """MAX_PAYLOAD's reason, in Drake: with the arm stretched horizontally, the gravity torque its
+    weight adds on joint 2 is beyond the joint's effort limit, while the rated payload and the arm
+    together stay within it."""
+    from gpfl_drake.mismatch.world import make_true_controller_plant
+
+    stretched = np.array([0.0, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+    def joint_2_gravity(mass):
+        plant = make_true_controller_plant(TrueRobot(payload=default_robot(mass).payload))
+        context = plant.CreateDefaultContext()
+        plant.SetPositions(context, stretched)
+        return abs(plant.CalcGravityGeneralizedForces(context)[1])
+
+    arm = joint_2_gravity(0.0)
+    assert joint_2_gravity(MAX_PAYLOAD) - arm > IIWA14_EFFORT_LIMITS[1]
+    assert joint_2_gravity(RATED_PAYLOAD) < IIWA14_EFFORT_LIMITS[1]

@@ -2,6 +2,9 @@
 Drake's InverseDynamicsController and analytic formulas; GP controllers and the torque-uncertainty
 system inside Drake diagrams (the std against a numpy posterior); the reference source; bad settings."""
 
+import re
+import xml.etree.ElementTree as ET
+
 import numpy as np
 import pytest
 from pydrake.multibody.tree import MultibodyForces
@@ -13,8 +16,10 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from gpfl_drake.dynamics import InverseDynamicsModel, ProbabilisticInverseDynamicsModel
 from gpfl_drake.experiments import TrackingConfig
 from gpfl_drake.laws import pd_gains
-from gpfl_drake.plant import NOMINAL_Q0, ExactInverseDynamics, PlantOptions, add_iiwa, joint_names, make_controller_plant, plant_fingerprint
-from gpfl_drake.systems import ModelBasedController, ReferenceSource, TorqueUncertainty
+from gpfl_drake.experiments import run_tracking
+from gpfl_drake.plant import (IIWA14_URDF, NOMINAL_Q0, ExactInverseDynamics, PlantOptions, add_iiwa, effort_limits, joint_names,
+                              make_controller_plant, plant_fingerprint)
+from gpfl_drake.systems import ImplausibleStateError, ModelBasedController, PlausibilityBounds, ReferenceSource, TorqueUncertainty
 from gpfl_drake.trajectories import PaperReference
 from helpers import N, PlainPath, assert_rel_close, controller_torque, fix_inputs, inputs_near_data, random_inputs
 
@@ -424,7 +429,7 @@ def test_a_non_finite_torque_std_raises_naming_time_and_inputs(gp_models):
 
 
 def test_an_evaluator_overflow_raises_naming_time_and_inputs(exact_model):
-    """An evaluator that overflows on a finite but extreme input (FloatingPointError) is reported by
+    """An evaluator that overflows (FloatingPointError) on an input inside the bounds is reported by
     the controller with its name, the time and the inputs."""
 
     class Overflows(InverseDynamicsModel):
@@ -439,6 +444,187 @@ def test_an_evaluator_overflow_raises_naming_time_and_inputs(exact_model):
     controller = ModelBasedController(Overflows(), "fl", name="overflowing FL")
     context = controller.CreateDefaultContext()
     q = NOMINAL_Q0.copy()
-    fix_inputs(controller, context, q, np.full(N, 1e155), NOMINAL_Q0, np.zeros(N), np.zeros(N))
+    fix_inputs(controller, context, q, np.full(N, 2.0), NOMINAL_Q0, np.zeros(N), np.zeros(N))
     with pytest.raises(RuntimeError, match=r"(?s)overflowing FL: the torque cannot be computed at t = 0.*exponent overflow"):
         controller.GetOutputPort("generalized_force").Eval(context)
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. Physical-plausibility bounds: finite but absurd inputs and torques stop at the controller.
+
+
+def urdf_limits():
+    """The ``<limit>`` of every revolute joint of the shipped model file, read as XML (not by Drake)."""
+    ns = "{http://drake.mit.edu}"
+    rows = []
+    for joint in ET.parse(IIWA14_URDF).getroot().iter("joint"):
+        if joint.get("type") == "revolute":
+            limit = joint.find("limit")
+            rows.append((joint.get("name"), float(limit.get("lower")), float(limit.get("upper")), float(limit.get("velocity")),
+                         float(limit.get(f"{ns}acceleration")), float(limit.get("effort"))))
+    return rows
+
+
+def test_the_default_bounds_are_the_model_files_limits():
+    rows = urdf_limits()
+    bounds = PlausibilityBounds.iiwa14()
+    assert bounds.joint_names == tuple(r[0] for r in rows)
+    for k, field in enumerate(("position_lower", "position_upper", "velocity", "acceleration", "effort"), start=1):
+        np.testing.assert_allclose(getattr(bounds, field), [r[k] for r in rows], rtol=1e-12, err_msg=field)
+    np.testing.assert_array_equal(bounds.effort, effort_limits())
+    assert (bounds.position_margin, bounds.velocity_factor, bounds.acceleration_factor, bounds.effort_factor) == (1.0, 500.0, 1000.0, 1e4)
+    assert PlausibilityBounds.from_plant(make_controller_plant(PlantOptions(enforce_effort_limits=True))) == bounds
+
+
+class ZeroTorque:
+    """A law that commands nothing, so that only the input bounds are at stake."""
+
+    name = "zero"
+
+    def torque(self, evaluator, q, v, r, rd, rdd, kp, kd):
+        return np.zeros(N)
+
+
+def evaluate_at(controller, t, q=NOMINAL_Q0, v=np.zeros(N), r=NOMINAL_Q0, rd=np.zeros(N), rdd=np.zeros(N)):
+    context = controller.CreateDefaultContext()
+    context.SetTime(t)
+    fix_inputs(controller, context, q, v, r, rd, rdd)
+    return controller.GetOutputPort("generalized_force").Eval(context)
+
+
+def with_entry(vector, j, value):
+    out = np.array(vector, dtype=float)
+    out[j] = value
+    return out
+
+
+#: (input, port, the message's quantity): an absurd value on joint 3 of each input.
+ABSURD = [("q", 1e155, "estimated_state", "joint 3 (iiwa_joint_3) position q = 1e+155 rad"),
+          ("v", 1e100, "estimated_state", "joint 3 (iiwa_joint_3) velocity q̇ = 1e+100 rad/s"),
+          ("r", 1e150, "desired_state", "joint 3 (iiwa_joint_3) position r = 1e+150 rad"),
+          ("rd", -1e150, "desired_state", "joint 3 (iiwa_joint_3) velocity ṙ = -1e+150 rad/s"),
+          ("rdd", 1e150, "desired_acceleration", "joint 3 (iiwa_joint_3) desired acceleration 1e+150 rad/s²")]
+
+
+@pytest.mark.parametrize("which, value, port, message", ABSURD, ids=[a[0] for a in ABSURD])
+def test_a_finite_but_absurd_input_is_refused_naming_time_port_and_joint(which, value, port, message, exact_model):
+    """Drake's exact FL at these inputs computes a finite torque of 1e150 N·m or more; the
+    controller refuses the input instead, naming the controller, the port, the time and the joint."""
+    inputs = dict(q=NOMINAL_Q0, v=np.zeros(N), r=NOMINAL_Q0, rd=np.zeros(N), rdd=np.zeros(N))
+    inputs[which] = with_entry(inputs[which], 2, value)
+    controller = ModelBasedController(exact_model, "fl", name="exact FL")
+    with pytest.raises(ImplausibleStateError, match=re.escape(f"exact FL: input port {port} is implausible at t = 0.25: {message}")):
+        evaluate_at(controller, 0.25, **inputs)
+
+
+def test_each_input_bound_is_its_closed_form(exact_model):
+    """Just inside each bound passes, just outside is refused, on every joint: positions the joint
+    limits ± 1 rad, velocities ± 500 × and desired accelerations ± 1000 × the model file's limits."""
+    rows = urdf_limits()
+    controller = ModelBasedController(exact_model, ZeroTorque())
+    for j, (_, lower, upper, velocity, acceleration, _) in enumerate(rows):
+        cases = [("q", lower - 1.0, upper + 1.0), ("r", lower - 1.0, upper + 1.0), ("v", -500 * velocity, 500 * velocity),
+                 ("rd", -500 * velocity, 500 * velocity), ("rdd", -1000 * acceleration, 1000 * acceleration)]
+        for which, low, high in cases:
+            for edge in (low, high):
+                inside = edge - 1e-6 * np.sign(edge - (low + high) / 2)
+                outside = edge + 1e-6 * np.sign(edge - (low + high) / 2)
+                base = dict(q=NOMINAL_Q0, v=np.zeros(N), r=NOMINAL_Q0, rd=np.zeros(N), rdd=np.zeros(N))
+                evaluate_at(controller, 0.0, **{**base, which: with_entry(base[which], j, inside)})
+                with pytest.raises(ImplausibleStateError, match=f"joint {j + 1} "):
+                    evaluate_at(controller, 0.0, **{**base, which: with_entry(base[which], j, outside)})
+
+
+def test_a_torque_beyond_the_effort_bound_is_refused_naming_the_output_port(exact_model):
+    """A law whose torque leaves ± 1e4 × the effort limit on one joint (a runaway loop, a broken
+    evaluator) is refused naming the output port and the joint; just inside passes."""
+    effort = np.array([r[5] for r in urdf_limits()])
+
+    class Fixed:
+        name = "fixed"
+        tau = np.zeros(N)
+
+        def torque(self, evaluator, q, v, r, rd, rdd, kp, kd):
+            return self.tau
+
+    law = Fixed()
+    controller = ModelBasedController(exact_model, law, name="fixed law")
+    for j in (0, 6):
+        law.tau = with_entry(np.zeros(N), j, -0.999 * 1e4 * effort[j])
+        np.testing.assert_array_equal(evaluate_at(controller, 0.0), law.tau)
+        law.tau = with_entry(np.zeros(N), j, 1.001 * 1e4 * effort[j])
+        with pytest.raises(ImplausibleStateError, match=rf"fixed law: output port generalized_force is implausible at t = 0.5: "
+                                                        rf"joint {j + 1} \(iiwa_joint_{j + 1}\) torque"):
+            evaluate_at(controller, 0.5)
+
+
+def test_a_runaway_loop_stops_at_the_controller(exact_model):
+    """Gains far beyond what the 1 ms loop realises (ω = 1e5, which TrackingConfig refuses) used to
+    "finish" a 0.05 s run at 1e40 N·m and q = 5e16 rad; the controller now stops it with an error."""
+    from gpfl_drake.experiments import TrackingConfig
+
+    config = TrackingConfig(duration=0.05, initial_error=0.01)
+    controller = ModelBasedController(exact_model, "fl", *pd_gains(1e5), name="runaway")
+    result = run_tracking(controller, config)  # stopped by the controller, the steps before it kept
+    assert re.match(r"runaway: (input port estimated_state|output port generalized_force) is implausible", result.stopped), result.stopped
+    assert len(result.t) < round(config.duration / 1e-3) and len(result.t) == len(result.q) == len(result.tau) == len(result.r)
+    with pytest.raises(ImplausibleStateError, match="runaway"):  # the controller's own error, where a caller evaluates it
+        context = controller.CreateDefaultContext()
+        controller.GetInputPort("estimated_state").FixValue(context, np.concatenate([config.reference().evaluate(0.0)[0], 1e100 * np.ones(N)]))
+        controller.GetInputPort("desired_state").FixValue(context, np.zeros(2 * N))
+        controller.GetInputPort("desired_acceleration").FixValue(context, np.zeros(N))
+        controller.GetOutputPort("generalized_force").Eval(context)
+
+
+def test_bounds_come_with_the_controller_and_fit_its_model(exact_model):
+    class OtherRobot(InverseDynamicsModel):
+        num_joints, joint_names, fingerprint = 2, ("a", "b"), ""
+
+        def inverse_dynamics(self, q, v, vdot):
+            return np.zeros(2)
+
+        def components(self, q, v):
+            raise NotImplementedError
+
+    unbounded = ModelBasedController(OtherRobot(), ZeroTorque())  # another robot's joints: finiteness only by default
+    context = unbounded.CreateDefaultContext()
+    unbounded.GetInputPort("estimated_state").FixValue(context, [1e300, 0, 0, 0])
+    unbounded.GetInputPort("desired_state").FixValue(context, np.zeros(4))
+    unbounded.GetInputPort("desired_acceleration").FixValue(context, [0.0, np.inf])
+    with pytest.raises(ImplausibleStateError, match="input port desired_acceleration is not finite"):
+        unbounded.GetOutputPort("generalized_force").Eval(context)
+    with pytest.raises(ValueError, match="bounds are for 7 joints, the model has 2"):
+        ModelBasedController(OtherRobot(), "fl", bounds=PlausibilityBounds.iiwa14())
+    renamed = PlausibilityBounds.unbounded(N, tuple(f"j{i}" for i in range(N)))
+    with pytest.raises(ValueError, match="bounds are for the joints .*j0.*, the model for .*iiwa_joint_1"):
+        ModelBasedController(exact_model, "fl", bounds=renamed)
+    with pytest.raises(TypeError, match="bounds must be a gpfl_drake.systems.PlausibilityBounds"):
+        ModelBasedController(exact_model, "fl", bounds={"velocity_factor": 10})
+    tight = ModelBasedController(exact_model, ZeroTorque(), bounds=PlausibilityBounds.iiwa14(velocity_factor=1.0))
+    assert tight.bounds.velocity_factor == 1.0
+    with pytest.raises(ImplausibleStateError, match=r"velocity q̇ = 2 rad/s, beyond ±1.484 \(1 × its"):
+        evaluate_at(tight, 0.0, v=with_entry(np.zeros(N), 0, 2.0))
+
+
+@pytest.mark.parametrize("change, error, message", [
+    (dict(velocity_factor=0.5), ValueError, "PlausibilityBounds.velocity_factor must be >= 1"),
+    (dict(effort_factor=np.nan), ValueError, "PlausibilityBounds.effort_factor must be finite"),
+    (dict(position_margin=-0.1), ValueError, "PlausibilityBounds.position_margin must be >= 0"),
+    (dict(acceleration_factor="10"), TypeError, "PlausibilityBounds.acceleration_factor must be a number"),
+    (dict(velocity=(1.0,) * (N - 1)), ValueError, f"PlausibilityBounds.velocity must have {N} entries"),
+    (dict(effort=(0.0,) + (1.0,) * (N - 1)), ValueError, "PlausibilityBounds.effort must be > 0"),
+    (dict(acceleration=(np.nan,) * N), ValueError, "PlausibilityBounds.acceleration has NaN"),
+    (dict(position_upper=(-3.0,) * N), ValueError, "position_lower must be below position_upper on every joint; joint 1"),
+    (dict(joint_names=("a",)), ValueError, f"PlausibilityBounds.joint_names must name the {N} joints"),
+], ids=lambda x: x if isinstance(x, str) else "")
+def test_bad_bounds_are_refused_by_name(change, error, message):
+    with pytest.raises(error) as err:
+        PlausibilityBounds.iiwa14(**change)
+    assert message in str(err.value)
+
+
+def test_a_plant_without_effort_limits_needs_them_given():
+    plant = make_controller_plant()  # effort limits removed (PlantOptions.enforce_effort_limits=False)
+    with pytest.raises(ValueError, match=r"effort limits are \[inf.*give effort=gpfl_drake.plant.effort_limits"):
+        PlausibilityBounds.from_plant(plant)
+    assert PlausibilityBounds.from_plant(plant, effort=effort_limits()) == PlausibilityBounds.iiwa14()

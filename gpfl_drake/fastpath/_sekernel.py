@@ -45,7 +45,6 @@ on two of numba's threads, the same bits either way. Compilation: once per joint
 
 from __future__ import annotations
 
-import math
 import operator
 from contextlib import contextmanager
 from functools import lru_cache

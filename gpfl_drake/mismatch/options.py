@@ -11,13 +11,17 @@
 - :class:`SensorNoise`: Gaussian noise on the logged torques and on the ``q, q̇`` the controller
   sees (seeded: the same seed gives the same run).
 
-Every value is checked when the object is made; a bad one is refused by name. :func:`default_robot`
-is the study's scenario, each value with its source (docs/mismatch.md).
+Every value is checked when the object is made; a bad one is refused by name, and so is one
+beyond where the simulation stops describing an iiwa 14 (the ``MAX_*`` bounds below: position
+noise above 0.1 rad, friction that eats a joint's effort limit, a payload it could not hold, link
+masses off by more than ten times). :func:`default_robot` is the study's scenario, each value with
+its source (docs/mismatch.md).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
@@ -30,6 +34,34 @@ GRAVITY = 9.81
 #: Smallest tanh width of the Coulomb term [rad/s]: narrower is stiff for the explicit 1 ms step
 #: (measured stable down to 1e-3 rad/s with the iiwa's reflected rotor inertia).
 MIN_FRICTION_WIDTH = 1e-3
+
+#: Rated payload of the KUKA LBR iiwa 14 R820 [kg] (KUKA data sheet; the robot's name).
+RATED_PAYLOAD = 14.0
+#: The effort [N·m] and velocity [rad/s] limits of joints 1-7 in the model file
+#: (models/iiwa14/iiwa14.urdf; tests/test_mismatch_options.py compares them with Drake's reading).
+IIWA14_EFFORT_LIMITS = (320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0)
+IIWA14_VELOCITY_LIMITS = (1.4835298641951802, 1.4835298641951802, 1.7453292519943295, 1.3089969389957472,
+                          2.2689280275926285, 2.356194490192345, 2.356194490192345)
+
+#: The heaviest payload [kg]: three times the rated one. Its weight alone, on the arm stretched
+#: horizontally (its centre 1.02 m from joint 2's axis), asks 420 N·m of joint 2, beyond the
+#: joint's 320 N·m: no iiwa 14 holds it, and a study of it says nothing about one.
+MAX_PAYLOAD = 3.0 * RATED_PAYLOAD
+#: The farthest a payload's centre of mass may lie from its link's frame [m], and the largest
+#: radius of gyration of its rotational inertia (principal moments at most ``m`` times its square):
+#: a tool larger than the 0.82 m arm is not a tool.
+MAX_PAYLOAD_EXTENT = 1.0
+#: The largest position noise std [rad]: a tenth of the 1 rad beyond the joint limits at which a
+#: controller refuses a measured position (gpfl_drake.systems.PlausibilityBounds).
+MAX_POSITION_NOISE = 0.1
+#: The largest velocity noise std [rad/s]: the order of the joints' velocity limits (1.3-2.4 rad/s),
+#: beyond which the measured velocity is noise.
+MAX_VELOCITY_NOISE = 1.0
+#: The largest torque noise std [N·m]: the smallest effort limit (the wrist's 40 N·m), beyond which
+#: the wrist's logged torques are noise.
+MAX_TORQUE_NOISE = min(IIWA14_EFFORT_LIMITS)
+#: The range of a link's mass scale: a CAD mass off by more than ten times either way is another robot.
+LINK_MASS_SCALE_RANGE = (0.1, 10.0)
 
 
 def _check_names(cls, values: Mapping[str, Any], what: str) -> None:
@@ -72,13 +104,14 @@ class Payload:
     Attributes
     ----------
     mass : float
-        [kg], ≥ 0; 0 adds nothing (then ``inertia`` must be zero too).
+        [kg], ≥ 0 and at most :data:`MAX_PAYLOAD` (42 kg); 0 adds nothing (then ``inertia`` must be zero too).
     com : tuple of 3 floats
-        Centre of mass in the frame of ``link`` [m]. The iiwa's flange (``iiwa_link_ee_kuka``) is
-        0.045 m along z of ``iiwa_link_7``.
+        Centre of mass in the frame of ``link`` [m], at most :data:`MAX_PAYLOAD_EXTENT` (1 m) from
+        its origin. The iiwa's flange (``iiwa_link_ee_kuka``) is 0.045 m along z of ``iiwa_link_7``.
     inertia : tuple of 6 floats
         ``(Ixx, Iyy, Izz, Ixy, Ixz, Iyz)`` about the centre of mass, in the axes of ``link``
-        [kg·m²]; principal moments ≥ 0 satisfying the triangle inequality.
+        [kg·m²]; principal moments ≥ 0 satisfying the triangle inequality, each at most
+        ``mass · MAX_PAYLOAD_EXTENT²``.
     link : str
         The body the payload is welded to (the last link).
     """
@@ -91,11 +124,22 @@ class Payload:
     def __post_init__(self):
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
         put("mass", real(self.mass, "Payload.mass", nonnegative=True))
+        if self.mass > MAX_PAYLOAD:
+            raise ValueError(f"Payload.mass {self.mass:g} kg is more than {MAX_PAYLOAD:g} kg ({MAX_PAYLOAD / RATED_PAYLOAD:g} times the "
+                             f"iiwa 14's rated {RATED_PAYLOAD:g} kg), which no iiwa 14 holds")
         put("com", tuple(float(x) for x in real_vector(self.com, "Payload.com", 3)))
-        check_rotational_inertia(self.inertia, "Payload.inertia")
+        distance = math.hypot(*self.com)
+        if distance > MAX_PAYLOAD_EXTENT:
+            raise ValueError(f"Payload.com {self.com} is {distance:.3g} m from the link's frame, more than "
+                             f"{MAX_PAYLOAD_EXTENT:g} m (the arm is 0.82 m long)")
+        lam = np.linalg.eigvalsh(check_rotational_inertia(self.inertia, "Payload.inertia"))
         put("inertia", tuple(float(x) for x in self.inertia))
         if self.mass == 0 and any(self.inertia):
             raise ValueError(f"Payload.inertia {self.inertia} is given for a payload of zero mass")
+        if lam[-1] > self.mass * MAX_PAYLOAD_EXTENT**2:
+            raise ValueError(f"Payload.inertia {self.inertia} has a principal moment {lam[-1]:.3g} kg·m², more than mass × "
+                             f"({MAX_PAYLOAD_EXTENT:g} m)² = {self.mass * MAX_PAYLOAD_EXTENT**2:.3g} kg·m² (a radius of gyration "
+                             f"beyond {MAX_PAYLOAD_EXTENT:g} m)")
         if not isinstance(self.link, str) or not self.link:
             raise TypeError(f"Payload.link must be a body name, got {self.link!r}")
 
@@ -121,10 +165,12 @@ class JointFriction:
 
     Attributes
     ----------
-    coulomb : tuple of floats, one per joint (or empty: none)
-        ``F_c`` [N·m], ≥ 0.
-    viscous : tuple of floats, one per joint (or empty: none)
-        ``F_v`` [N·m·s/rad], ≥ 0, in addition to the URDF's joint damping.
+    coulomb : tuple of floats, one per joint of the iiwa 14 (or empty: none)
+        ``F_c`` [N·m], ≥ 0 and at most the joint's effort limit (:data:`IIWA14_EFFORT_LIMITS`:
+        more holds the joint still against every torque it can give).
+    viscous : tuple of floats, one per joint of the iiwa 14 (or empty: none)
+        ``F_v`` [N·m·s/rad], ≥ 0, in addition to the URDF's joint damping; at its velocity limit
+        (:data:`IIWA14_VELOCITY_LIMITS`) a joint loses at most its effort limit to it.
     width : float
         ``ε`` [rad/s], at least :data:`MIN_FRICTION_WIDTH`.
     """
@@ -140,6 +186,17 @@ class JointFriction:
             put(name, () if np.size(value) == 0 else _nonnegative_vector(value, f"JointFriction.{name}"))
         if self.coulomb and self.viscous and len(self.coulomb) != len(self.viscous):
             raise ValueError(f"JointFriction.coulomb has {len(self.coulomb)} joints, JointFriction.viscous {len(self.viscous)}")
+        n = len(IIWA14_EFFORT_LIMITS)
+        for name, per_joint, unit in (("coulomb", IIWA14_EFFORT_LIMITS, "N·m"),
+                                      ("viscous", tuple(e / v for e, v in zip(IIWA14_EFFORT_LIMITS, IIWA14_VELOCITY_LIMITS)), "N·m·s/rad")):
+            values = getattr(self, name)
+            if values and len(values) != n:
+                raise ValueError(f"JointFriction.{name} has {len(values)} joints; the iiwa 14, whose effort limits bound it, has {n}")
+            for j, (value, bound) in enumerate(zip(values, per_joint)):
+                if value > bound:
+                    why = ("its effort limit" if name == "coulomb" else
+                           f"its effort limit {IIWA14_EFFORT_LIMITS[j]:g} N·m over its velocity limit {IIWA14_VELOCITY_LIMITS[j]:.4g} rad/s")
+                    raise ValueError(f"JointFriction.{name} on joint {j + 1} is {value:g} {unit}, more than {bound:.4g} {unit} ({why})")
         put("width", real(self.width, "JointFriction.width", positive=True))
         if self.width < MIN_FRICTION_WIDTH:
             raise ValueError(f"JointFriction.width must be >= {MIN_FRICTION_WIDTH} rad/s (a narrower tanh is too stiff "
@@ -176,10 +233,11 @@ class SensorNoise:
     Attributes
     ----------
     torque_std : float
-        On the torques logged for training [N·m].
+        On the torques logged for training [N·m], at most :data:`MAX_TORQUE_NOISE` (40).
     position_std, velocity_std : float
         On the ``q`` [rad] and ``q̇`` [rad/s] the controller sees in the loop and that are logged
-        for training (the tracking error is measured on the true state).
+        for training (the tracking error is measured on the true state); at most
+        :data:`MAX_POSITION_NOISE` (0.1 rad) and :data:`MAX_VELOCITY_NOISE` (1 rad/s).
     seed : int
         Seed of every draw; a run's draws also depend on its own seed (a data set's or a
         reference's), so training and test sets get different noise.
@@ -191,8 +249,13 @@ class SensorNoise:
     seed: int = 0
 
     def __post_init__(self):
-        for name in ("torque_std", "position_std", "velocity_std"):
-            object.__setattr__(self, name, real(getattr(self, name), f"SensorNoise.{name}", nonnegative=True))
+        for name, bound, unit in (("torque_std", MAX_TORQUE_NOISE, "N·m"), ("position_std", MAX_POSITION_NOISE, "rad"),
+                                  ("velocity_std", MAX_VELOCITY_NOISE, "rad/s")):
+            value = real(getattr(self, name), f"SensorNoise.{name}", nonnegative=True)
+            if value > bound:
+                raise ValueError(f"SensorNoise.{name} {value:g} {unit} is more than {bound:g} {unit}, beyond which the "
+                                 "measurement is noise (gpfl_drake.mismatch.options)")
+            object.__setattr__(self, name, value)
         object.__setattr__(self, "seed", integer(self.seed, "SensorNoise.seed", minimum=0))
 
     @property
@@ -219,6 +282,10 @@ def _link_scales(value) -> tuple[tuple[str, float], ...]:
         if name in out:
             raise ValueError(f"TrueRobot.link_mass_scale names {name!r} twice")
         out[name] = real(factor, f"TrueRobot.link_mass_scale[{name!r}]", positive=True)
+        low, high = LINK_MASS_SCALE_RANGE
+        if not low <= out[name] <= high:
+            raise ValueError(f"TrueRobot.link_mass_scale[{name!r}] is {out[name]:g}, outside [{low:g}, {high:g}]: a mass off by "
+                             "more than ten times is another robot, not a URDF's error")
     return tuple(sorted(out.items()))
 
 
@@ -233,7 +300,8 @@ class TrueRobot:
     payload : Payload
     friction : JointFriction
     link_mass_scale : mapping of link name → factor, or pairs
-        Each link's mass and rotational inertia multiplied by its factor (> 0); stored as sorted
+        Each link's mass and rotational inertia multiplied by its factor (in
+        :data:`LINK_MASS_SCALE_RANGE`, 0.1 to 10); stored as sorted
         ``(name, factor)`` pairs. Names are checked against the model when a plant is built.
     noise : SensorNoise
     """
@@ -271,9 +339,6 @@ class TrueRobot:
                 values[name] = sub(**values[name])
         return cls(**values)
 
-
-#: Rated payload of the KUKA LBR iiwa 14 R820 [kg] (KUKA data sheet; the robot's name).
-RATED_PAYLOAD = 14.0
 
 #: Link-side joint friction of an iiwa 14 R820 identified by Stürz, Affolter and Smith, "Parameter
 #: identification of the KUKA LBR iiwa robot including constraints on physical feasibility",
