@@ -115,32 +115,37 @@ def test_folded_passes_exp_has_no_overflow_branch_and_needs_none():
 
 def test_blocked_dce_pass_equals_the_unblocked_one():
     """GP-FL-DCE over blocks of training points (every output per block, sums added per block) gives
-    the unblocked sums to round-off, for blocks that divide the span, do not, and exceed it; its
-    torque pass (two sums per output, the weights combined with the acceleration per point) gives
-    numpy's ``M̂ a + n̂`` of those sums, for the folded and the general constants."""
-    n, J, N = 2, 2, 11
+    the unblocked sums to round-off, for blocks that divide the span (3 of 12 points), do not (3 of
+    11) and exceed it (64); its torque pass (two sums per output, the weights combined with the
+    acceleration per point) gives numpy's ``M̂ a + n̂`` of those sums, for the folded and the general
+    constants."""
+    n, J = 2, 2
     rng = np.random.default_rng(3)
-    U, H, Pn = rng.normal(0, 1, (3 * n, N)), rng.normal(0, 1, (J, n + 1, N)), rng.normal(0, 1, (J, N))
     a = rng.normal(0, 1, n)
     q, v, mu, W = rng.normal(0, 0.5, n), rng.normal(0, 0.5, n), np.zeros(3 * n), rng.uniform(0.2, 1.0, (J, 3 * n))
-    C = -rng.uniform(0, 2, (2, J, N))  # the general passes' training constants (≤ 0)
+    data = {}
+    for N in (11, 12):
+        U, H, Pn = rng.normal(0, 1, (3 * n, N)), rng.normal(0, 1, (J, n + 1, N)), rng.normal(0, 1, (J, N))
+        C = -rng.uniform(0, 2, (2, J, N))  # the general passes' training constants (≤ 0)
+        data[N] = U, H, Pn, C
     chunks = _sekernel.CHUNKS
     results, torques = {}, {}
-    for block in (None, 1, 3, 64):
+    for block in (None, 3, 64):
         for folded in (True, False):
             module = _kernelcache._run(_sekernel.module_source(n, folded, dce_block=block), f"test_dce_block_{block}_{folded}", "<test>",
                                        cache=False)
-            constants = (H, Pn) if folded else (C, H, Pn)
-            out = np.empty((chunks + 1, J, n + 2))
-            module.dce_1(q, v, mu, W, U, *constants, out)
-            results[block, folded] = out[chunks]
-            out = np.empty((chunks + 1, J, 2))
-            module.dce_torque_1(q, v, a, mu, W, U, *constants, out)
-            torques[block, folded] = out[chunks, :, 0]
-    for (block, folded), res in results.items():
-        np.testing.assert_allclose(res, results[None, folded], rtol=1e-13, atol=1e-15)
-        np.testing.assert_allclose(torques[block, folded], res[:, 1 : n + 1] @ a + res[:, n + 1], rtol=1e-13, atol=1e-14)
-    assert not np.allclose(results[None, True], results[None, False])  # C is in the general passes' exponents
+            for N, (U, H, Pn, C) in data.items():
+                constants = (H, Pn) if folded else (C, H, Pn)
+                out = np.empty((chunks + 1, J, n + 2))
+                module.dce_1(q, v, mu, W, U, *constants, out)
+                results[block, folded, N] = out[chunks]
+                out = np.empty((chunks + 1, J, 2))
+                module.dce_torque_1(q, v, a, mu, W, U, *constants, out)
+                torques[block, folded, N] = out[chunks, :, 0]
+    for (block, folded, N), res in results.items():
+        np.testing.assert_allclose(res, results[None, folded, N], rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(torques[block, folded, N], res[:, 1 : n + 1] @ a + res[:, n + 1], rtol=1e-13, atol=1e-14)
+    assert not np.allclose(results[None, True, 11], results[None, False, 11])  # C is in the general passes' exponents
 
 
 def test_the_compile_setting_is_part_of_the_cached_text(monkeypatch):
