@@ -35,6 +35,19 @@ def central_difference(v: np.ndarray, dt: float) -> np.ndarray:
     return (v[2:] - v[:-2]) / (2.0 * dt)
 
 
+def _check_columns(path):
+    """``check`` for :func:`gpfl_drake.npzfile.read`: refuse columns not declared as float64 before
+    any is read (converting those of a smaller dtype would take up to 8 times the bytes the size cap
+    counts)."""
+
+    def check(header: dict, declared: dict) -> None:
+        wrong = {k: str(declared[k][1]) for k in ("q", "v", "vdot", "tau") if k in declared and declared[k][1] != np.float64}
+        if wrong:
+            raise DataFileError(f"{path}: columns {list(wrong)} are not real float64 numbers (dtypes {wrong})")
+
+    return check
+
+
 @dataclass
 class InverseDynamicsDataset:
     """Samples of ``(q, q̇, q̈) → τ`` with their provenance.
@@ -137,7 +150,7 @@ class InverseDynamicsDataset:
     def load(cls, path) -> "InverseDynamicsDataset":
         """Read a file written by :meth:`save` (or, of format 1, by an earlier version: the joint types
         and plant fingerprint then come from its ``meta``); any unreadable or invalid content raises DataFileError."""
-        header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, DataFileError, "data set")
+        header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, DataFileError, "data set", check=_check_columns(path))
         try:
             if not isinstance(header["joint_names"], list):
                 raise TypeError(f"joint_names must be a list of names, got {header['joint_names']!r}")

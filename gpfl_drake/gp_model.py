@@ -143,6 +143,11 @@ def _check_declared(path):
     def check(header: dict, declared: dict) -> None:
         if header.get("kernel_name") not in KERNELS:
             raise ModelFileError(f"{path}: unknown kernel name {header.get('kernel_name')!r}; this version knows {KERNELS}")
+        fingerprint, info = header.get("fingerprint", ""), header.get("info")
+        if not isinstance(fingerprint, str):
+            raise ModelFileError(f"{path}: fingerprint must be a string (gpfl_drake.plant.plant_fingerprint), got {repr(fingerprint)[:200]}")
+        if info is not None and not isinstance(info, dict):
+            raise ModelFileError(f"{path}: info must be a JSON object (the training record), got {repr(info)[:200]}")
         names, types = header.get("joint_names"), header.get("joint_types")
         if not (isinstance(names, list) and all(isinstance(x, str) for x in names) and len(set(names)) == len(names)):
             raise ModelFileError(f"{path}: joint_names must be a list of distinct strings, got {repr(names)[:200]}")

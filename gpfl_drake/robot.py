@@ -340,6 +340,9 @@ class RobotDescription:
         M = plant.CalcMassMatrix(context)
         velocity = [j.velocity_start() for j in joints]
         mean_inertia = float(np.mean(np.diag(M)[velocity]))
+        if not (math.isfinite(mean_inertia) and mean_inertia > 0):  # the default gains are scaled by it
+            raise ValueError(f"{self._where()}: the mean joint inertia at q0 (mean of the diagonal of M(q0)) is {mean_inertia}, "
+                             "not a positive number: check the model file's masses, inertias, rotor inertias and offsets")
         scale = mean_inertia / REFERENCE_MEAN_INERTIA
         kp = self.collection_kp if self.collection_kp is not None else REFERENCE_COLLECTION_GAINS[0] * scale
         kd = self.collection_kd if self.collection_kd is not None else REFERENCE_COLLECTION_GAINS[1] * scale
@@ -375,6 +378,11 @@ class RobotDescription:
         try:
             instances = parser.AddModels(str(path))
         except RuntimeError as error:  # Drake's parser names the file, the line and the problem
+            raise ValueError(f"{self._where()}: the model file does not parse: {error}") from None
+        except UnicodeDecodeError as error:  # a parser message that quotes bytes of the file that are not UTF-8
+            message = error.object.decode("utf-8", "replace") if isinstance(error.object, bytes) else str(error)
+            raise ValueError(f"{self._where()}: the model file does not parse: {message}") from None
+        except SystemExit as error:  # how pydrake reports a failed DRAKE_DEMAND: a value of the file Drake refuses
             raise ValueError(f"{self._where()}: the model file does not parse: {error}") from None
         if len(instances) != 1:
             raise ValueError(f"{self._where()}: the model file holds {len(instances)} models; one robot per file is supported")
@@ -505,6 +513,8 @@ def load_robot(robot: str | os.PathLike | RobotDescription = DEFAULT_ROBOT) -> R
         loaded = yaml_load_typed(schema=RobotDescriptionYaml, filename=str(path))
     except (RuntimeError, TypeError, ValueError, yaml.YAMLError) as error:  # what Drake's loader and PyYAML raise
         raise ValueError(f"robot description {str(path)!r}: {error}") from None
+    except AttributeError as error:  # Drake's loader calls str methods on each top-level key: a number or null key ends there
+        raise ValueError(f"robot description {str(path)!r}: a top-level key is not a field name ({error})") from None
     values = dataclasses.asdict(loaded)
     model = values["model"]
     if isinstance(model, str) and model and not _is_url(model) and not Path(model).expanduser().is_absolute():
@@ -513,5 +523,6 @@ def load_robot(robot: str | os.PathLike | RobotDescription = DEFAULT_ROBOT) -> R
         values["name"] = path.stem
     try:
         return RobotDescription(**values)
-    except (TypeError, ValueError, FileNotFoundError) as error:
-        raise type(error)(f"robot description {str(path)!r}: {error}") from None
+    except (TypeError, ValueError, FileNotFoundError) as error:  # one of the three, whatever the subclass
+        kind = next(k for k in (FileNotFoundError, TypeError, ValueError) if isinstance(error, k))
+        raise kind(f"robot description {str(path)!r}: {error}") from None

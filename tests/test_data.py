@@ -173,3 +173,100 @@ def test_dataset_refuses_bad_metadata_and_names():
     with pytest.raises(TypeError, match="complex"):
         InverseDynamicsDataset(a + 0j, a, a, a, 0.01, ("a", "b"))
     assert InverseDynamicsDataset(a, a, a, a, np.float32(0.01), ("a", "b")).dt == pytest.approx(0.01)
+
+
+# -- fuzzing ----------------------------------------------------------------------------------------
+# Files made from a valid data-set file by structural edits (header fields to other types, values,
+# huge numbers, NaN, deep nesting; arrays to other shapes and dtypes, 0-size, object, float16,
+# big-endian, strings; members that declare huge sizes or hold no array) and by damaged bytes either
+# load as a consistent data set or raise DataFileError naming the file: within a deadline and a
+# memory bound, and never unpickling anything. More examples: $GPFL_DRAKE_FUZZ_EXAMPLES.
+import os  # noqa: E402
+from unittest import mock  # noqa: E402
+
+from hypothesis import example, given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from gpfl_drake.data import FORMAT, JOINT_TYPES  # noqa: E402
+from helpers import MemoryProbe, Outcomes, apply_bytes, build_npz, byte_operations, fuzz_settings, npz_operations  # noqa: E402
+
+#: The cap on a fuzzed file's declared arrays [bytes] ($GPFL_DRAKE_MAX_FILE_BYTES for the fuzz test),
+#: small so that the memory bound below is tight.
+FUZZ_CAP = 4 * 2**20
+#: Peak memory one load may add: the arrays as read (at most the cap), one float64 copy of them (at
+#: most the cap again, the columns being float64) and 4 MiB for the header's JSON objects (from the
+#: at most 600 kB of text the fuzzer writes) and the interpreter's and numpy's own buffers.
+FUZZ_MEMORY = 2 * FUZZ_CAP + 4 * 2**20
+
+
+def _fuzz_bases(folder):
+    """The header of a valid file of each format (2: written by ``save``; 1: the same with the joint
+    types and fingerprint in ``meta``) and its arrays: 12 samples of 3 joints, one prismatic."""
+    rng = np.random.default_rng(3)
+    q, v, vdot, tau = (rng.normal(size=(12, 3)) for _ in range(4))
+    ds = InverseDynamicsDataset(q, v, vdot, tau, 0.01, ("shoulder", "elbow", "slide"), joint_types=("revolute", "revolute", "prismatic"),
+                                plant_fingerprint=FINGERPRINT, meta={"seed": 3, "options": {"duration": 0.12, "amplitudes": [0.3, 0.6]}})
+    arrays = npz_arrays(ds.save(folder / "valid.npz"))
+    current = json.loads(str(arrays.pop("header")))
+    assert current["format"] == FORMAT
+    first = {k: v for k, v in current.items() if k not in ("joint_types", "plant_fingerprint")}
+    first.update(format_version=1, meta=dict(current["meta"], joint_types=current["joint_types"], plant_fingerprint=FINGERPRINT))
+    return {1: first, 2: current}, arrays
+
+
+def _check_dataset(ds: InverseDynamicsDataset, folder) -> None:
+    """What a loaded data set promises: four finite float64 columns of one shape [N, n], N ≥ 1, one
+    distinct name (and type, if known) per joint, a positive finite dt, JSON-able meta; saved again,
+    it loads back the same."""
+    N, n = len(ds), ds.num_joints
+    assert N >= 1 and len(ds.joint_names) == n == len(set(ds.joint_names)) and all(isinstance(s, str) for s in ds.joint_names)
+    for k in ("q", "v", "vdot", "tau"):
+        a = getattr(ds, k)
+        assert a.dtype == np.float64 and a.shape == (N, n) and a.flags.c_contiguous and np.all(np.isfinite(a)), k
+    assert ds.X.shape == (N, 3 * n)
+    assert isinstance(ds.dt, float) and np.isfinite(ds.dt) and ds.dt > 0
+    assert ds.joint_types is None or (len(ds.joint_types) == n and set(ds.joint_types) <= set(JOINT_TYPES))
+    assert ds.plant_fingerprint is None or (isinstance(ds.plant_fingerprint, str) and ds.plant_fingerprint)
+    json.dumps(ds.meta, allow_nan=False)
+    back = InverseDynamicsDataset.load(ds.save(folder / "again.npz"))
+    assert all(np.array_equal(getattr(back, k), getattr(ds, k)) for k in ("q", "v", "vdot", "tau"))
+    assert (back.dt, back.joint_names, back.joint_types, back.plant_fingerprint, back.meta) == \
+           (ds.dt, ds.joint_names, ds.joint_types, ds.plant_fingerprint, ds.meta)
+
+
+def test_fuzzed_dataset_files_load_consistently_or_raise_data_file_error(tmp_path):
+    headers, arrays = _fuzz_bases(tmp_path)
+    marker, path, probe = tmp_path / "unpickled", tmp_path / "fuzzed.npz", MemoryProbe()
+    outcomes = Outcomes("data-set files")
+    cases = st.sampled_from(sorted(headers)).flatmap(
+        lambda version: st.tuples(st.just(version), npz_operations(headers[version], arrays), st.booleans(), byte_operations()))
+
+    @fuzz_settings(120)
+    @given(case=cases)
+    @example(case=(2, [("array", "q", (2**19, 3), "<f2", "zeros", 0)], True, ("keep",)))  # float16: 4x its bytes as float64
+    def run(case):
+        version, ops, compress, damage = case
+        path.write_bytes(apply_bytes(build_npz(headers[version], arrays, ops, marker, compress), damage))
+        outcome = []
+
+        def load():
+            try:
+                outcome.append(InverseDynamicsDataset.load(path))
+            except DataFileError as exc:  # the loader's own error; anything else fails the test
+                outcome.append(exc)
+
+        growth = probe.growth(load)
+        assert not marker.exists(), "loading the file unpickled an object array"
+        assert growth < FUZZ_MEMORY, f"loading grew the peak memory by {growth / 2**20:.0f} MiB"
+        outcomes.add(outcome[0], path)
+        if isinstance(outcome[0], DataFileError):
+            assert str(path) in str(outcome[0])
+        else:
+            _check_dataset(outcome[0], tmp_path)
+
+    with mock.patch.dict(os.environ, {npzfile.ENV_MAX_BYTES: str(FUZZ_CAP)}):
+        for version in headers:  # the valid files load (and everything the loader imports is loaded)
+            path.write_bytes(build_npz(headers[version], arrays, [], marker))
+            _check_dataset(InverseDynamicsDataset.load(path), tmp_path)
+        run()
+    outcomes.report()

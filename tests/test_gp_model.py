@@ -485,3 +485,108 @@ def test_a_model_file_declaring_too_many_joints_is_refused(tmp_path):
                                {"X": np.zeros((1, 3 * n)), "Y": np.zeros((n, 1)), "alpha": np.zeros((n, 1)), "noise_var": np.ones(n)}, n=n)
     with pytest.raises(ModelFileError, match=f"declares {n} joints; a gpfl_drake model has 1 to {MAX_JOINTS}"):
         GPInverseDynamics.load(path)
+
+
+# -- fuzzing ----------------------------------------------------------------------------------------
+# Files made from valid model files (SE; GIP with friction; GIP of format 1, friction inside) by
+# structural edits (header fields and the kernel spec to other types, values, huge numbers, NaN,
+# deep nesting; arrays to other shapes and dtypes, 0-size, object, float16, big-endian, strings;
+# members that declare huge sizes or hold no array) and by damaged bytes either load as a model that
+# predicts finite torques at its own training inputs or raise ModelFileError naming the file: within a
+# deadline and a memory bound, and never unpickling anything. More examples: $GPFL_DRAKE_FUZZ_EXAMPLES.
+import os  # noqa: E402
+from unittest import mock  # noqa: E402
+
+from hypothesis import example, given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from gpfl_drake.gp import GPPosterior  # noqa: E402
+from gpfl_drake.gp_model import KERNELS, make_kernel  # noqa: E402
+from helpers import MemoryProbe, Outcomes, apply_bytes, build_npz, byte_operations, fuzz_settings, npz_operations  # noqa: E402
+
+#: The cap on a fuzzed file's declared arrays [bytes] ($GPFL_DRAKE_MAX_FILE_BYTES for the fuzz test;
+#: it also caps the kernel the header may describe), small so that the memory bound below is tight.
+FUZZ_CAP = 4 * 2**20
+#: Peak memory one load may add: the arrays as read and the kernel's hyperparameters (each at most
+#: the cap), and 40 MiB for the load-time check (kernel blocks of 2**20 entries, 8 MiB each, and a few
+#: temporaries of that size; 17 MiB measured with a file of 4 MiB of training points), the header's
+#: JSON objects and the interpreter's, numpy's and torch's own buffers.
+FUZZ_MEMORY = 2 * FUZZ_CAP + 40 * 2**20
+FUZZ_FINGERPRINT = "fedcba9876543210" * 4
+
+
+def _fuzz_models(folder):
+    """Valid model files of 2 joints (revolute, prismatic) and 16 training points, with the posterior
+    solved directly (no training): ``{name: (header, arrays)}`` for an SE model, a GIP model with
+    friction, and that GIP model as format 1 wrote it (friction inside GIP)."""
+    rng = np.random.default_rng(11)
+    types, names = ("revolute", "prismatic"), ("shoulder", "slide")
+    X = rng.uniform(-1.0, 1.0, (16, 6))
+    Y = np.stack([np.sin(X[:, 0]) + X[:, 4], X[:, 1] * X[:, 5] + 0.1 * X[:, 3]])
+    bases = {}
+    for kind in KERNELS:
+        posterior = GPPosterior(make_kernel(kind, types, X, Y), X, Y, np.full(2, 1e-2))
+        model = GPInverseDynamics(posterior, kind, names, types, FUZZ_FINGERPRINT, {"num_points": 16, "note": [1, 2.5, None]})
+        arrays = npz_arrays(model.save(folder / f"{kind}.npz"))
+        bases[kind] = (json.loads(str(arrays.pop("header"))), arrays)
+    header, arrays = bases["gip"]
+    gip, friction = header["kernel_spec"]["children"]
+    legacy = {k: v for k, v in arrays.items() if not k.startswith("param:")}
+    for name, value in arrays.items():
+        if name.startswith("param:0."):
+            legacy["param:" + name[len("param:0."):]] = value
+        elif name.startswith("param:1."):
+            legacy[f"param:{2 + len(types)}." + name[len("param:1."):]] = value
+    bases["gip, format 1"] = (dict(header, format_version=1, kernel_spec=dict(gip, friction=True)), legacy)
+    return bases
+
+
+def _check_model(model: GPInverseDynamics) -> None:
+    """What a loaded model promises: one name and type per joint, a known kernel, a str fingerprint,
+    a dict of info, and finite torques and standard deviations at its own training inputs."""
+    n = model.num_joints
+    assert n >= 1 and len(model.joint_names) == len(model.joint_types) == n
+    assert set(model.joint_types) <= {"revolute", "prismatic"} and model.kernel_name in KERNELS
+    assert isinstance(model.fingerprint, str) and isinstance(model.info, dict)
+    X = model.training_inputs[:8]
+    mean, std = model.predict(X[:, :n], X[:, n : 2 * n], X[:, 2 * n :], return_std=True)
+    assert mean.shape == std.shape == (len(X), n) and np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std >= 0)
+
+
+def test_fuzzed_model_files_load_a_working_model_or_raise_model_file_error(tmp_path):
+    bases = _fuzz_models(tmp_path)
+    marker, path, probe = tmp_path / "unpickled", tmp_path / "fuzzed.npz", MemoryProbe()
+    outcomes = Outcomes("model files")
+    cases = st.sampled_from(sorted(bases)).flatmap(lambda kind: st.tuples(
+        st.just(kind), npz_operations(*bases[kind]), st.booleans(), byte_operations(), st.booleans()))
+
+    @fuzz_settings(100)
+    @given(case=cases)
+    @example(case=("se", [("header", (("fingerprint",), "set", 5))], False, ("keep",), True))  # compared as a str
+    def run(case):
+        kind, ops, compress, damage, for_robot = case
+        path.write_bytes(apply_bytes(build_npz(*bases[kind], ops, marker, compress), damage))
+        robot = {"expected_fingerprint": FUZZ_FINGERPRINT, "joint_names": ("shoulder", "slide")} if for_robot else {}
+        outcome = []
+
+        def load():
+            try:
+                outcome.append(GPInverseDynamics.load(path, **robot))
+            except ModelFileError as exc:  # the loader's own error; anything else fails the test
+                outcome.append(exc)
+
+        growth = probe.growth(load)
+        assert not marker.exists(), "loading the file unpickled an object array"
+        assert growth < FUZZ_MEMORY, f"loading grew the peak memory by {growth / 2**20:.0f} MiB"
+        outcomes.add(outcome[0], path)
+        if isinstance(outcome[0], ModelFileError):
+            assert str(path) in str(outcome[0])
+        else:
+            _check_model(outcome[0])
+
+    with mock.patch.dict(os.environ, {npzfile.ENV_MAX_BYTES: str(FUZZ_CAP)}):
+        for kind in bases:  # the valid files load (and everything the loader imports is loaded)
+            path.write_bytes(build_npz(*bases[kind], [], marker))
+            _check_model(GPInverseDynamics.load(path, expected_fingerprint=FUZZ_FINGERPRINT))
+        run()
+    outcomes.report()

@@ -409,3 +409,209 @@ def test_iiwa7_is_not_the_iiwa14(shipped):
     assert iiwa7.facts.total_mass == pytest.approx(19.0863, abs=1e-12)
     assert iiwa7.facts.effort_limits == (176.0, 176.0, 110.0, 110.0, 110.0, 40.0, 40.0)
     assert plant_fingerprint(plant7) != plant_fingerprint(plant14)
+
+
+# -- fuzzing ----------------------------------------------------------------------------------------
+# Descriptions made from valid ones (the two-link arm, all fields or the required ones; the shipped
+# iiwa14) by structural edits of the YAML (fields set to other types and values: null, NaN, huge
+# numbers, lists of other lengths and depths, paths that are missing, folders, FIFOs, devices or
+# escape the folder, package URLs of unknown packages and files, YAML tags, anchors and deep
+# nesting), edits of the arm's URDF (masses, inertias, limits, axes, geometry, joint types), and
+# damaged bytes of either file either load as a description that fits its model or raise the
+# loader's errors (ValueError, TypeError, FileNotFoundError) naming the YAML file, within a deadline
+# and a memory bound, executing nothing. More examples: $GPFL_DRAKE_FUZZ_EXAMPLES.
+import logging  # noqa: E402
+import math  # noqa: E402
+import os  # noqa: E402
+
+import yaml as pyyaml  # noqa: E402
+from hypothesis import example, given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from helpers import (  # noqa: E402
+    NASTY_NUMBERS, MemoryProbe, Many, Outcomes, Raw, apply_bytes, apply_json_edit, byte_operations, fuzz_settings, json_edits,
+    vocabulary_of,
+)
+
+#: The errors :func:`load_robot` raises for a description it refuses.
+ROBOT_ERRORS = (ValueError, TypeError, FileNotFoundError)
+#: Peak memory one load may add: Drake's plant and scene graph of a small model, the parsed YAML
+#: and URDF, and the interpreter's own buffers (a valid load of the iiwa14 adds under 2 MiB).
+ROBOT_FUZZ_MEMORY = 64 * 2**20
+#: Places of the arm's URDF (text, with ``{}`` where a fuzzed value goes) that an edit may change.
+URDF_SITES = (
+    '<mass value="{}"/>', 'ixx="{}"', 'izz="{}"', 'lower="{}"', 'upper="{}"', 'effort="{}"', 'velocity="{}"', '<axis xyz="{}"/>',
+    '<origin xyz="{}"/><parent', 'box size="{}"', 'gear_ratio value="{}"', 'rotor_inertia value="{}"', 'type="{}"',
+    '<child link="{}"/>', '<parent link="{}"/>', '<joint name="{}"', '<link name="{}"',
+)
+#: What goes there: numbers of every kind (as URDF writes them), vectors, joint types, names, nothing.
+URDF_VALUES = (*(str(x) for x in NASTY_NUMBERS if not (isinstance(x, int) and x > 2**64)), "-1", "0", "abc", "", "1 2", "0 0 0", "0 0 -1", "nan 0 1", "1e308 0 0",
+               "-0.05 0.05 0.2", "0 0 0.2", "revolute", "prismatic", "continuous", "fixed", "floating", "planar", "ball", "bogus",
+               "link0", "link1", "link2", "joint1", "joint2", "world", "&amp;", "<", "\u00e9")
+
+
+def _yaml_float(x: float) -> str:
+    if math.isnan(x):
+        return ".nan"
+    if math.isinf(x):
+        return ".inf" if x > 0 else "-.inf"
+    text = repr(x)
+    return text if "." in text or "e" not in text else text.replace("e", ".0e")  # YAML 1.1 floats need a dot
+
+
+def yaml_value(value) -> str:
+    """``value`` as a flow-style YAML value (:class:`Raw` as it is)."""
+    if isinstance(value, Raw):
+        return str(value)
+    if isinstance(value, Many):
+        return "[" + ", ".join([yaml_value(value.value)] * value.count) + "]"
+    if value is None or isinstance(value, bool):
+        return {None: "null", True: "true", False: "false"}[value]
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return _yaml_float(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k), ensure_ascii=False)}: {yaml_value(v)}" for k, v in value.items()) + "}"
+    return "[" + ", ".join(map(yaml_value, value)) + "]"
+
+
+def yaml_document(fields) -> str:
+    if not isinstance(fields, dict):
+        return yaml_value(fields) + "\n"
+    return "".join(f"{k if k.isidentifier() else json.dumps(k, ensure_ascii=False)}: {yaml_value(v)}\n" for k, v in fields.items())
+
+
+def _robot_fuzz_files(folder):
+    """The arm's URDF, the odd files a model path may name (a folder, a FIFO, a link to a device, an
+    empty file, the URDF under an SDF name), the valid descriptions, and the strings and YAML texts
+    edits draw from."""
+    write_arm(folder)
+    urdf = folder / "urdf"
+    (urdf / "folder.urdf").mkdir()
+    os.mkfifo(urdf / "fifo.urdf")  # opening it would block: never opened
+    (urdf / "zero.urdf").symlink_to("/dev/zero")
+    (urdf / "empty.urdf").write_text("")
+    (urdf / "urdf_text.sdf").write_text((urdf / "arm.urdf").read_text())
+    marker = folder / "code-ran"
+    bases = {
+        "arm, required fields": dict(ARM),
+        "arm, every field": {**ARM, "name": "my_arm", "limit_margin": 0.2, "collection_kp": 200.0, "collection_kd": 10.5,
+                             "effort_limits": [25.0, 8.0], "velocity_limits": [2.0, 2.5], "end_effector_frame": "tool", "rated_payload": 0.5},
+        "iiwa14": pyyaml.safe_load((models_dir() / "iiwa14.yaml").read_text()),
+    }
+    paths = ["urdf/arm.urdf", "./urdf/arm.urdf", "urdf/../urdf/arm.urdf", str(urdf / "arm.urdf"), "urdf/missing.urdf", "urdf",
+             "urdf/folder.urdf", "urdf/fifo.urdf", "urdf/zero.urdf", "urdf/empty.urdf", "urdf/urdf_text.sdf", "urdf/arm.URDF",
+             "~/missing.urdf", "/dev/null", "../" * 40 + "etc/passwd", "arm.yaml", "package://gpfl_drake/iiwa14/iiwa14.urdf",
+             "package://gpfl_drake/iiwa7/iiwa7.sdf", "package://gpfl_drake/missing.urdf", "package://gpfl_drake/../../etc/x.urdf",
+             "package://gpfl_drake/", "package://gpfl_drake", "package://", "package://nope/x.urdf",
+             "package://drake/examples/acrobot/Acrobot.urdf", "file:///etc/passwd", "http://example.invalid/x.urdf", "C:\\arm.urdf"]
+    frames = ["link0", "link1", "link2", "tool", "world", "base", "iiwa_link_7", "__model__", "joint1_parent", ""]
+    raw = tuple(Raw(t) for t in (
+        f"!!python/object/apply:os.system [\"touch {marker}\"]", f"!!python/object/apply:builtins.open [\"{marker}\", \"w\"]",
+        "!!python/name:os.system", "!!binary aGVsbG8=", "!!float '1'", "!!int '0x10'", "!!str 1", "!!set {a, b}", "!!omap [a: 1]",
+        "~", "yes", "no", "on", "off", "0x1F", "0o17", "017", "1_000.5", "1:30", ".NaN", "-.inf", "2001-12-14", "'single'",
+        "*undefined", "&anchor 1", "[&x 0.3, *x]", "{? [1, 2] : 3}", "\"\\ud800\"", "\"\\x00\"", "- 1", "|\n  block\n",
+        *("[" * d + "]" * d for d in (64, 1000, 3000)), *("{a: " * d + "1" + "}" * d for d in (64, 1000, 3000)),
+    ))
+    vocabulary = set(paths) | set(frames) | vocabulary_of(bases) | {f.name for f in dataclasses.fields(RobotDescription)}
+    return folder / "urdf" / "arm.urdf", marker, bases, vocabulary, raw
+
+
+def _check_robot(robot: RobotDescription) -> None:
+    """What a loaded description promises: one entry per joint everywhere, q0 limit_margin inside
+    the limits, positive finite gains and inertia, positive limits, a frame, a model file; its YAML
+    (to_yaml) loads back to the same description."""
+    f = robot.facts
+    n = f.num_joints
+    assert n >= 1 and len(set(f.joint_names)) == n and set(f.joint_types) <= {"revolute", "prismatic"}
+    for values in (robot.q0, f.joint_types, f.position_lower, f.position_upper, f.effort_limits, f.velocity_limits):
+        assert len(values) == n
+    m = robot.limit_margin
+    assert all(lo + m <= q <= hi - m for lo, q, hi in zip(f.position_lower, robot.q0, f.position_upper))
+    for value in (f.collection_kp, f.collection_kd, f.mean_inertia):
+        assert math.isfinite(value) and value > 0, f
+    assert math.isfinite(f.total_mass) and all(x > 0 for x in f.effort_limits + f.velocity_limits)
+    assert isinstance(f.end_effector_frame, str) and f.end_effector_frame and f.model_file.is_file()
+
+
+def test_fuzzed_robot_descriptions_load_a_fitting_robot_or_raise_its_errors(tmp_path):
+    urdf, marker, bases, vocabulary, raw = _robot_fuzz_files(tmp_path)
+    good_urdf = urdf.read_text()
+    scalars = st.one_of(st.none(), st.booleans(), st.sampled_from(NASTY_NUMBERS), st.integers(), st.floats(), st.text(max_size=12),
+                        st.sampled_from(sorted(vocabulary, key=repr)), st.sampled_from(raw))
+    numbers = st.lists(st.sampled_from([0.0, 0.3, -0.5, 1.0, 1e-300, 1e308, math.nan, math.inf, -math.inf, 25.0]), max_size=9)
+    # long lists of up to 2000 items: Drake reads YAML with PyYAML's pure-Python loader, about 0.1 ms an item
+    long_lists = st.builds(Many, st.sampled_from([100, 2000]), st.sampled_from([0.0, 0.3, None]))
+    trees = st.recursive(scalars, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=3), max_leaves=6)
+    values = st.one_of(trees, trees, numbers, long_lists)
+    edits = {name: st.lists(json_edits(base, values), max_size=3) for name, base in bases.items()}
+    urdf_edits = st.lists(st.tuples(st.sampled_from(URDF_SITES), st.sampled_from(URDF_VALUES)) | st.just(("no transmissions", "")), max_size=2)
+    cases = st.sampled_from(sorted(bases)).flatmap(lambda name: st.tuples(
+        st.just(name), edits[name], urdf_edits, byte_operations(), st.sampled_from(["yaml", "urdf"])))
+    path, probe = tmp_path / "arm.yaml", MemoryProbe(trace=False)
+    outcomes = Outcomes("robot descriptions")
+
+    @fuzz_settings(150)
+    @given(case=cases)
+    @example(case=("arm, required fields", [], [('lower="{}"', "3.0")], ("keep",), "yaml"))  # lower > upper: a DRAKE_DEMAND
+    @example(case=("arm, required fields", [], [('rotor_inertia value="{}"', "-1")], ("keep",), "yaml"))  # negative inertia
+    @example(case=("arm, every field", [], [], ("overwrite", 0.5, b"\x80"), "urdf"))  # not UTF-8, quoted by Drake's message
+    @example(case=("iiwa14", [((), "set", Raw("10: [0.0]"))], [], ("keep",), "yaml"))  # a key that is a number
+    def run(case):
+        name, changes, urdf_changes, damage, damaged = case
+        fields = bases[name]
+        for edit in changes:
+            fields = apply_json_edit(fields, edit)
+        text = good_urdf
+        for site, value in urdf_changes:
+            if site == "no transmissions":
+                text = text.replace(TRANSMISSIONS, "")
+            else:
+                before, _, after = site.partition("{}")
+                start = text.find(before)
+                end = text.find(after, start + len(before)) if start >= 0 else -1
+                if start >= 0 and end >= 0:
+                    text = text[:start] + before + value + text[end:]
+        yaml_bytes, urdf_bytes = yaml_document(fields).encode("utf-8", "surrogatepass"), text.encode("utf-8")
+        if damaged == "yaml":
+            yaml_bytes = apply_bytes(yaml_bytes, damage)
+        else:
+            urdf_bytes = apply_bytes(urdf_bytes, damage)
+        path.write_bytes(yaml_bytes)
+        urdf.write_bytes(urdf_bytes)
+        outcome = []
+
+        def load():
+            try:
+                outcome.append(load_robot(path))
+            except ROBOT_ERRORS as exc:  # the loader's own errors; anything else fails the test
+                outcome.append(exc)
+            except SystemExit as exc:  # what pydrake raises for a failed DRAKE_DEMAND: not the loader's
+                raise AssertionError(f"load_robot raised SystemExit: {exc}") from None
+
+        growth = probe.growth(load)
+        assert not marker.exists(), "loading the description executed code from it"
+        assert growth < ROBOT_FUZZ_MEMORY, f"loading grew the peak memory by {growth / 2**20:.0f} MiB"
+        outcomes.add(outcome[0], path)
+        if isinstance(outcome[0], ROBOT_ERRORS):
+            assert str(path) in str(outcome[0])
+        else:
+            _check_robot(outcome[0])
+            again = tmp_path / "again.yaml"
+            again.write_text(outcome[0].to_yaml())
+            assert load_robot(again) == outcome[0]
+
+    for name, fields in bases.items():  # the valid descriptions load (and everything the loader imports is loaded)
+        path.write_text(yaml_document(fields))
+        _check_robot(load_robot(path))
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(logging.ERROR)  # Drake warns of every odd inertia it parses
+    try:
+        run()
+    finally:
+        drake_log.setLevel(level)
+    outcomes.report()

@@ -220,3 +220,164 @@ def test_reference_seeds_are_refused_as_the_references_own_check_refuses_them(mo
     checked.clear()
     parse_spec(with_("grid.reference_seeds", list(range(200))), max_tasks=None)  # 0.3 s: no reference can reach a limit
     assert not checked
+
+
+# -- fuzzing ----------------------------------------------------------------------------------------
+# Spec files made from the project's valid ones by structural edits (keys and tables added, removed
+# or set to other TOML types and values: huge numbers, NaN, dates, long lists, deep nesting) and by
+# damaged bytes either load as a consistent sweep or raise SpecError naming the file, within a
+# deadline and a memory bound. More examples: $GPFL_DRAKE_FUZZ_EXAMPLES.
+import dataclasses  # noqa: E402
+import datetime  # noqa: E402
+import math  # noqa: E402
+
+from hypothesis import example, given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from gpfl_drake.app.controllers import EXPERIMENTS  # noqa: E402
+from gpfl_drake.gp_model import KERNELS  # noqa: E402
+from gpfl_drake.plant import PlantOptions  # noqa: E402
+from gpfl_drake.sweep.scenarios import MISMATCH_SCENARIOS  # noqa: E402
+from gpfl_drake.sweep.spec import FIXED, NAME_PATTERN, SweepSpec  # noqa: E402
+from helpers import (  # noqa: E402
+    NASTY_NUMBERS, MemoryProbe, Many, Outcomes, Raw, apply_bytes, apply_json_edit, byte_operations, fuzz_settings, json_edits,
+    vocabulary_of,
+)
+
+#: Peak memory one load may add: the quick reference check's blocks (2**20 points, a few float64
+#: temporaries of 8 MiB), the reference's own check (in chunks), the plant and the parsed TOML.
+SPEC_FUZZ_MEMORY = 96 * 2**20
+#: TOML texts no edit of parsed values writes: deep nesting, an integer over Python's 4300-digit
+#: conversion limit, other notations of numbers, a surrogate escape, multi-line and literal strings.
+RAW_TOML = tuple(Raw(t) for t in (
+    *("[" * d + "]" * d for d in (64, 1000, 50_000)), *("{a = " * d + "1" + "}" * d for d in (64, 1000, 20_000)),
+    "9" * 5000, "1e999", "-1e999", "nan", "+inf", "0x7fffffffffffffff", "0o777", "0b101", "1_000", "-0.0", "1979-05-27T07:32:00Z",
+    "07:32:00", "1979-05-27", '"\\ud800"', "'literal'", '"""multi\nline"""', "[1, [2, [3]], {x = 4}]", "{}", "[]",
+))
+#: Names the spec format knows, so that edits reach past the first refusal.
+SPEC_WORDS = (*AXES, *FIXED, *(k for table in FIXED.values() for k in table), *(f.name for f in dataclasses.fields(PlantOptions)),
+              "name", "description", "grid", "plant", *CONTROLLERS, *KERNELS, *EXPERIMENTS, *MISMATCH_SCENARIOS, "peak", "std")
+
+
+class Span(Many):
+    """The integers ``0 … count − 1`` (distinct seeds, say), printed short."""
+
+    def __init__(self, count: int):
+        super().__init__(count, None)
+
+    def __repr__(self):
+        return f"Span({self.count})"
+
+    def expand(self) -> list:
+        return list(range(self.count))
+
+
+def toml_values(vocabulary):
+    """TOML values, near-valid and not (no None: TOML has no null); a quarter long lists, of up to
+    10,000 items (more only make tomllib, a pure-Python parser, take seconds)."""
+    leaves = st.one_of(st.booleans(), st.sampled_from(NASTY_NUMBERS), st.integers(), st.floats(), st.text(max_size=12),
+                       st.sampled_from(sorted(vocabulary, key=repr)), st.sampled_from(RAW_TOML),
+                       st.datetimes(timezones=st.none() | st.just(datetime.timezone.utc)), st.dates(), st.times())
+    long_lists = st.builds(Many, st.sampled_from([100, 2000, 10_000]), st.sampled_from([0, 1, 0.5, "GP-FL", "none"])) \
+        | st.builds(Span, st.sampled_from([100, 2000, 10_000]))
+    keys = st.text(max_size=8) | st.sampled_from(sorted(s for s in vocabulary if isinstance(s, str)))
+    trees = st.recursive(leaves, lambda c: st.lists(c, max_size=5) | st.dictionaries(keys, c, max_size=5), max_leaves=10)
+    return st.one_of(trees, trees, trees, long_lists)
+
+
+def _toml_string(text: str) -> str:
+    return '"' + "".join(c if c not in '"\\' and not (ord(c) < 0x20 or ord(c) == 0x7F) else f"\\u{ord(c):04x}" for c in text) + '"'
+
+
+def toml_value(value) -> str:
+    """``value`` as a TOML value (tables inline; :class:`Raw` as it is)."""
+    if isinstance(value, Raw):
+        return str(value)
+    if isinstance(value, Span):
+        return "[" + ", ".join(map(str, value.expand())) + "]"
+    if isinstance(value, Many):
+        return "[" + ", ".join([toml_value(value.value)] * value.count) + "]"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
+    if isinstance(value, str):
+        return _toml_string(value)
+    if isinstance(value, (datetime.datetime, datetime.date, datetime.time)):
+        return value.isoformat()
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_toml_string(str(k))} = {toml_value(v)}" for k, v in value.items()) + "}"
+    return "[" + ", ".join(map(toml_value, value)) + "]"
+
+
+def toml_document(data: dict) -> str:
+    return "".join(f"{_toml_string(str(k))} = {toml_value(v)}\n" for k, v in data.items())
+
+
+def _check_spec(spec: SweepSpec) -> None:
+    """What a loaded spec promises: a plain name, grids whose axes each hold distinct values that
+    their checks accept, a steady state inside the horizon, at most MAX_TASKS tasks, counted as the
+    expansion counts them."""
+    assert isinstance(spec, SweepSpec) and NAME_PATTERN.fullmatch(spec.name) and spec.grids
+    for grid in spec.grids:
+        for axis, (check, _) in AXES.items():
+            values = getattr(grid, axis)
+            assert values and len(set(values)) == len(values) and all(check(v, axis) == v for v in values), axis
+    assert 0 <= spec.transient < spec.tracking.duration
+    count = task_count(spec)
+    assert 1 <= count <= MAX_TASKS
+    if count <= 2000:
+        tasks = expand(spec)
+        assert len(tasks) == count if len(spec.grids) == 1 else 1 <= len(tasks) <= count
+
+
+def test_fuzzed_spec_files_load_a_consistent_sweep_or_raise_spec_error(tmp_path):
+    texts = {p.stem: p.read_bytes() for p in sorted(SWEEPS.glob("*.toml"))}
+    bases = {stem: tomllib.loads(raw.decode()) for stem, raw in texts.items()}
+    bases["two grids"] = dict(TINY, grid=[TINY["grid"], {"controllers": ["exact FL"], "reference_seeds": [5, 6]}])
+    vocabulary = set(SPEC_WORDS).union(*(vocabulary_of(b) for b in bases.values()))
+    values = toml_values(vocabulary)
+    edits = {stem: st.lists(json_edits(base, values), max_size=3) for stem, base in bases.items()}
+    cases = st.sampled_from(sorted(bases)).flatmap(lambda stem: st.tuples(st.just(stem), edits[stem], byte_operations()))
+    path, probe = tmp_path / "fuzzed.toml", MemoryProbe(trace=False)
+    outcomes = Outcomes("sweep specs")
+
+    @fuzz_settings(150)
+    @given(case=cases)
+    @example(case=("tiny", [], ("overwrite", 0.5, b"\xff")))  # not UTF-8
+    @example(case=("tiny", [(("description",), "set", Raw("[" * 5000 + "]" * 5000))], ("keep",)))  # nested past the recursion limit
+    @example(case=("tiny", [(("name",), "set", Raw("9" * 5000))], ("keep",)))  # over the 4300 digits of int()
+    @example(case=("tiny", [(("tracking", "duration"), "set", 20000.0), (("plant",), "set", {"time_step": 0.002})], ("keep",)))  # 20000 s
+    def run(case):
+        stem, changes, damage = case
+        data = bases[stem]
+        for edit in changes:
+            data = apply_json_edit(data, edit)
+        if not changes and stem in texts:
+            raw = texts[stem]  # the file itself, comments and [tables] as written
+        else:
+            raw = (toml_document(data) if isinstance(data, dict) else f"value = {toml_value(data)}\n").encode("utf-8", "surrogatepass")
+        path.write_bytes(apply_bytes(raw, damage))
+        outcome = []
+
+        def load():
+            try:
+                outcome.append(load_spec(path))
+            except SpecError as exc:  # the loader's own error; anything else fails the test
+                outcome.append(exc)
+
+        growth = probe.growth(load)
+        assert growth < SPEC_FUZZ_MEMORY, f"loading grew the peak memory by {growth / 2**20:.0f} MiB"
+        outcomes.add(outcome[0], path)
+        if isinstance(outcome[0], SpecError):
+            assert str(outcome[0]).startswith(f"{path}: ")
+        else:
+            _check_spec(outcome[0])
+
+    for stem in texts:  # the valid files load (and everything the loader imports is loaded)
+        path.write_bytes(texts[stem])
+        _check_spec(load_spec(path))
+    run()
+    outcomes.report()

@@ -333,7 +333,8 @@ def _check_references(tracking: TrackingConfig, seeds, lower, upper, where: str,
     (``room_j``: the distance from ``q0_j`` to joint j's nearer limit) it cannot leave them, whatever
     the seed: no seed is drawn when ``A × horizon`` fits on every joint, and otherwise only the rest
     of the horizon of the joints it does not fit is evaluated, on ``check_limits``' time grid (step
-    :data:`_DT`), for many seeds at once. A seed that comes within :data:`_SLACK` of a limit there is checked by
+    :data:`_DT`), for many seeds at once, in blocks of about :data:`_CHUNK` points, earliest first,
+    until every seed of the chunk has come near a limit. A seed that comes within :data:`_SLACK` of a limit there is checked by
     ``check_limits`` itself, which refuses it (or finds it inside after all)."""
     base = tracking.reference()
     q0, rate, horizon = base.q0, base.amplitude_rate, tracking.duration
@@ -353,11 +354,17 @@ def _check_references(tracking: TrackingConfig, seeds, lower, upper, where: str,
         references = [dataclasses.replace(tracking, seed=seed).reference() for seed in chunk]
         frequencies = np.array([r.frequencies for r in references])
         near = np.zeros(len(chunk), dtype=bool)
-        for j, k in first.items():
-            t = np.arange(k, count) * _DT
-            w = 2 * np.pi * frequencies[:, j, None]
-            r = q0[j] + rate * t * np.sin(w * t)
-            near |= np.any((r <= lower[j] + _SLACK) | (r >= upper[j] - _SLACK), axis=1)
+        w = 2 * np.pi * frequencies
+        span = max(1, _CHUNK // len(chunk))  # the horizon in blocks of time steps, earliest first
+        for start in range(min(first.values()), count, span):
+            stop = min(count, start + span)
+            for j, k in first.items():
+                if k < stop:
+                    t = np.arange(max(k, start), stop) * _DT
+                    r = q0[j] + rate * t * np.sin(w[:, j, None] * t)
+                    near |= np.any((r <= lower[j] + _SLACK) | (r >= upper[j] - _SLACK), axis=1)
+            if near.all():  # nothing later can change what is checked
+                break
         for seed, reference, close in zip(chunk, references, near):
             if not close:
                 continue
@@ -383,6 +390,8 @@ def load_spec(path, max_tasks: int | None = MAX_TASKS) -> SweepSpec:
             data = tomllib.load(f)
     except FileNotFoundError:
         raise SpecError(f"{path}: no such spec file") from None
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise SpecError(f"{path}: not a readable TOML file (arrays or tables nested too deeply)") from None
+    except (OSError, ValueError) as exc:  # TOMLDecodeError; also bytes that are not UTF-8, integers of over 4300 digits
         raise SpecError(f"{path}: not a readable TOML file ({exc})") from None
     return parse_spec(data, str(path), path.stem, max_tasks)
