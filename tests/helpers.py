@@ -418,7 +418,10 @@ class Many:
 
 class Raw(str):
     """Text written into a JSON document as it is (not as a string): deep nesting, numbers that
-    Python's ``json`` cannot write or read back, bare NaN."""
+    Python's ``json`` cannot write or read back, bare NaN. Printed short."""
+
+    def __repr__(self):
+        return f"Raw({str.__repr__(self)})" if len(self) <= 40 else f"Raw({str.__repr__(self[:16])} ... {len(self)} characters)"
 
 
 #: Raw JSON texts: deep nesting, a 5000-digit integer (over Python's 4300-digit conversion limit),
@@ -553,10 +556,11 @@ class Planted:
 
 def _shapes(shape: tuple):
     """Shapes near ``shape``: itself, empty ones, fewer and more dimensions, transposed, a row more or
-    less, long ones (up to half a million rows: megabytes), one of eight dimensions."""
+    less, long ones (one of about 1.5 million entries: megabytes), one of eight dimensions."""
     rows = shape[0] if shape else 1
+    long = (max(1, 3 * 2**19 // math.prod(shape[1:])), *shape[1:])
     options = {shape, (), (0,), (1,), (5,), (0, *shape[1:]), (*shape[:1], 0, *shape[2:]), shape[:-1], (*shape, 1), shape[::-1],
-               (rows + 1, *shape[1:]), (max(rows - 1, 0), *shape[1:]), (1,) * 8, (100_000,), (3000, *shape[1:]), (2**19, *shape[1:])}
+               (rows + 1, *shape[1:]), (max(rows - 1, 0), *shape[1:]), (1,) * 8, (100_000,), (3000, *shape[1:]), long}
     return st.sampled_from(sorted(options, key=repr))
 
 
@@ -577,6 +581,8 @@ def make_array(shape, dtype: str, fill: str, original, seed: int, marker):
                 return np.zeros(size, dtype=dt).reshape(shape)
             if dt.kind in "Mm":
                 return np.nan_to_num(values).astype(np.int64).astype(dt).reshape(shape)
+            if dt.kind in "US":  # numbers as text: a few converted and repeated (converting millions takes seconds)
+                return np.resize(values[:16].astype(dt), size).reshape(shape)
             return values.astype(dt).reshape(shape)
         except (TypeError, ValueError, OverflowError):
             return np.asarray(original)
@@ -688,7 +694,7 @@ def build_npz(header: dict, arrays: dict, ops, marker, compress: bool = False) -
     out = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # duplicate names
-        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED) as z:
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED, compresslevel=1) as z:
             for name, data in members.items():
                 z.writestr(f"{name}.npy", data)
             for name in extra:
@@ -702,12 +708,13 @@ def build_npz(header: dict, arrays: dict, ops, marker, compress: bool = False) -
 
 
 @st.composite
-def byte_operations(draw):
-    """A byte-level operation on a whole file: ``("keep",)``, ``("truncate", f)`` (keep the first
-    fraction ``f``), ``("flip", ((f, bit), ...))``, ``("overwrite", f, data)``, ``("insert", f, data)``,
-    ``("concat", what)`` (the file twice, garbage after or before it), ``("empty",)``."""
+def byte_operations(draw, keep: int = 6):
+    """A byte-level operation on a whole file: ``("keep",)`` (``keep`` times as likely as each other
+    kind), ``("truncate", f)`` (keep the first fraction ``f``), ``("flip", ((f, bit), ...))``,
+    ``("overwrite", f, data)``, ``("insert", f, data)``, ``("concat", what)`` (the file twice,
+    garbage after or before it), ``("empty",)``."""
     where = st.floats(0.0, 1.0, exclude_max=True)
-    kind = draw(st.sampled_from(["keep"] * 6 + ["truncate", "flip", "flip", "overwrite", "insert", "concat", "empty"]))
+    kind = draw(st.sampled_from(["keep"] * keep + ["truncate", "flip", "flip", "overwrite", "insert", "concat", "empty"]))
     if kind == "truncate":
         return ("truncate", draw(where))
     if kind == "flip":

@@ -238,8 +238,9 @@ def test_fuzzed_dataset_files_load_consistently_or_raise_data_file_error(tmp_pat
     headers, arrays = _fuzz_bases(tmp_path)
     marker, path, probe = tmp_path / "unpickled", tmp_path / "fuzzed.npz", MemoryProbe()
     outcomes = Outcomes("data-set files")
+    # damaged bytes mostly end at the zip layer (its CRCs and directory): a third of the examples have them
     cases = st.sampled_from(sorted(headers)).flatmap(
-        lambda version: st.tuples(st.just(version), npz_operations(headers[version], arrays), st.booleans(), byte_operations()))
+        lambda version: st.tuples(st.just(version), npz_operations(headers[version], arrays), st.booleans(), byte_operations(keep=14)))
 
     @fuzz_settings(120)
     @given(case=cases)

@@ -500,6 +500,7 @@ from unittest import mock  # noqa: E402
 from hypothesis import example, given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
+from gpfl_drake import gp_model  # noqa: E402
 from gpfl_drake.gp import GPPosterior  # noqa: E402
 from gpfl_drake.gp_model import KERNELS, make_kernel  # noqa: E402
 from helpers import MemoryProbe, Outcomes, apply_bytes, build_npz, byte_operations, fuzz_settings, npz_operations  # noqa: E402
@@ -507,11 +508,15 @@ from helpers import MemoryProbe, Outcomes, apply_bytes, build_npz, byte_operatio
 #: The cap on a fuzzed file's declared arrays [bytes] ($GPFL_DRAKE_MAX_FILE_BYTES for the fuzz test;
 #: it also caps the kernel the header may describe), small so that the memory bound below is tight.
 FUZZ_CAP = 4 * 2**20
+#: Entries of the load-time check's kernel blocks in the fuzz test (the loader's own: 2**20). Its GIP
+#: evaluation holds a dozen temporaries of a block (about 100 MiB at 2**20 entries, whatever the
+#: file's size): with smaller blocks the bound below follows the file, not that constant.
+FUZZ_BLOCK_ENTRIES = 2**16
 #: Peak memory one load may add: the arrays as read and the kernel's hyperparameters (each at most
-#: the cap), and 40 MiB for the load-time check (kernel blocks of 2**20 entries, 8 MiB each, and a few
-#: temporaries of that size; 17 MiB measured with a file of 4 MiB of training points), the header's
-#: JSON objects and the interpreter's, numpy's and torch's own buffers.
-FUZZ_MEMORY = 2 * FUZZ_CAP + 40 * 2**20
+#: the cap), and 16 MiB for the load-time check's blocks (a dozen of 0.5 MiB), the header's JSON
+#: objects and the interpreter's, numpy's and torch's own buffers (4.4 MiB measured for a valid
+#: GIP file of 3.8 MiB).
+FUZZ_MEMORY = 2 * FUZZ_CAP + 16 * 2**20
 FUZZ_FINGERPRINT = "fedcba9876543210" * 4
 
 
@@ -557,8 +562,9 @@ def test_fuzzed_model_files_load_a_working_model_or_raise_model_file_error(tmp_p
     bases = _fuzz_models(tmp_path)
     marker, path, probe = tmp_path / "unpickled", tmp_path / "fuzzed.npz", MemoryProbe()
     outcomes = Outcomes("model files")
+    # damaged bytes mostly end at the zip layer (its CRCs and directory): a third of the examples have them
     cases = st.sampled_from(sorted(bases)).flatmap(lambda kind: st.tuples(
-        st.just(kind), npz_operations(*bases[kind]), st.booleans(), byte_operations(), st.booleans()))
+        st.just(kind), npz_operations(*bases[kind]), st.booleans(), byte_operations(keep=14), st.booleans()))
 
     @fuzz_settings(100)
     @given(case=cases)
@@ -584,7 +590,8 @@ def test_fuzzed_model_files_load_a_working_model_or_raise_model_file_error(tmp_p
         else:
             _check_model(outcome[0])
 
-    with mock.patch.dict(os.environ, {npzfile.ENV_MAX_BYTES: str(FUZZ_CAP)}):
+    with mock.patch.dict(os.environ, {npzfile.ENV_MAX_BYTES: str(FUZZ_CAP)}), \
+            mock.patch.object(gp_model, "_CHECK_BLOCK_ENTRIES", FUZZ_BLOCK_ENTRIES):
         for kind in bases:  # the valid files load (and everything the loader imports is loaded)
             path.write_bytes(build_npz(*bases[kind], [], marker))
             _check_model(GPInverseDynamics.load(path, expected_fingerprint=FUZZ_FINGERPRINT))
