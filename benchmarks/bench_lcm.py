@@ -7,7 +7,18 @@
   delay). One thread: the arm's simulation step is in series with the controller's.
 - ``twoproc``: examples/iiwa_lcm_robot.py and examples/iiwa_lcm_controller.py as two processes over
   UDP multicast inside a private network namespace (``unshare --net``, loopback only; skipped with
-  its reason where that is not available).
+  its reason where that is not available); the controller waits for statuses blocked in LCM.
+- ``twoproc-spin``: the same with ``examples/iiwa_lcm_controller.py --spin`` (it polls LCM without
+  blocking, ``LcmController.run(spin=True)``). Under ``--fifo`` that needs the kernel's real-time
+  throttling off (``/proc/sys/kernel/sched_rt_runtime_us`` = -1; the record says what it was), else
+  the mode is skipped with the reason.
+- ``parts``: where one status's time goes, without the arm: the controller's stages, each timed
+  on its own, in the order the controller runs them, on a stream of statuses (the reference's
+  states plus a small error): reading the status, the reference, the control law's model
+  evaluation (the nominal and the residual GP separately), the torque limit, the arm's gravity
+  model, encoding and publishing the command over ``memq://``; and the whole answer
+  (``LcmController.poll``) on the same statuses. Statuses come at the status period's pace, the
+  loop sleeping in between; ``parts-spin``: spinning in between. Medians, p99 and max [µs].
 
 Reported per mode: the controller's status-to-command time (from the status's delivery to the
 return of ``Publish``: median, p99, max, how many over 0.5 ms and over one status period), and the
@@ -20,6 +31,7 @@ N ≈ 5,000), else exact FL.
     python benchmarks/bench_lcm.py --modes inproc --duration 5                   # exact FL, one process
     python benchmarks/bench_lcm.py --residual out/lcm_learning/residual_gp.npz --true-robot default --fifo 20   # real-time priority
     python benchmarks/bench_lcm.py --residual out/lcm_learning/residual_gp.npz --true-robot default --fifo 20 --json benchmarks/results/lcm.json
+    python benchmarks/bench_lcm.py --modes parts parts-spin --residual out/lcm_learning/residual_gp.npz   # where the time goes
 """
 
 from __future__ import annotations
@@ -42,9 +54,14 @@ from _machine import machine_record  # benchmarks/_machine.py (this directory is
 from gpfl_drake.app.threads import limited_threads
 from gpfl_drake.experiments import TrackingConfig
 from gpfl_drake.gp_model import GPInverseDynamics
-from gpfl_drake.lcm.controller import ControllerSettings, LcmController
+from drake import lcmt_iiwa_status
+
+from gpfl_drake.lcm.arm import ArmGravity
+from gpfl_drake.lcm.controller import ControllerSettings, LcmController, rt_runtime_us, spin_refusal
 from gpfl_drake.lcm.learning import fl_controller, nominal_model
-from gpfl_drake.lcm.messages import STATUS_CHANNEL
+from gpfl_drake.lcm.messages import COMMAND_CHANNEL, STATUS_CHANNEL, read_status, torque_command
+from gpfl_drake.lcm.safety import TorqueLimiter
+from gpfl_drake.trajectories import PaperReference
 from gpfl_drake.lcm.sim_arm import DriverSettings, SimulatedArm
 from gpfl_drake.plant import PlantOptions
 from gpfl_drake.residual import ResidualInverseDynamics
@@ -71,7 +88,7 @@ def controller_system(residual, config: TrackingConfig):
     return fl_controller(model, "fl_dce", config, "GP-FL-DCE", model.fingerprint or None), "GP-FL-DCE", f"{gp.kernel_name}, N = {len(gp.training_inputs)}"
 
 
-def run_inproc(args) -> dict:
+def run_inproc(args, spin: bool = False) -> dict:
     """Arm and controller in this process, on one memq bus, in real time (see the module docstring)."""
     options = PlantOptions()
     config = TrackingConfig(duration=args.duration, omega=args.omega, plant=options)
@@ -95,6 +112,83 @@ def run_inproc(args) -> dict:
             "arm": {k: report[k] for k in ("statuses", "answered", "late", "missed", "overruns", "realtime_factor", "round_trip")}}
 
 
+def _status_bytes(utime: int, q, v) -> bytes:
+    msg = lcmt_iiwa_status()
+    msg.utime, msg.num_joints = utime, len(q)
+    msg.joint_position_measured, msg.joint_velocity_estimated = list(q), list(v)
+    for name in ("joint_position_commanded", "joint_position_ipo", "joint_torque_measured", "joint_torque_commanded",
+                 "joint_torque_external"):
+        setattr(msg, name, [0.0] * len(q))
+    return msg.encode()
+
+
+def _sleep_until(deadline: float, clock, spin: bool) -> None:
+    if spin:
+        while clock() < deadline:
+            pass
+        return
+    remaining = deadline - clock()
+    if remaining > 0:
+        time.sleep(remaining)
+
+
+def run_parts(args, spin: bool = False) -> dict:
+    """The controller's stages timed one by one on a stream of statuses (see the module docstring)."""
+    options = PlantOptions()
+    config = TrackingConfig(duration=args.duration, omega=args.omega, plant=options)
+    facts = options.robot.facts
+    n = len(facts.joint_names)
+    count = int(round(args.duration / args.status_period))
+    reference = PaperReference.from_seed(config.q0, config.seed, amplitude_rate=args.amplitude_rate)
+    t = np.arange(count) * args.status_period
+    r, rd, rdd = reference.evaluate(t)
+    error = 1e-3 * np.sin(7.0 * t)[:, None]  # a small tracking error, as in a run
+    statuses = [_status_bytes(1000 * k, r[k] - error[k], rd[k]) for k in range(count)]
+    # The stages, each with objects of its own, as the controller composes them.
+    system, label, model = controller_system(args.residual, config)
+    evaluator = system.model.evaluator()
+    parts = {"nominal": evaluator._a, "residual GP": evaluator._b} if args.residual else {"model": evaluator}
+    kp, kd = config.gains()
+    kp, kd = np.broadcast_to(kp, (n,)), np.broadcast_to(kd, (n,))
+    limiter, gravity = TorqueLimiter(facts.effort_limits), ArmGravity(options)
+    lcm = DrakeLcm("memq://bench_lcm_parts")
+    times = {name: np.zeros(count) for name in ("read status", "reference", *parts, "torque limit", "arm gravity", "encode + publish")}
+    clock = time.perf_counter
+    period = args.status_period
+    start = clock()
+    for k, data in enumerate(statuses):
+        _sleep_until(start + k * period, clock, spin)
+        a = clock(); status = read_status(data, n); b = clock(); times["read status"][k] = b - a
+        a = clock(); ref = reference.evaluate(k * args.status_period); b = clock(); times["reference"][k] = b - a
+        a_k = ref[2] + kp * (ref[0] - status.q) + kd * (ref[1] - status.v)
+        tau = 0.0
+        for name, part in parts.items():
+            a = clock(); tau = tau + part.components_torque(status.q, status.v, a_k); b = clock(); times[name][k] = b - a
+        a = clock(); tau = limiter(k * args.status_period, tau); b = clock(); times["torque limit"][k] = b - a
+        a = clock(); command = tau - gravity(status.q); b = clock(); times["arm gravity"][k] = b - a
+        a = clock(); lcm.Publish(COMMAND_CHANNEL, torque_command(status.utime, command)); b = clock(); times["encode + publish"][k] = b - a
+    # The whole answer on the same statuses: LcmController.poll on each, as delivered.
+    controller = LcmController(lcm, fl_controller(system.model, "fl_dce" if args.residual else "fl", config, label),
+                               options, ControllerSettings(duration=args.duration, amplitude_rate=args.amplitude_rate,
+                                                           start_delay=0.0, watchdog=5.0, stop_after=10.0),
+                               clock=clock, say=lambda line: None)  # statuses come as fast as answered: no watchdog here
+    start = clock()
+    for k, data in enumerate(statuses):
+        _sleep_until(start + k * period, clock, spin)
+        lcm.Publish(STATUS_CHANNEL, data)
+        lcm.HandleSubscriptions(0)
+        controller.poll()
+    run = controller.result()
+    whole = run.latency
+    skip = min(count // 10, 1000)  # the first second: first-call costs
+    us = lambda x: {"median_us": float(np.median(x[skip:]) * 1e6), "p99_us": float(np.percentile(x[skip:], 99) * 1e6),
+                        "max_us": float(np.max(x[skip:]) * 1e6)}  # noqa: E731
+    return {"controller": label, "model": model, "statuses": count, "parts": {name: us(x) for name, x in times.items()},
+            "sum_of_medians_us": float(sum(np.median(x[skip:]) for x in times.values()) * 1e6),
+            "answer": us(whole), "answer_counters": run.counters, "answer_safe_mode_steps": int(np.sum(run.mode < 0)),
+            "answer_saturated_steps": run.saturation["saturated_steps"]}
+
+
 def _namespace_reason() -> str | None:
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         return "needs unshare and ip (util-linux, iproute2)"
@@ -102,7 +196,7 @@ def _namespace_reason() -> str | None:
     return None if done.returncode == 0 else f"unshare --net is not permitted here: {done.stderr.strip()}"
 
 
-def run_twoproc(args) -> dict:
+def run_twoproc(args, spin: bool = False) -> dict:
     """The two example processes in a private network namespace."""
     reason = _namespace_reason()
     if reason is not None:
@@ -114,7 +208,7 @@ def run_twoproc(args) -> dict:
         robot = (f"{rt}{py} examples/iiwa_lcm_robot.py --lcm-url '{URL}' --true-robot {args.true_robot} --status-period {args.status_period} --duration {args.duration + 5} "
                  f"--report {tmp}/robot.json --quiet > {tmp}/robot.log 2>&1 & ROBOT=$!;")
         controller = (f"{rt}{py} examples/iiwa_lcm_controller.py --lcm-url '{URL}' {model} --duration {args.duration} --omega {args.omega} "
-                      f"--amplitude-rate {args.amplitude_rate} --out {tmp}/out --quiet > {tmp}/controller.log 2>&1;")
+                      f"--amplitude-rate {args.amplitude_rate} --out {tmp}/out --quiet{' --spin' if spin else ''} > {tmp}/controller.log 2>&1;")
         script = (f"ip link set lo up; ip route add 224.0.0.0/4 dev lo; {robot} trap 'kill -TERM $ROBOT 2>/dev/null' EXIT; "
                   f"{controller} sleep 0.3; kill -TERM $ROBOT; wait $ROBOT")
         done = subprocess.run(["unshare", "--net", "bash", "-c", script], cwd=ROOT, capture_output=True, text=True,
@@ -133,9 +227,15 @@ def run_twoproc(args) -> dict:
     return out
 
 
+MODES = {"inproc": run_inproc, "twoproc": run_twoproc, "twoproc-spin": run_twoproc, "parts": run_parts, "parts-spin": run_parts}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--modes", nargs="+", default=["inproc", "twoproc"], choices=["inproc", "twoproc"])
+    p.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES),
+                   help="-spin: the controller polls for statuses without blocking (LcmController.run(spin=True)); "
+                        "with --fifo it needs the kernel's real-time throttling off (/proc/sys/kernel/sched_rt_runtime_us = -1), "
+                        "else it is skipped with the reason")
     p.add_argument("--residual", type=Path, default=None, help="a residual GP model file (GP-FL-DCE); default: exact FL")
     p.add_argument("--true-robot", default="none", choices=MISMATCH_SCENARIOS,
                    help="the simulated arm: the model file's robot (none) or a mismatch scenario's (the one the --residual was learned on)")
@@ -150,16 +250,28 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     record = {"command": "python " + " ".join([os.path.relpath(__file__)] + (argv if argv is not None else sys.argv[1:])),
               "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "json"},
-              "machine": machine_record(), "load_average": list(os.getloadavg())}
+              "machine": machine_record(), "load_average": list(os.getloadavg()), "sched_rt_runtime_us": rt_runtime_us()}
     if args.fifo:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
     with limited_threads(1):
         for mode in args.modes:
             start = time.perf_counter()
-            record[mode] = run_inproc(args) if mode == "inproc" else run_twoproc(args)
+            spin = mode.endswith("-spin")
+            why = spin_refusal(os.sched_getscheduler(0), rt_runtime_us()) if spin else None
+            if why is not None:
+                record[mode] = {"skipped": why}
+            else:
+                record[mode] = MODES[mode](args, spin)
             record[mode]["wall_s"] = time.perf_counter() - start
             entry = record[mode]
-            if "latency" in entry:
+            if "skipped" in entry:
+                print(f"{mode}: skipped: {entry['skipped']}")
+            elif mode.startswith("parts"):
+                print(f"parts: {entry['controller']}: " + ", ".join(f"{name} {p['median_us']:.1f} µs (p99 {p['p99_us']:.1f})"
+                                                                    for name, p in entry["parts"].items())
+                      + f"; sum of medians {entry['sum_of_medians_us']:.1f} µs; the whole answer {entry['answer']['median_us']:.1f} µs "
+                        f"(p99 {entry['answer']['p99_us']:.1f})")
+            elif "latency" in entry:
                 lat, arm = entry["latency"], entry["arm"]
                 print(f"{mode}: {entry['controller']}: status → command median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, "
                       f"max {lat['max_ms']:.3f} ms, {lat.get('over_0.5ms', '?')} over 0.5 ms of {lat['count']}; arm: "

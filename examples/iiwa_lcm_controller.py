@@ -21,6 +21,7 @@ docs/robot.md says what to run on the robot PC and on this one, and the safety c
 
 import argparse
 import gc
+import os
 import signal
 import sys
 from pathlib import Path
@@ -35,7 +36,7 @@ from gpfl_drake.gp_model import GPInverseDynamics, ModelFileError
 from gpfl_drake.lcm.arm import ArmLoad
 from gpfl_drake.lcm.messages import COMMAND_CHANNEL, STATUS_CHANNEL
 from gpfl_drake.lcm_log import LogRecorder
-from gpfl_drake.lcm.controller import ControllerSettings, LcmController, gravity_pd_controller
+from gpfl_drake.lcm.controller import ControllerSettings, LcmController, gravity_pd_controller, rt_runtime_us, spin_refusal
 from gpfl_drake.plant import ExactInverseDynamics, joint_names, make_controller_plant, plant_fingerprint
 from gpfl_drake.residual import ResidualInverseDynamics
 from gpfl_drake.validation import writable_folder
@@ -109,6 +110,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None, help="write metrics.json and figures here")
     p.add_argument("--log", type=Path, default=None,
                    help="record IIWA_STATUS and IIWA_COMMAND into this LCM log file (gpfl_drake.iiwa_log reads it as a data set)")
+    p.add_argument("--spin", action="store_true",
+                   help="poll for statuses without blocking: faster answers for a whole core (not under SCHED_FIFO with "
+                        "the kernel's real-time throttling on; docs/robot.md)")
     p.add_argument("--quiet", action="store_true", help="only warnings and the summary")
     args = p.parse_args(argv)
     logger = configure_logging(args.quiet)
@@ -125,6 +129,8 @@ def main(argv=None) -> int:
                                       load=ArmLoad(args.payload, tuple(args.payload_com), args.payload_frame))
         if args.out is not None:
             writable_folder(args.out, "--out")
+        if args.spin and (why := spin_refusal(os.sched_getscheduler(0), rt_runtime_us())) is not None:
+            raise ValueError(f"--spin: {why}")
         system, label, kernel = build_controller(args, robot, config)
         lcm = DrakeLcm(args.lcm_url) if args.lcm_url else DrakeLcm()
         controller = LcmController(lcm, system, robot, settings, label=label, kernel=kernel,
@@ -138,7 +144,7 @@ def main(argv=None) -> int:
     gc.collect()
     gc.freeze()  # what exists now is never collected: short collections during the run
     try:
-        run = controller.run(stop=lambda: bool(stopping))
+        run = controller.run(stop=lambda: bool(stopping), spin=args.spin)
     except KeyboardInterrupt:
         run = controller.result()
     except ValueError as exc:  # the reference from the measured start leaves the joint limits: nothing was commanded

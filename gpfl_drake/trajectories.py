@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 from scipy import signal
 
@@ -64,10 +66,20 @@ class PaperReference:
 
     def evaluate(self, t):
         """``(r, rdot, rddot)`` at time ``t`` (a scalar → [n] each; an array [T] → [T, n] each)."""
-        t = np.asarray(t, dtype=float)[..., None]
-        if not all_finite(t):  # once per control step: the cheap check
-            raise ValueError(f"PaperReference.evaluate: time must be finite, got {t[..., 0]}")
         A, w = self.amplitude_rate, 2 * np.pi * self.frequencies
+        if isinstance(t, (float, int)) and not isinstance(t, bool):  # a control step's scalar time: no array of it
+            if not math.isfinite(t):
+                raise ValueError(f"PaperReference.evaluate: time must be finite, got {t}")
+            wt = w * t
+            s, c = np.sin(wt), np.cos(wt)
+            At = A * t  # the operations of the array path below, in its order: the same bits
+            r = self.q0 + At * s
+            rd = A * s + At * w * c
+            rdd = 2 * A * w * c - At * w**2 * s
+            return r, rd, rdd
+        t = np.asarray(t, dtype=float)[..., None]
+        if not all_finite(t):
+            raise ValueError(f"PaperReference.evaluate: time must be finite, got {t[..., 0]}")
         s, c = np.sin(w * t), np.cos(w * t)
         r = self.q0 + A * t * s
         rd = A * s + A * t * w * c

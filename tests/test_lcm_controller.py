@@ -215,3 +215,55 @@ def test_the_run_is_recorded_with_its_latencies_and_written(tmp_path):
     assert metrics["safety"]["saturation"]["saturated_steps"] == 0 and metrics["safety"]["refused"] == {}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json", "run.npz"]
     assert np.load(tmp_path / "run.npz")["tau_command"].shape == (51, N)
+
+
+def _statuses_while_running(lcm, count):
+    """A ``stop`` callable for ``LcmController.run`` that publishes the next of ``count`` statuses
+    (the arm at rest at the nominal q0, 1 ms apart) at each call, then stops the run."""
+    calls = []
+
+    def stop():
+        calls.append(None)
+        if len(calls) <= count:
+            lcm.Publish(STATUS_CHANNEL, status(utime=1000 * len(calls), joint_position_measured=NOMINAL_Q0,
+                                               joint_velocity_estimated=np.zeros(N)))
+        return len(calls) > count + 1
+
+    return stop
+
+
+def _commands_of_a_run(spin):
+    config = TrackingConfig(duration=1.0)
+    lcm = DrakeLcm(f"memq://spin_{spin}")
+    ticks = iter(np.arange(0, 100, 1e-4))
+    controller = LcmController(lcm, exact_model_controller(config), config.plant,
+                               ControllerSettings(duration=1.0, start_delay=0.0, watchdog=1.0, stop_after=2.0),
+                               clock=lambda: float(next(ticks)), **quiet)
+    commands = []
+    lcm.Subscribe(COMMAND_CHANNEL, lambda data: commands.append(lcmt_iiwa_command.decode(data)))
+    run = controller.run(stop=_statuses_while_running(lcm, 20), spin=spin)
+    lcm.HandleSubscriptions(0)
+    assert run.stopped == "interrupted" and run.counters["answered"] == 19  # the first status prepares the run
+    assert [c.utime for c in commands] == [1000 * k for k in range(2, 21)]
+    return np.array([c.joint_torque for c in commands])
+
+
+def test_a_spinning_run_answers_as_a_blocking_one():
+    """run(spin=True) polls LCM without blocking; it answers the same statuses with the same commands."""
+    np.testing.assert_array_equal(_commands_of_a_run(spin=True), _commands_of_a_run(spin=False))
+
+
+def test_spinning_under_throttled_real_time_scheduling_is_refused():
+    import os
+
+    from gpfl_drake.lcm.controller import spin_refusal
+
+    assert spin_refusal(os.SCHED_OTHER, 950_000) is None
+    assert spin_refusal(os.SCHED_FIFO, -1) is None  # throttling off: a reserved core's setting
+    assert "95 % of each second" in spin_refusal(os.SCHED_FIFO, 950_000)
+    assert "SCHED_RR" in spin_refusal(os.SCHED_RR, None) and "unknown" in spin_refusal(os.SCHED_RR, None)
+    config = TrackingConfig(duration=0.01)
+    controller = LcmController(DrakeLcm("memq://spin_bad"), exact_model_controller(config), config.plant,
+                               ControllerSettings(duration=0.01), **quiet)
+    with pytest.raises(TypeError, match="spin must be a bool"):
+        controller.run(spin="yes")

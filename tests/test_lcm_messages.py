@@ -107,3 +107,40 @@ def test_unusable_commands_are_refused_with_their_reason(data, reason):
     with pytest.raises(RefusedMessage) as info:
         read_command(data, N)
     assert info.value.reason == reason
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_fixed_layout_reads_what_the_lcm_gen_class_decodes(seed):
+    """Statuses and commands are read from their byte layout; lcm-gen's classes are the reference."""
+    rng = np.random.default_rng(seed)
+    data = status(utime=int(rng.integers(0, 2**62)), seed=seed)
+    msg = lcmt_iiwa_status.decode(data)
+    read = read_status(data, N)
+    assert read.utime == msg.utime
+    np.testing.assert_array_equal(read.q, msg.joint_position_measured)
+    np.testing.assert_array_equal(read.v, msg.joint_velocity_estimated)
+    assert read.q.dtype == np.float64 and read.q.dtype.isnative
+    tau = rng.normal(scale=100.0, size=N)
+    command = lcmt_iiwa_command()
+    command.utime, command.num_joints, command.joint_position, command.num_torques, command.joint_torque = \
+        read.utime, 0, [], N, list(tau)
+    assert torque_command(read.utime, tau) == command.encode()
+    utime, torque = read_command(command.encode(), N)
+    assert utime == read.utime
+    np.testing.assert_array_equal(torque, tau)
+
+
+def test_messages_off_the_fixed_layout_are_read_by_the_lcm_gen_class():
+    """A status with bytes after it, and a command that carries positions too (drake-iiwa-driver's
+    position mode), are not of the torque-only layout but are still what their fields say."""
+    data = status(utime=77, seed=9)
+    msg = lcmt_iiwa_status.decode(data)
+    read = read_status(data + b"\x00" * 8, N)
+    assert read.utime == 77
+    np.testing.assert_array_equal(read.q, msg.joint_position_measured)
+    command = lcmt_iiwa_command()
+    command.utime, command.num_joints, command.joint_position = 5, N, list(np.ones(N))
+    command.num_torques, command.joint_torque = N, list(np.arange(N, dtype=float))
+    utime, torque = read_command(command.encode(), N)
+    assert utime == 5
+    np.testing.assert_array_equal(torque, np.arange(N))

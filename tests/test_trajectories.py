@@ -25,6 +25,18 @@ def test_paper_reference_batched_evaluate():
             np.testing.assert_array_equal(got, want)
 
 
+def test_paper_reference_scalar_time_gives_the_batched_bits():
+    """A control step evaluates one float time; it must give what the batched formula gives, bit for bit,
+    and refuse a non-finite time as the batched one does."""
+    ref = PaperReference.from_seed(NOMINAL_Q0, seed=5)
+    for t in np.random.default_rng(1).uniform(0.0, 60.0, 200):
+        for one, row in zip(ref.evaluate(float(t)), ref.evaluate(np.array([t]))):
+            np.testing.assert_array_equal(one, row[0])
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="finite"):
+            ref.evaluate(bad)
+
+
 def test_paper_reference_derivatives_match_finite_differences():
     """Central differences with step h: truncation error h²/6 · max|f'''| on [t − h, t + h], plus
     round-off about eps · max|f| / h. For r = A t sin(ωt): |r'''| <= A ω² (3 + ω t) and

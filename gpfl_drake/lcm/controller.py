@@ -20,7 +20,9 @@ publishes the command that answers the status (:mod:`gpfl_drake.lcm.messages` li
   status is the first answered one and its ``utime`` the reference's ``t = 0``.
 - **Timing.** ``t = (utime − utime₀) · 1e-6``. The controller diagram's events up to ``t`` run with
   the previous status's state (a zero-order hold, as the plant's state is held over a step in the
-  in-process diagram); the torque is evaluated at ``t`` with the new state. When statuses queue up
+  in-process diagram); the torque is evaluated at ``t`` with the new state. A plain
+  :class:`~gpfl_drake.systems.ModelBasedController` has no state and no events: its context's time
+  is set to ``t`` without a ``Simulator`` step. When statuses queue up
   (the controller fell behind), only the newest is answered and the others are counted as skipped;
   statuses that LCM itself dropped meanwhile show as jumps of ``utime`` (counted as ``gaps``).
 - **Gravity.** When the arm compensates gravity itself (``arm_compensates_gravity``, as a KUKA in
@@ -46,6 +48,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -140,6 +143,30 @@ def gravity_pd_controller(model, options: PlantOptions = PlantOptions(), joint_n
                                 plant_fingerprint=plant_fingerprint, name=name, bounds=PlausibilityBounds.from_robot(options))
 
 
+RT_RUNTIME = Path("/proc/sys/kernel/sched_rt_runtime_us")
+
+
+def rt_runtime_us() -> int | None:
+    """The kernel's real-time budget per second [µs] (−1: unthrottled), None where it cannot be read."""
+    try:
+        return int(RT_RUNTIME.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def spin_refusal(policy: int, rt_runtime_us: int | None) -> str | None:
+    """Why a spinning controller (``LcmController.run(spin=True)``) must not run under scheduling
+    ``policy`` (``os.SCHED_*``) with real-time throttling ``rt_runtime_us`` (the value of
+    ``/proc/sys/kernel/sched_rt_runtime_us``; −1: none; None: unknown), or None when it may."""
+    if policy not in (os.SCHED_FIFO, os.SCHED_RR) or rt_runtime_us == -1:
+        return None
+    name = "SCHED_FIFO" if policy == os.SCHED_FIFO else "SCHED_RR"
+    budget = "an unknown share" if rt_runtime_us is None else f"{rt_runtime_us / 1e4:g} % of each second"
+    return (f"a spinning controller under {name} is throttled: Linux gives real-time tasks {budget} "
+            f"({RT_RUNTIME}), then stops them, which trips the watchdog. Spin at normal priority, or set "
+            f"{RT_RUNTIME} to -1 on a machine whose controller has a reserved core, or do not spin")
+
+
 class _StartedReference:
     """The paper's reference, started at the run's first status (``evaluate`` before that is refused)."""
 
@@ -159,31 +186,29 @@ class _StartedReference:
 
 class _Record:
     """Rows of named float columns, in preallocated blocks (no per-row allocation, nothing copied
-    while recording)."""
+    while recording): :meth:`row` gives the row's index ``i`` and the blocks ``b`` by name, to be
+    assigned in place (``b["x"][i] = x``)."""
 
     BLOCK = 4096
 
     def __init__(self, widths: dict):
         self._widths = widths
-        self._blocks: list[np.ndarray] = []
+        self._blocks: list[dict] = []
         self._used = self.BLOCK
-        dtype = [(name, float, (w,)) for name, w in widths.items()]
-        self._dtype = np.dtype(dtype)
 
-    def row(self):
-        """The next row (a record whose fields are assigned in place)."""
+    def row(self) -> tuple[int, dict]:
+        """The next row: its index in the current blocks, and those blocks by column name."""
         if self._used == self.BLOCK:
-            self._blocks.append(np.zeros(self.BLOCK, dtype=self._dtype))
+            self._blocks.append({name: np.zeros((self.BLOCK, w)) for name, w in self._widths.items()})
             self._used = 0
-        row = self._blocks[-1][self._used]
         self._used += 1
-        return row
+        return self._used - 1, self._blocks[-1]
 
     def arrays(self) -> dict:
         if not self._blocks:
             return {name: np.zeros((0, w)) for name, w in self._widths.items()}
-        rows = np.concatenate(self._blocks[:-1] + [self._blocks[-1][: self._used]])
-        return {name: np.array(rows[name]) for name in self._widths}
+        return {name: np.concatenate([b[name] for b in self._blocks[:-1]] + [self._blocks[-1][name][: self._used]])
+                for name in self._widths}
 
 
 @dataclass
@@ -367,6 +392,9 @@ class LcmController:
         self._diagram.set_name("controller over LCM")
         self._simulator = Simulator(self._diagram)
         self._context = self._simulator.get_mutable_context()
+        # A stateless ModelBasedController beside the ReferenceSource declares no event: its time is
+        # set directly; any other system (a Supervisor's updates, a user's) is advanced by the Simulator.
+        self._has_events = not (isinstance(system, ModelBasedController) and self._context.num_total_states() == 0)
         self._state_port = self._diagram.GetInputPort("estimated_state")
         self._ports = {name: self._diagram.GetOutputPort(name) for name in ("torque", "desired_state", "desired_acceleration")}
         self._mode_port = self._diagram.GetOutputPort("mode") if self._has_mode else None
@@ -526,12 +554,15 @@ class LcmController:
             self._counters["after_end"] += 1
             self._end(None)
             return
-        x = np.concatenate([status.q, status.v])
+        x = status.x
         mode = 0
         if self._watchdog.state == RUNNING:
             try:
                 if t > self._context.get_time():
-                    self._simulator.AdvanceTo(t)  # events before t see the previous status's state
+                    if self._has_events:
+                        self._simulator.AdvanceTo(t)  # events before t see the previous status's state
+                    else:
+                        self._context.SetTime(t)
                 self._state.GetMutableData().get_mutable_value().SetFromVector(x)
                 tau = self._ports["torque"].Eval(self._context)
                 if self._mode_port is not None:
@@ -550,11 +581,11 @@ class LcmController:
         self._publish(status.utime, command)
         latency = self._clock() - arrival
         self._counters["answered"] += 1
-        row = self._record.row()  # the reference as the controller was given it (cached in the diagram's context)
-        row["t"], row["latency"], row["mode"], row["arrival"] = t, latency, mode, arrival
-        row["x"], row["tau"], row["cmd"] = x, tau, command
-        row["xd"] = self._ports["desired_state"].Eval(self._context)
-        row["rdd"] = self._ports["desired_acceleration"].Eval(self._context)
+        i, row = self._record.row()  # the reference as the controller was given it (cached in the diagram's context)
+        row["t"][i], row["latency"][i], row["mode"][i], row["arrival"][i] = t, latency, mode, arrival
+        row["x"][i], row["tau"][i], row["cmd"][i] = x, tau, command
+        row["xd"][i] = self._ports["desired_state"].Eval(self._context)
+        row["rdd"][i] = self._ports["desired_acceleration"].Eval(self._context)
         if duration is not None and t >= duration - 1e-9:
             self._end(None)
 
@@ -566,10 +597,31 @@ class LcmController:
 
     # -- the loop -------------------------------------------------------------------------------
 
-    def run(self, stop=lambda: False) -> "ControllerRun":
+    def run(self, stop=lambda: False, spin: bool = False) -> "ControllerRun":
         """Answer statuses until the run ends (its duration, the watchdog's stop) or ``stop()`` is
-        true; returns :meth:`result`."""
+        true; returns :meth:`result`.
+
+        ``spin=False`` waits for a status blocked in ``HandleSubscriptions``, the core free for
+        other work. ``spin=True`` polls LCM without blocking and keeps the core busy: a core that
+        idles between statuses wakes up slower (deeper sleep states, a virtual CPU descheduled by
+        its host, caches other work has filled), and each answer then costs more; spinning gives
+        that time back at the price of a whole core (benchmarks/README.md measures both). A
+        spinning process under SCHED_FIFO never yields, and Linux's real-time throttling
+        (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % of each second by default) then stops it for
+        tens of milliseconds each second, which trips the watchdog: spin at normal priority, or on
+        a reserved core with that throttling disabled (docs/robot.md).
+        """
+        if not isinstance(spin, bool):
+            raise TypeError(f"spin must be a bool, got {spin!r}")
+        if spin:
+            why = spin_refusal(os.sched_getscheduler(0), rt_runtime_us())
+            if why is not None:
+                raise ValueError(why)
         while not self.finished and not stop():
+            if spin:
+                self._lcm.HandleSubscriptions(0)
+                self.poll()
+                continue
             deadline = self._watchdog.deadline()
             if self._watchdog.state == SAFE:
                 timeout = 1

@@ -29,6 +29,11 @@ integer (``IiwaCommandSender`` writes its time input times 1e6, truncated, which
 same integer back). drake-iiwa-driver uses such a command only in its ``--torque_only`` mode (see
 docs/robot.md): its position mode reads ``joint_position``.
 
+Both directions use the messages' fixed byte layout directly (the lcm-gen classes' fingerprint,
+big-endian fields in declaration order): a status of the expected size and fingerprint is read
+without building a message object, and a command is packed in one call. Anything else (another
+size, another fingerprint) goes through the lcm-gen class, whose error names what is wrong.
+
 A simulated arm reads from each command (:func:`read_command`) ``utime``, ``num_torques`` and
 ``joint_torque``; a command that does not decode, has another torque count or a non-finite torque
 is refused.
@@ -36,7 +41,9 @@ is refused.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import struct
+from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from drake import lcmt_iiwa_command, lcmt_iiwa_status
@@ -68,11 +75,18 @@ class Status:
         The status time [µs] (≥ 0).
     q, v : ndarray [n]
         ``joint_position_measured`` [rad] and ``joint_velocity_estimated`` [rad/s], finite.
+    x : ndarray [2n]
+        ``[q, v]`` (``q`` and ``v`` are views of it).
     """
 
     utime: int
     q: np.ndarray
     v: np.ndarray
+    x: np.ndarray = field(repr=False, default=None)
+
+    def __post_init__(self):
+        if self.x is None:
+            object.__setattr__(self, "x", np.concatenate([self.q, self.v]))
 
 
 def _decode(kind, data: bytes, what: str):
@@ -90,35 +104,63 @@ def _finite_vector(values, field: str, what: str) -> np.ndarray:
     return x
 
 
-def read_status(data: bytes, num_joints: int) -> Status:
-    """The :class:`Status` in the bytes of one ``lcmt_iiwa_status``, or :class:`RefusedMessage`."""
+#: The 8 bytes that open every ``lcmt_iiwa_status`` and ``lcmt_iiwa_command`` (the types' fingerprints).
+STATUS_FINGERPRINT = lcmt_iiwa_status._get_packed_fingerprint()
+COMMAND_FINGERPRINT = lcmt_iiwa_command._get_packed_fingerprint()
+_STATUS_HEAD = struct.Struct(">qi")  # utime, num_joints, after the fingerprint
+_COMMAND_HEAD = struct.Struct(">qii")  # utime, num_joints, num_torques of a command without joint_position
+_STATUS_ARRAYS = 7  # joint_position_measured, joint_velocity_estimated, and five more arrays of num_joints doubles
+
+
+def _status_fields(data: bytes, num_joints: int):
+    """``(utime, num_joints, [q, v])`` of a status, from its fixed layout when its size and fingerprint
+    are those of a status for ``num_joints`` joints, else through the lcm-gen class."""
+    if len(data) == 20 + 8 * _STATUS_ARRAYS * num_joints and data[:8] == STATUS_FINGERPRINT:
+        utime, count = _STATUS_HEAD.unpack_from(data, 8)
+        if count == num_joints:
+            return utime, count, np.frombuffer(data, dtype=">f8", count=2 * num_joints, offset=20).astype(float)
     msg = _decode(lcmt_iiwa_status, data, "status")
     if msg.num_joints != num_joints:
-        raise RefusedMessage("joint_count", f"status for {msg.num_joints} joints, the robot has {num_joints}")
-    what = f"status at utime {msg.utime}"
-    q = _finite_vector(msg.joint_position_measured, "joint_position_measured", what)
-    v = _finite_vector(msg.joint_velocity_estimated, "joint_velocity_estimated", what)
-    if msg.utime < 0:
-        raise RefusedMessage("unsynchronized", f"status with utime {msg.utime}: the driver's clock is not synchronized yet")
-    return Status(int(msg.utime), q, v)
+        return msg.utime, msg.num_joints, None
+    return msg.utime, msg.num_joints, np.array(tuple(msg.joint_position_measured) + tuple(msg.joint_velocity_estimated), dtype=float)
+
+
+def read_status(data: bytes, num_joints: int) -> Status:
+    """The :class:`Status` in the bytes of one ``lcmt_iiwa_status``, or :class:`RefusedMessage`."""
+    utime, count, x = _status_fields(data, num_joints)
+    if x is None:
+        raise RefusedMessage("joint_count", f"status for {count} joints, the robot has {num_joints}")
+    if not np.all(np.isfinite(x)):
+        what = f"status at utime {utime}"
+        _finite_vector(x[:num_joints], "joint_position_measured", what)
+        _finite_vector(x[num_joints:], "joint_velocity_estimated", what)
+    if utime < 0:
+        raise RefusedMessage("unsynchronized", f"status with utime {utime}: the driver's clock is not synchronized yet")
+    return Status(int(utime), x[:num_joints], x[num_joints:], x)
+
+
+@lru_cache(maxsize=None)
+def _command_layout(num_torques: int) -> struct.Struct:
+    # fingerprint, utime, num_joints (0), joint_position (empty), num_torques, joint_torque
+    return struct.Struct(f">8sqii{num_torques}d")
 
 
 def torque_command(utime: int, tau) -> bytes:
     """The bytes of the torque-only ``lcmt_iiwa_command`` that answers the status of ``utime``
     with the joint torques ``tau`` [N·m] (as ``IiwaCommandSender`` in ``kTorqueOnly`` mode writes it)."""
-    msg = lcmt_iiwa_command()
-    msg.utime = int(utime)
-    msg.num_joints = 0
-    msg.joint_position = []
-    msg.num_torques = len(tau)
-    msg.joint_torque = [float(x) for x in tau]
-    return msg.encode()
+    tau = np.asarray(tau, dtype=float).ravel()
+    return _command_layout(tau.size).pack(COMMAND_FINGERPRINT, int(utime), 0, tau.size, *tau.tolist())
 
 
 def read_command(data: bytes, num_joints: int) -> tuple[int, np.ndarray]:
     """``(utime, joint_torque)`` of the bytes of one torque-only ``lcmt_iiwa_command``, or
     :class:`RefusedMessage` (``joint_count`` for a command with another number of torques, none
     included)."""
+    if len(data) == 24 + 8 * num_joints and data[:8] == COMMAND_FINGERPRINT:  # torque-only: no joint_position
+        utime, positions, torques = _COMMAND_HEAD.unpack_from(data, 8)
+        if positions == 0 and torques == num_joints:
+            return int(utime), _finite_vector(np.frombuffer(data, dtype=">f8", count=num_joints, offset=24), "joint_torque",
+                                              f"command at utime {utime}")
     msg = _decode(lcmt_iiwa_command, data, "command")
     if msg.num_torques != num_joints:
         raise RefusedMessage("joint_count", f"command with {msg.num_torques} torques at utime {msg.utime}, the robot has "
