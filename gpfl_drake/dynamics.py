@@ -308,6 +308,47 @@ def check_compatible(model, joint_names=None, plant_fingerprint: str | None = No
                 f"this robot's {plant_fingerprint[:12]}…): other masses, damping or rotor-inertia options")
 
 
+def model_inputs(q, v, vdot, n: int) -> tuple[np.ndarray, bool]:
+    """``(X, single)``: one point ``[n]`` each or a batch ``[B, n]`` each as the rows ``[q, q̇, q̈]`` of
+    ``X`` [B, 3n], and whether it was one point; complex, misshapen or non-finite input is refused
+    by the argument's name."""
+    for name, x in (("q", q), ("v", v), ("vdot", vdot)):
+        if np.iscomplexobj(x):
+            raise TypeError(f"{name} is complex; it must be real")
+    q, v, vdot = (np.asarray(x, dtype=float) for x in (q, v, vdot))
+    single = q.ndim == 1
+    q, v, vdot = (np.atleast_2d(x) for x in (q, v, vdot))
+    for name, x in (("q", q), ("v", v), ("vdot", vdot)):
+        if x.ndim != 2 or x.shape[1] != n or x.shape[0] != q.shape[0]:
+            raise ValueError(f"{name} must have shape ({n},) or (B, {n}) matching q; got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"{name} has non-finite entries")
+    return np.hstack([q, v, vdot]), single
+
+
+class FittedModel:
+    """What a model fitted to data holds beside its posterior (``self.posterior``, whose ``X`` are
+    the training inputs): the robot's joints, its fingerprint and the training record; and the
+    checked conversion of its arguments to input rows."""
+
+    def _identify(self, joint_names, joint_types, fingerprint: str, info) -> None:
+        self.joint_names = tuple(joint_names)
+        self.joint_types = tuple(joint_types)
+        self.num_joints = len(self.joint_names)
+        self.fingerprint = fingerprint
+        self.info = dict(info or {})
+
+    @property
+    def training_inputs(self) -> np.ndarray:
+        """The training inputs ``X = [q, q̇, q̈]`` [N, 3n] (read-only view)."""
+        X = self.posterior.X.view()
+        X.flags.writeable = False
+        return X
+
+    def _inputs(self, q, v, vdot) -> tuple[np.ndarray, bool]:
+        return model_inputs(q, v, vdot, self.num_joints)
+
+
 def component_queries(q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ``n + 2`` query points of eq. 8-10, as batches ``(Q, V, A)`` of shape [n + 2, n].
 

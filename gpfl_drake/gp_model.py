@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gpfl_drake import __version__, npzfile
+from gpfl_drake import npzfile
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.dynamics import (
     DynamicsComponents,
@@ -25,20 +25,20 @@ from gpfl_drake.dynamics import (
     check_compatible,
     check_vector,
     estimate_components,
+    FittedModel,
 )
 from gpfl_drake.fastpath import make_fast_evaluator
 from gpfl_drake.gp import GPPosterior, TrainingOptions, train_posterior
 from gpfl_drake.kernels import GIP, Kernel, SquaredExponential, ViscousFriction, gip_terms, kernel_from_spec, upgrade_spec, velocity_dims
+from gpfl_drake.lip_model import LIPInverseDynamics, check_model_compatible, train_lip
+from gpfl_drake.model_file import FORMAT, FORMAT_VERSION, INPUT_ORDER, ModelFileError  # noqa: F401  (re-exported)
+from gpfl_drake.model_file import header as model_header
 from gpfl_drake.validation import boolean
 
-INPUT_ORDER = ("q", "v", "vdot")
-FORMAT = "gpfl_drake.gp_model"
-FORMAT_VERSION = 2
 KERNELS = ("se", "gip")
-
-
-class ModelFileError(ValueError):
-    """A model file that cannot be used: corrupt, truncated, of a newer format, or for another robot."""
+#: Kernels a model file may hold: the per-joint GPs' and LIP (one GP over all joints,
+#: :class:`gpfl_drake.lip_model.LIPInverseDynamics`).
+FILE_KERNELS = (*KERNELS, "lip")
 
 
 def make_kernel(name: str, joint_types, X: np.ndarray, Y: np.ndarray, friction: bool = True) -> Kernel:
@@ -141,8 +141,8 @@ def _check_declared(path):
     declared shapes and dtypes, before any array is read (nothing is sized by the file before this)."""
 
     def check(header: dict, declared: dict) -> None:
-        if header.get("kernel_name") not in KERNELS:
-            raise ModelFileError(f"{path}: unknown kernel name {header.get('kernel_name')!r}; this version knows {KERNELS}")
+        if header.get("kernel_name") not in FILE_KERNELS:
+            raise ModelFileError(f"{path}: unknown kernel name {header.get('kernel_name')!r}; this version knows {FILE_KERNELS}")
         fingerprint, info = header.get("fingerprint", ""), header.get("info")
         if not isinstance(fingerprint, str):
             raise ModelFileError(f"{path}: fingerprint must be a string (gpfl_drake.plant.plant_fingerprint), got {repr(fingerprint)[:200]}")
@@ -166,13 +166,28 @@ def _check_declared(path):
         if len(shape["X"]) != 2 or shape["X"][1] != 3 * n:
             raise ModelFileError(f"{path}: inputs X of shape {shape['X']} do not fit {n} joints (3 inputs per joint)")
         N = shape["X"][0]
-        expected = {"Y": (n, N), "alpha": (n, N), "noise_var": (n,), "jitter": (n,)}
+        lip = header["kernel_name"] == "lip"
+        expected = {"Y": (n, N), "alpha": (n, N), "noise_var": (n,), "jitter": (1,) if lip else (n,)}
         for k, want in expected.items():
             if k in shape and shape[k] != want:
                 raise ModelFileError(f"{path}: inconsistent model file: {k} has shape {shape[k]}, expected {want} "
                                      f"for {n} joints (one output each) and {N} training points")
         if N < 1:
             raise ModelFileError(f"{path}: inconsistent model file: it holds no training points (X has shape {shape['X']})")
+        if lip:
+            pairs = n * (n + 1) // 2
+            want = {"param:kinetic_velocity": (pairs,), "param:kinetic_position": (pairs, 3), "param:potential": (n, 3),
+                    "param:friction": (n, n)}
+            for k, got in shape.items():
+                if k.startswith("param:") and want.get(k) != got:
+                    raise ModelFileError(f"{path}: inconsistent model file: LIP hyperparameter {k[len('param:'):]!r} has shape "
+                                         f"{got}, expected {want.get(k, 'none (not a LIP hyperparameter)')} for {n} joints")
+            spec = header.get("kernel_spec")
+            if not (isinstance(spec, dict) and spec.get("type") == "LIP" and spec.get("joint_types") == types
+                    and isinstance(spec.get("friction"), bool)):
+                raise ModelFileError(f"{path}: kernel name 'lip' needs a LIP kernel_spec with the header's joint types and a "
+                                     f"friction flag, got {repr(spec)[:200]}")
+            return
         for k, got in shape.items():
             if k.startswith("param:") and (len(got) < 1 or got[0] != n):
                 raise ModelFileError(f"{path}: inconsistent model file: hyperparameter {k[len('param:'):]!r} has shape {got}; "
@@ -215,7 +230,7 @@ def _check_reproduces_targets(posterior: GPPosterior, path) -> None:
                              f"{CHECK_RTOL * scale[j, m]:.3g}); α, X or Y was altered or belongs to another model")
 
 
-class GPInverseDynamics(LearnedInverseDynamicsModel, ProbabilisticInverseDynamicsModel):
+class GPInverseDynamics(FittedModel, LearnedInverseDynamicsModel, ProbabilisticInverseDynamicsModel):
     """A fitted GP model of ``τ = f(q, q̇, q̈)``, one GP per joint.
 
     Attributes
@@ -234,38 +249,12 @@ class GPInverseDynamics(LearnedInverseDynamicsModel, ProbabilisticInverseDynamic
     def __init__(self, posterior: GPPosterior, kernel_name: str, joint_names, joint_types, fingerprint: str = "", info=None):
         self.posterior = posterior
         self.kernel_name = kernel_name
-        self.joint_names = tuple(joint_names)
-        self.joint_types = tuple(joint_types)
-        self.num_joints = len(self.joint_names)
-        self.fingerprint = fingerprint
-        self.info = dict(info or {})
+        self._identify(joint_names, joint_types, fingerprint, info)
         if posterior.X.shape[1] != 3 * self.num_joints or posterior.num_outputs != self.num_joints:
             raise ValueError("posterior sizes do not match the number of joints")
         self._fast = None
 
-    @property
-    def training_inputs(self) -> np.ndarray:
-        """The training inputs ``X = [q, q̇, q̈]`` [N, 3n] (read-only view)."""
-        X = self.posterior.X.view()
-        X.flags.writeable = False
-        return X
-
     # -- prediction ------------------------------------------------------------------------------
-    def _inputs(self, q, v, vdot) -> tuple[np.ndarray, bool]:
-        for name, x in (("q", q), ("v", v), ("vdot", vdot)):
-            if np.iscomplexobj(x):
-                raise TypeError(f"{name} is complex; it must be real")
-        q, v, vdot = (np.asarray(x, dtype=float) for x in (q, v, vdot))
-        single = q.ndim == 1
-        q, v, vdot = (np.atleast_2d(x) for x in (q, v, vdot))
-        n = self.num_joints
-        for name, x in (("q", q), ("v", v), ("vdot", vdot)):
-            if x.ndim != 2 or x.shape[1] != n or x.shape[0] != q.shape[0]:
-                raise ValueError(f"{name} must have shape ({n},) or (B, {n}) matching q; got {x.shape}")
-            if not np.all(np.isfinite(x)):
-                raise ValueError(f"{name} has non-finite entries")
-        return np.hstack([q, v, vdot]), single
-
     def predict(self, q, v, vdot, return_std: bool = False):
         """Posterior mean torque (and std of f) at one point ``[n]`` or a batch ``[B, n]``.
 
@@ -331,25 +320,15 @@ class GPInverseDynamics(LearnedInverseDynamicsModel, ProbabilisticInverseDynamic
     def save(self, path) -> Path:
         """Write an npz model file (arrays + a JSON header; nothing that executes on load)."""
         kernel = self.posterior.kernel
-        header = {
-            "format": FORMAT,
-            "format_version": FORMAT_VERSION,
-            "library_version": __version__,
-            "kernel_name": self.kernel_name,
-            "kernel_spec": kernel.spec(),
-            "joint_names": list(self.joint_names),
-            "joint_types": list(self.joint_types),
-            "fingerprint": self.fingerprint,
-            "input_order": list(INPUT_ORDER),
-            "info": self.info,
-        }
+        header = model_header(self.kernel_name, kernel.spec(), self.joint_names, self.joint_types, self.fingerprint, self.info)
         arrays = {f"param:{k}": v.detach().numpy() for k, v in kernel.named_parameters().items()}
         p = self.posterior
         return npzfile.write(path, header, dict(X=p.X, Y=p.Y, alpha=p.alpha, noise_var=p.noise_var, jitter=p.jitter, **arrays))
 
     @classmethod
     def load(cls, path, expected_fingerprint: str | None = None, joint_names=None) -> "GPInverseDynamics":
-        """Read a model file written by :meth:`save`.
+        """Read a model file written by :meth:`save` (or by :meth:`gpfl_drake.lip_model.LIPInverseDynamics.save`:
+        a LIP model file gives that model).
 
         Raises :class:`ModelFileError` for a truncated or corrupt file, a newer format version, or
         a model for another robot (``expected_fingerprint`` or ``joint_names`` differ). Before any
@@ -359,6 +338,8 @@ class GPInverseDynamics(LearnedInverseDynamicsModel, ProbabilisticInverseDynamic
         (:func:`gpfl_drake.npzfile.max_bytes`), so nothing is sized by an unchecked number.
         """
         header, arrays = npzfile.read(path, FORMAT, FORMAT_VERSION, ModelFileError, "GP model file", check=_check_declared(path))
+        if header["kernel_name"] == "lip":
+            return _load_lip(path, header, arrays, expected_fingerprint, joint_names)
         try:
             X, Y, alpha, noise_var = (arrays[k] for k in ("X", "Y", "alpha", "noise_var"))
             jitter = arrays.get("jitter", np.zeros(Y.shape[0]))  # absent in files from before it was stored
@@ -398,6 +379,18 @@ class GPInverseDynamics(LearnedInverseDynamicsModel, ProbabilisticInverseDynamic
         return model
 
 
+def _load_lip(path, header: dict, arrays: dict, expected_fingerprint, joint_names):
+    """The :class:`~gpfl_drake.lip_model.LIPInverseDynamics` of a LIP model file (its header and shapes checked)."""
+    bad = [k for k, a in arrays.items() if a.dtype.kind == "f" and not np.all(np.isfinite(a))]
+    if bad:
+        raise ModelFileError(f"{path}: model file holds non-finite numbers in {bad}")
+    if not np.all(arrays["noise_var"] > 0):
+        raise ModelFileError(f"{path}: noise variances must be positive, got {arrays['noise_var']}")
+    model = LIPInverseDynamics.from_file(path, header, arrays, ModelFileError)
+    check_model_compatible(model, joint_names, expected_fingerprint, path, ModelFileError)
+    return model
+
+
 def train_inverse_dynamics(
     dataset: InverseDynamicsDataset,
     kernel: str = "gip",
@@ -405,20 +398,24 @@ def train_inverse_dynamics(
     options: TrainingOptions = TrainingOptions(),
     friction: bool = True,
     progress=None,
-) -> GPInverseDynamics:
-    """Fit one GP per joint on ``dataset`` by marginal likelihood; posterior on all samples.
+):
+    """Fit one GP per joint (SE, GIP) or one LIP GP on ``dataset`` by marginal likelihood; posterior
+    on all samples. Returns a :class:`GPInverseDynamics` or, for LIP, a
+    :class:`~gpfl_drake.lip_model.LIPInverseDynamics`.
 
     Parameters
     ----------
-    kernel : "se" or "gip"
+    kernel : "se", "gip" or "lip"
+        ``"lip"``: one GP over all joints with the LIP kernel (:mod:`gpfl_drake.lip_model`; the
+        search runs on one subset, without the selection step).
     joint_types : sequence of "revolute"/"prismatic"
         Needed by GIP; default the data set's :attr:`~gpfl_drake.data.InverseDynamicsDataset.joint_types`,
         else (None there) all revolute.
     friction : bool
-        GIP only: add the linear viscous-friction term (see :class:`~gpfl_drake.kernels.GIP`).
+        GIP and LIP: add the linear viscous-friction term (see :class:`~gpfl_drake.kernels.GIP`).
     """
-    if kernel not in KERNELS:
-        raise ValueError(f"unknown kernel {kernel!r}; choose one of {KERNELS}")
+    if kernel not in FILE_KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose one of {FILE_KERNELS}")
     if not isinstance(dataset, InverseDynamicsDataset):
         raise TypeError(f"dataset must be an InverseDynamicsDataset, got {type(dataset).__name__}")
     if not isinstance(options, TrainingOptions):
@@ -436,7 +433,12 @@ def train_inverse_dynamics(
         raise ValueError(f"{len(joint_types)} joint types for {n} joints")
     X, Y = dataset.X, dataset.tau.T
     wall, cpu = time.perf_counter(), time.process_time()
-    posterior, info = train_posterior(make_kernel(kernel, joint_types, X, Y, friction=friction), X, Y, options, progress=progress)
+    if kernel == "lip":
+        posterior, info = train_lip(X, Y, joint_types, options, friction=friction, progress=progress)
+    else:
+        posterior, info = train_posterior(make_kernel(kernel, joint_types, X, Y, friction=friction), X, Y, options, progress=progress)
     info.update({"num_points": int(X.shape[0]), "options": dict(vars(options)), "dataset_meta": dataset.meta,
                  "train_wall_seconds": time.perf_counter() - wall, "train_cpu_seconds": time.process_time() - cpu})
+    if kernel == "lip":
+        return LIPInverseDynamics(posterior, dataset.joint_names, joint_types, dataset.plant_fingerprint or "", info)
     return GPInverseDynamics(posterior, kernel, dataset.joint_names, joint_types, dataset.plant_fingerprint or "", info)

@@ -12,7 +12,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "gpfl_drake"
 #: Layer of each module, lowest first (a package name stands for all of its modules).
 LAYERS = {
     "core": ["validation", "npzfile", "progress", "plotting", "kernels", "gp", "data", "dynamics", "laws", "trajectories",
-             "metrics", "coverage", "novelty", "residual", "gp_model", "fastpath", "lcm_log", "logs"],
+             "metrics", "coverage", "novelty", "residual", "lip", "lip_model", "model_file", "gp_model", "fastpath", "lcm_log", "logs"],
     "edge": ["plant", "robot", "world", "systems", "supervisor", "collection", "experiments", "lcm", "iiwa_log"],
     "app": ["app"],
     "studies": ["paper", "mismatch"],
