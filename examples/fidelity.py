@@ -7,6 +7,8 @@ ablation that shows what sets GIP's accuracy.
     python examples/fidelity.py --ablation      # and the ablation (several minutes per row)
     python examples/fidelity.py --spread        # and the spread of test nMSE over subset seeds
     python examples/fidelity.py --ablation-only --out out/fidelity
+    python examples/fidelity.py --lip-only      # LIP against GIP on the default data, N = 500 and 1,000
+    python examples/fidelity.py --lip-only --lip-sizes 500 1000 5000
 """
 
 import argparse
@@ -26,6 +28,7 @@ from gpfl_drake.paper.fidelity import (
     spread_markdown,
     write_fidelity_report,
 )
+from gpfl_drake.paper.lip_study import LIPStudy, lip_markdown, run_lip_study, write_lip_report
 from gpfl_drake.validation import writable_folder
 
 
@@ -39,6 +42,10 @@ def main(argv=None) -> int:
     p.add_argument("--spread", action="store_true", help="also run the spread study: SE and GIP over subset seeds, "
                    "before and with the default search (rows are cached)")
     p.add_argument("--spread-rows", nargs="+", choices=[v.name for v in SPREAD], metavar="ROW", help="spread rows to run (default: all)")
+    p.add_argument("--lip", action="store_true", help="also run LIP against GIP on the default data (gpfl_drake.paper.lip_study)")
+    p.add_argument("--lip-only", action="store_true", help="run only LIP against GIP")
+    p.add_argument("--lip-sizes", type=int, nargs="+", default=list(LIPStudy.sizes), metavar="N", help="training-set sizes of the LIP study")
+    p.add_argument("--lip-figure", type=Path, default=None, help="where the LIP study's figure goes (default: --out/lip.png)")
     p.add_argument("--no-gpytorch", action="store_true", help="do not train GPyTorch's SE-ARD")
     p.add_argument("--cache", type=Path, default=Path("cache"))
     p.add_argument("--no-cache", action="store_true")
@@ -49,6 +56,7 @@ def main(argv=None) -> int:
     try:
         data = WideData(train_seed=args.train_seed, test_seed=args.test_seed)
         data.learning_config()  # checks the seeds by name
+        study = LIPStudy(sizes=tuple(args.lip_sizes))
         writable_folder(args.out, "--out")
         if not args.no_cache:
             writable_folder(args.cache, "--cache")
@@ -57,6 +65,14 @@ def main(argv=None) -> int:
     cache, progress = None if args.no_cache else args.cache, False if args.quiet else None
     start = time.perf_counter()
     comparison = ablation = spread = None
+    if args.lip or args.lip_only:
+        result = run_lip_study(study, cache, progress)
+        print("\nLIP against GIP on the default data: test nMSE [%], inertia and gravity against Drake")
+        print(lip_markdown(result))
+        written = write_lip_report(args.out, result, args.lip_figure)
+        print(f"wrote {', '.join(str(w) for w in written)}")
+        if args.lip_only:
+            return 0
     if not args.ablation_only:
         comparison = run_fidelity(data, cache, progress, gpytorch=not args.no_gpytorch)
         print("\nnMSE [%] on the wide test set")

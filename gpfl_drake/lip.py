@@ -66,18 +66,29 @@ def _factor(q1, q2, theta, prismatic: bool, squared: bool):
     return p * p, 2 * p * dp, 2 * p * dpp, 2 * (dp * dpp + p * ddp)
 
 
+def _exclusive_products(F):
+    """``(Π_{k≠a} F_k [..., m], Π_{k≠a,b} F_k [..., m, m])`` of the last axis, from prefix and suffix
+    products (no division: a factor may be 0; the second is 1 on its diagonal, which is not used)."""
+    m = F.shape[-1]
+    ones = F.new_ones(F.shape[:-1] + (1,))
+    prefix = torch.cat([ones, torch.cumprod(F, -1)], -1)  # prefix[a] = Π_{k<a}
+    suffix = torch.cat([torch.flip(torch.cumprod(torch.flip(F, (-1,)), -1), (-1,)), ones], -1)  # suffix[a] = Π_{k≥a}
+    others = prefix[..., :m] * suffix[..., 1:]
+    rows = []
+    for a in range(m):  # Π_{k≠a,b} = prefix[a] · Π_{a<k<b} · suffix[b+1] for b > a; symmetric
+        between = torch.cat([ones, torch.cumprod(F[..., a + 1 : m - 1], -1)], -1) if a + 1 < m else F.new_zeros(F.shape[:-1] + (0,))
+        upper = prefix[..., a : a + 1] * between * suffix[..., a + 2 :]
+        rows.append(torch.cat([F.new_ones(F.shape[:-1] + (a + 1,)), upper], -1))
+    upper = torch.stack(rows, -2)  # [..., a, b], filled for b > a
+    return others, torch.triu(upper, 1) + torch.triu(upper, 1).transpose(-1, -2) + torch.eye(m, dtype=F.dtype)
+
+
 def _product_derivatives(F, dF, dFp, ddF):
     """For ``P = Π_k F_k`` (the last axis, ``m`` factors): ``P``, ``P_a = ∂P/∂q_a``, ``P'_b = ∂P/∂q'_b``
     and ``P_ab' = ∂²P/∂q_a∂q'_b`` ([..., m, m]), without dividing by any factor (a factor may be 0)."""
     m = F.shape[-1]
     eye = torch.eye(m, dtype=torch.bool)
-    one = F.new_ones(())
-    others = torch.where(eye, one, F[..., None, :]).prod(-1)  # Π_{k≠a}
-    if m > 1:
-        both = eye[:, None, :] | eye[None, :, :]
-        others2 = torch.where(both, one, F[..., None, None, :]).prod(-1)  # Π_{k≠a,b}
-    else:
-        others2 = torch.ones_like(F)[..., None]
+    others, others2 = _exclusive_products(F)
     Pab = torch.where(eye, (others * ddF)[..., :, None], others2 * dF[..., :, None] * dFp[..., None, :])
     return F.prod(-1), others * dF, others * dFp, Pab
 

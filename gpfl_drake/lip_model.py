@@ -30,8 +30,9 @@ from gpfl_drake.dynamics import (
     IncompatibleModelError,
     check_compatible,
     check_vector,
-    estimate_components,
     FittedModel,
+    estimate_components,
+    model_inputs,
 )
 from gpfl_drake.fastpath import PlainEvaluator
 from gpfl_drake.gp import NotPositiveDefiniteError, TrainingOptions, cholesky_with_jitter
@@ -361,22 +362,24 @@ class LIPInverseDynamics(FittedModel):
         return (float(T[0]), float(U[0])) if single else (T, U)
 
     def inertia_from_kinetic_energy(self, q) -> np.ndarray:
-        """``M̂(q)`` [n, n] from the posterior kinetic energy: ``M̂_kk = 2 T̂(q, e_k)``,
-        ``M̂_kl = T̂(q, e_k + e_l) − T̂(q, e_k) − T̂(q, e_l)`` (symmetric by construction)."""
+        """``M̂(q)`` [n, n] (or [B, n, n] for ``q`` [B, n]) from the posterior kinetic energy:
+        ``M̂_kk = 2 T̂(q, e_k)``, ``M̂_kl = T̂(q, e_k + e_l) − T̂(q, e_k) − T̂(q, e_l)`` (symmetric by construction)."""
         n = self.num_joints
-        q = check_vector(q, n, "q")
+        Q, single = model_inputs(q, np.zeros_like(np.asarray(q, dtype=float)), np.zeros_like(np.asarray(q, dtype=float)), n)
+        Q = Q[:, :n]
         pairs = [(k, k) for k in range(n)] + [(k, l) for k in range(n) for l in range(k + 1, n)]
         V = np.zeros((len(pairs), n))
         for row, (k, l) in enumerate(pairs):
-            V[row, k] = 1.0
-            V[row, l] = 1.0
-        T, _ = self.energies(np.tile(q, (len(pairs), 1)), V)
-        M = np.zeros((n, n))
-        for row, (k, l) in enumerate(pairs[:n]):
-            M[k, k] = 2 * T[row]
+            V[row, k] = V[row, l] = 1.0
+        B, P = Q.shape[0], len(pairs)
+        T, _ = self.energies(np.repeat(Q, P, axis=0), np.tile(V, (B, 1)))
+        T = T.reshape(B, P)
+        M = np.zeros((B, n, n))
+        for row, (k, _) in enumerate(pairs[:n]):
+            M[:, k, k] = 2 * T[:, row]
         for row, (k, l) in enumerate(pairs[n:], start=n):
-            M[k, l] = M[l, k] = T[row] - T[k] - T[l]
-        return M
+            M[:, k, l] = M[:, l, k] = T[:, row] - T[:, k] - T[:, l]
+        return M[0] if single else M
 
     # -- files ---------------------------------------------------------------------------------
     def save(self, path):
