@@ -46,12 +46,16 @@ def cholesky_with_jitter(K: torch.Tensor, initial: float = 1e-10, max_jitter: fl
     if not torch.any(info > 0):
         return L, jitter
     scale = torch.diagonal(K, dim1=-2, dim2=-1).mean(-1).detach().abs().clamp_min(1e-300)
-    eye = torch.eye(K.shape[-1], dtype=K.dtype)
     eps = initial
     while eps <= max_jitter * (1 + 1e-12):
         bad = info > 0
         jitter = torch.where(bad, eps * scale, jitter)
-        L, info = torch.linalg.cholesky_ex(K + jitter[:, None, None] * eye)
+        del L
+        Kj = K + torch.diag_embed(jitter[:, None].expand(K.shape[:-1])) if K.requires_grad else K.clone()
+        if not K.requires_grad:  # no N × N identity: the jitter goes onto a copy's diagonal
+            Kj.diagonal(dim1=-2, dim2=-1).add_(jitter[:, None])
+        L, info = torch.linalg.cholesky_ex(Kj)
+        del Kj
         if not torch.any(info > 0):
             return L, jitter
         eps *= 10.0
@@ -493,9 +497,26 @@ def fit_hyperparameters(
 #: Above this size of the batched ``J × N × N`` Gram matrix [bytes], a posterior computes α one
 #: output at a time: the memory of one output's Gram matrix and factor, and of the kernel's
 #: intermediate products for that output, instead of ``J``'s (at N = 10,000 and 7 joints about
-#: 2.5 GB instead of 17; at N = 20,000 a GIP kernel's intermediates for one output alone reach
-#: 18.6 GB, more than a 24 GB machine holds beside the rest: a blocked Gram build would be needed).
+#: 2.5 GB instead of 17). That output's Gram matrix is built a block of rows at a time
+#: (:data:`GRAM_BLOCK_BYTES`): at N = 20,000 the kernel's intermediates for a whole output would reach
+#: 18.6 GB for GIP; blocked, the solve holds the Gram matrix and its factor (6.4 GB).
 BATCHED_SOLVE_BYTES = 2**32
+#: The most bytes of one block of the kernel's intermediates while a Gram matrix is built by blocks
+#: of rows (the kernel's forward pass on ``rows × N`` pairs holds a few such arrays).
+GRAM_BLOCK_BYTES = 2**28
+
+
+def gram_by_blocks(kernel: Kernel, X: torch.Tensor, noise_var: float) -> torch.Tensor:
+    """``K(X, X) + σ² I`` [1, N, N] of a one-output ``kernel``, built a block of rows at a time (the
+    kernel's intermediates never hold more than about :data:`GRAM_BLOCK_BYTES` per array)."""
+    N = X.shape[0]
+    rows = max(1, GRAM_BLOCK_BYTES // (8 * N))
+    K = torch.empty(1, N, N, dtype=DTYPE)
+    with torch.no_grad():
+        for start in range(0, N, rows):
+            K[:, start : start + rows] = kernel.forward(X[start : start + rows], X)
+    K.diagonal(dim1=-2, dim2=-1).add_(float(noise_var))
+    return K
 
 
 class GPPosterior:
@@ -547,15 +568,14 @@ class GPPosterior:
         ``J``'s); the jitter per output as :meth:`factor` adds it."""
         Xt = torch.from_numpy(self.X)
         alpha = np.empty_like(self.Y)
-        eye = torch.eye(self.X.shape[0], dtype=DTYPE)
         with torch.no_grad():
             for j in range(self.num_outputs):
-                K = _output_copy(self.kernel, j).forward(Xt, Xt)
-                K += float(self.noise_var[j]) * eye
+                K = gram_by_blocks(_output_copy(self.kernel, j), Xt, self.noise_var[j])
                 L, jitter = cholesky_with_jitter(K, what=f"K + σ²I of output {j + 1}")
                 del K
                 alpha[j] = torch.cholesky_solve(torch.from_numpy(self.Y[j])[None, :, None], L)[0, :, 0].numpy()
                 self.jitter[j] = float(jitter[0])
+                del L
         return alpha
 
     def factor(self) -> torch.Tensor:

@@ -74,7 +74,8 @@ def test_se_posterior_matches_scikit_learn(se_problem):
 
 def test_a_large_posterior_solves_one_output_at_a_time_as_scikit_learn_does(se_problem, monkeypatch):
     """Above BATCHED_SOLVE_BYTES the weights are solved output by output (one N × N matrix in
-    memory): the same α as scikit-learn's, and its jitter per output where one needs it."""
+    memory, built by blocks of rows): the same α as scikit-learn's, and its jitter per output where
+    one needs it."""
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
@@ -82,6 +83,7 @@ def test_a_large_posterior_solves_one_output_at_a_time_as_scikit_learn_does(se_p
 
     p = se_problem
     monkeypatch.setattr(gp_module, "BATCHED_SOLVE_BYTES", 0)
+    monkeypatch.setattr(gp_module, "GRAM_BLOCK_BYTES", 8 * 3 * len(p["X"]))  # Gram matrices built 3 rows at a time
     kernel = SquaredExponential(range(D), J, lengthscale=p["ell"], variance=p["lam"])
     post = GPPosterior(kernel, p["X"], p["Y"], p["noise"])
     assert post._L is None  # no factor kept
