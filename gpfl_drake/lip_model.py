@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 
 import numpy as np
 import torch
@@ -34,7 +35,7 @@ from gpfl_drake.dynamics import (
     estimate_components,
     model_inputs,
 )
-from gpfl_drake.fastpath import PlainEvaluator
+from gpfl_drake.fastpath import CompileError, FastPathWarning, LIPEvaluator, PlainEvaluator
 from gpfl_drake.gp import NotPositiveDefiniteError, TrainingOptions, cholesky_with_jitter
 from gpfl_drake.lip import DTYPE, LIPKernel
 from gpfl_drake.model_file import header as model_header
@@ -313,6 +314,7 @@ class LIPInverseDynamics(FittedModel):
         self._identify(joint_names, joint_types, fingerprint, info)
         if posterior.num_joints != self.num_joints or tuple(posterior.kernel.joint_types) != self.joint_types:
             raise ValueError("the posterior's joints do not match the model's joint names and types")
+        self._fast = None
 
     def predict(self, q, v, vdot, return_std: bool = False):
         """Posterior mean torque (and its std) at one point ``[n]`` or a batch ``[B, n]``."""
@@ -338,10 +340,23 @@ class LIPInverseDynamics(FittedModel):
         self.posterior.factor()
 
     def evaluator(self):
-        """The step evaluator: the plain batched posterior (no compiled path for LIP)."""
-        return PlainEvaluator(self)
+        """The step evaluator for the control loop: the compiled pass
+        (:class:`~gpfl_drake.fastpath.LIPEvaluator`, built once, on first call), or the plain batched
+        posterior with a :class:`~gpfl_drake.fastpath.FastPathWarning` where it does not compile."""
+        if self._fast is None:
+            try:
+                self._fast = LIPEvaluator(self.posterior.kernel, self.posterior.X, self.posterior.alpha)
+            except CompileError as exc:
+                warnings.warn(f"gpfl_drake: the compiled LIP pass is unavailable ({exc}); using the plain evaluation, "
+                              "the same posterior mean, slower", FastPathWarning, stacklevel=2)
+                self._fast = PlainEvaluator(self)
+        return self._fast
 
     def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
+        """Posterior mean ``f̂(q, q̇, q̈)``; one point goes through the step evaluator, a batch through :meth:`predict`."""
+        if np.ndim(q) == 1:
+            n = self.num_joints
+            return self.evaluator().inverse_dynamics(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
         return self.predict(q, v, vdot)
 
     def components(self, q, v) -> DynamicsComponents:
@@ -350,8 +365,9 @@ class LIPInverseDynamics(FittedModel):
         return estimate_components(self.predict, check_vector(q, n, "q"), check_vector(v, n, "v"))
 
     def components_torque(self, q, v, vdot) -> np.ndarray:
-        """``M̂(q) vdot + n̂(q, q̇)`` [n]."""
-        return self.components(q, v).torque(check_vector(vdot, self.num_joints, "vdot"))
+        """``M̂(q) vdot + n̂(q, q̇)`` [n], the mean at ``(q, q̇, vdot)`` through the step evaluator."""
+        n = self.num_joints
+        return self.evaluator().components_torque(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
 
     def energies(self, q, v) -> tuple[np.ndarray, np.ndarray]:
         """Posterior kinetic and potential energy at ``(q, q̇)`` (one point: floats; a batch [B]: arrays).

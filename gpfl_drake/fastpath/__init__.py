@@ -39,6 +39,7 @@ import torch
 
 from gpfl_drake.fastpath._codegen import CHUNKS, check_threads
 from gpfl_drake.fastpath._gipkernel import compiled_pass
+from gpfl_drake.fastpath._lipkernel import lip_torque
 from gpfl_drake.fastpath._sekernel import compiled_passes, foldable
 from gpfl_drake.dynamics import DynamicsComponents, StepEvaluator, estimate_components
 from gpfl_drake.kernels import (Linear, PrismaticFactor, Quadratic, RevoluteFactor, SquaredExponential, ViscousFriction,
@@ -322,6 +323,54 @@ class GIPEvaluator(StepEvaluator):
         return self._run(q, v, _contiguous(vdot))[:, self.n + 2]
 
     components_torque = inverse_dynamics  # components(q, v).torque(vdot): the same sums
+
+
+class LIPEvaluator(StepEvaluator):
+    """Posterior mean of a LIP model (:mod:`gpfl_drake.lip_model`): one compiled pass over the training
+    points per point (:mod:`gpfl_drake.fastpath._lipkernel`), friction a constant matrix times ``q̇``.
+
+    The LIP mean is exactly ``M̂(q) q̈ + n̂(q, q̇)``, so GP-FL-DCE's torque ``M̂ a + n̂`` is the mean at
+    ``(q, q̇, a)``: :meth:`components_torque` is one pass, as :meth:`inverse_dynamics`;
+    :meth:`components` takes ``n + 2`` (eq. 8-10). One thread.
+    """
+
+    threads = 1
+
+    def __init__(self, kernel, X: np.ndarray, alpha: np.ndarray):
+        n = kernel.num_joints
+        q = X[:, :n]
+        self._prismatic = np.array([t == "prismatic" for t in kernel.joint_types])
+        self._S = np.ascontiguousarray(np.where(self._prismatic, q, np.sin(q)))
+        self._C = np.ascontiguousarray(np.where(self._prismatic, 0.0, np.cos(q)))
+        self._Qd = np.ascontiguousarray(X[:, n : 2 * n])
+        self._Qdd = np.ascontiguousarray(X[:, 2 * n :])
+        self._A = np.ascontiguousarray(np.asarray(alpha, dtype=float).T)
+        sigma = {k: torch.exp(v).detach().numpy().copy() for k, v in kernel.named_parameters().items()}
+        self._a, self._kpos, self._pot = sigma["kinetic_velocity"], sigma["kinetic_position"], sigma["potential"]
+        # Σ_i α_ia Σ_d W_ad q̇*_d q̇_id = (W ⊙ αᵀ Q̇)_a · q̇*
+        self._friction = sigma["friction"] * (self._A.T @ self._Qd) if "friction" in sigma else np.zeros((n, n))
+        self.n = n
+        try:
+            self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # compiles now, not in a control step
+        except Exception as exc:  # numba or llvmlite failing to compile
+            raise CompileError(f"the LIP pass did not compile ({type(exc).__name__}: {exc})") from exc
+
+    def with_threads(self, threads: int) -> "LIPEvaluator":
+        """This evaluator (its pass runs on the calling thread); ``threads`` must be 1."""
+        if check_threads(threads) != 1:
+            raise ValueError("the LIP evaluator runs on one thread")
+        return self
+
+    def inverse_dynamics(self, q, v, vdot):
+        out = self._friction @ v
+        lip_torque(q, v, vdot, self._prismatic, self._S, self._C, self._Qd, self._Qdd, self._A, self._a, self._kpos, self._pot, out)
+        return out
+
+    def components_torque(self, q, v, vdot):
+        return self.inverse_dynamics(q, v, vdot)
+
+    def components(self, q, v):
+        return estimate_components(lambda Q, V, A: np.stack([self.inverse_dynamics(*x) for x in zip(Q, V, A)]), q, v)
 
 
 def make_fast_evaluator(posterior, num_joints: int, plain=None, threads: int = 1):
