@@ -19,6 +19,12 @@ the same run; ``--load K`` runs each controller again while K busy processes com
 
     python benchmarks/bench_mismatch.py --residual cache/episodes/*/model-4.npz --load 1 --json benchmarks/results/episodes_control.json
 
+``--model FILE [FILE ...]`` times GP-FL-DCE with each model file's model itself (any kernel: SE, GIP
+or LIP, for instance the LIP study's ``cache/lip_study/model-lip-*.npz``) on the nominal robot, each
+against exact FL in the same run.
+
+    python benchmarks/bench_mismatch.py --model cache/lip_study/model-*.npz --load 1 --repeats 1 --json benchmarks/results/lip_control.json
+
 A paper model's step time depends on its kernel and its N, not on its hyperparameters' values:
 ``--paper-search SUBSET ITERATIONS`` trains (and caches) the paper's kernels on the paper's
 training set with a shorter hyperparameter search (recorded in the JSON).
@@ -57,6 +63,8 @@ def main(argv=None) -> int:
                         help="hyperparameter search of the paper's models (default: LearningConfig's)")
     parser.add_argument("--residual", type=Path, nargs="+", default=None, metavar="FILE",
                         help="time GP-FL-DCE with these residual GP model files instead of the chosen and paper models")
+    parser.add_argument("--model", type=Path, nargs="+", default=None, metavar="FILE",
+                        help="time GP-FL-DCE with the model of each of these model files (any kernel) instead")
     parser.add_argument("--load", type=int, default=0, metavar="K", help="also run every controller while K busy processes compete")
     parser.add_argument("--repeats", type=int, default=3, help="5 s runs per controller (steps pooled)")
     parser.add_argument("--json", type=Path, default=Path("benchmarks/results/mismatch_control.json"))
@@ -66,7 +74,18 @@ def main(argv=None) -> int:
     config = TrackingConfig(duration=5.0)
     kp, kd = config.gains()
     learning = LearningConfig()
-    if args.residual:
+    if args.residual and args.model:
+        parser.error("give --residual or --model, not both")
+    if args.model:
+        factories = {}
+        for path in args.model:
+            try:
+                model = GPInverseDynamics.load(path)
+            except (OSError, ValueError) as exc:
+                parser.error(f"--model {path}: {exc}")
+            factories[f"GP-FL-DCE ({model.kernel_name.upper()}), N = {len(model.training_inputs)}"] = (
+                lambda m=model: ModelBasedController(m, "fl_dce", kp, kd, name="model", bounds=PlausibilityBounds.from_robot(config.plant)))
+    elif args.residual:
         factories = {}
         for path in args.residual:
             try:
@@ -93,7 +112,9 @@ def main(argv=None) -> int:
     report = {"command": " ".join(["python"] + sys.argv), "machine_before": machine_record(), "torch_threads": torch.get_num_threads(),
               "numba_threads": numba.get_num_threads(), "repeats": args.repeats, "deadline_ms": DEADLINE_MS,
               "runs": []}
-    if args.residual:
+    if args.model:
+        report["model_files"] = [str(path) for path in args.model]
+    elif args.residual:
         report["residual_files"] = [str(path) for path in args.residual]
     else:
         report["chosen"] = {"variant": CHOSEN.name, "label": CHOSEN.label}

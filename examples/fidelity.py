@@ -9,6 +9,7 @@ ablation that shows what sets GIP's accuracy.
     python examples/fidelity.py --ablation-only --out out/fidelity
     python examples/fidelity.py --lip-only      # LIP against GIP on the default data, N = 500 and 1,000
     python examples/fidelity.py --lip-only --lip-sizes 500 1000 5000
+    python examples/fidelity.py --lip-tracking --lip-sizes 500 1000   # and their GP-FL / GP-FL-DCE runs, seeds 0-3
 """
 
 import argparse
@@ -28,7 +29,7 @@ from gpfl_drake.paper.fidelity import (
     spread_markdown,
     write_fidelity_report,
 )
-from gpfl_drake.paper.lip_study import LIPStudy, lip_markdown, run_lip_study, write_lip_report
+from gpfl_drake.paper.lip_study import LIPStudy, lip_markdown, run_lip_study, run_lip_tracking, tracking_markdown, write_lip_report
 from gpfl_drake.validation import writable_folder
 
 
@@ -44,6 +45,9 @@ def main(argv=None) -> int:
     p.add_argument("--spread-rows", nargs="+", choices=[v.name for v in SPREAD], metavar="ROW", help="spread rows to run (default: all)")
     p.add_argument("--lip", action="store_true", help="also run LIP against GIP on the default data (gpfl_drake.paper.lip_study)")
     p.add_argument("--lip-only", action="store_true", help="run only LIP against GIP")
+    p.add_argument("--lip-tracking", action="store_true",
+                   help="run only the tracking of the LIP study's models (GP-FL, GP-FL-DCE, both experiments, --lip-seeds)")
+    p.add_argument("--lip-seeds", type=int, nargs="+", default=[0, 1, 2, 3], metavar="SEED", help="reference seeds of --lip-tracking")
     p.add_argument("--lip-sizes", type=int, nargs="+", default=list(LIPStudy.sizes), metavar="N", help="training-set sizes of the LIP study")
     p.add_argument("--lip-figure", type=Path, default=None, help="where the LIP study's figure goes (default: --out/lip.png)")
     p.add_argument("--no-gpytorch", action="store_true", help="do not train GPyTorch's SE-ARD")
@@ -65,6 +69,13 @@ def main(argv=None) -> int:
     cache, progress = None if args.no_cache else args.cache, False if args.quiet else None
     start = time.perf_counter()
     comparison = ablation = spread = None
+    if args.lip_tracking:
+        tracking = run_lip_tracking(study, tuple(args.lip_seeds), cache, progress)
+        print("\nTracking with the LIP study's models (failed runs, worst max |e| for t > 1 s)")
+        print(tracking_markdown(tracking))
+        written = write_lip_report(args.out, tracking=tracking)
+        print(f"wrote {', '.join(str(w) for w in written)} ({time.perf_counter() - start:.0f} s)")
+        return 0
     if args.lip or args.lip_only:
         result = run_lip_study(study, cache, progress)
         print("\nLIP against GIP on the default data: test nMSE [%], inertia and gravity against Drake")

@@ -31,9 +31,11 @@ import numpy as np
 
 from gpfl_drake import __version__
 from gpfl_drake.app.learning import LearningConfig, load_or_collect
+from gpfl_drake.experiments import TrackingConfig
 from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
 from gpfl_drake.gp_model import GPInverseDynamics, ModelFileError, train_inverse_dynamics
-from gpfl_drake.metrics import nmse_percent
+from gpfl_drake.metrics import nmse_percent, tracking_metrics
+from gpfl_drake.paper.study import run_study
 from gpfl_drake.plant import ExactInverseDynamics, make_controller_plant, plant_fingerprint
 from gpfl_drake.plotting import figure, save
 from gpfl_drake.validation import integer
@@ -147,6 +149,51 @@ def run_lip_study(study: LIPStudy = LIPStudy(), cache_dir: Path | None = None, p
             "rows": rows, "library_version": __version__}
 
 
+def run_lip_tracking(study: LIPStudy = LIPStudy(), seeds=(0, 1, 2, 3), cache_dir: Path | None = None, progress: bool | None = None,
+                     config: LearningConfig | None = None, base: TrackingConfig = TrackingConfig()) -> dict:
+    """GP-FL and GP-FL-DCE with the study's LIP and GIP models of each size (from the cache, or
+    trained), both experiments, reference ``seeds``, beside exact FL (the paper's study,
+    :func:`~gpfl_drake.paper.study.run_study`): per run, whether it failed and the worst joint's max
+    |e| for t > 1 s. A JSON-able dict."""
+    if not isinstance(study, LIPStudy):
+        raise TypeError(f"study must be a LIPStudy, got {study!r}")
+    seeds = tuple(integer(s, "seeds", minimum=0) for s in seeds)
+    config = LearningConfig() if config is None else config
+    train = load_or_collect(config, "train", cache_dir, progress)
+    rows = []
+    for size in study.sizes:
+        models = {kernel: _model(kernel, study, config, train, size, cache_dir, progress) for kernel in ("lip", "gip")}
+        for seed in seeds:
+            runs = run_study(models, ("GP-FL", "GP-FL-DCE"), base=replace(base, seed=seed), progress=progress)
+            for experiment, results in runs.items():
+                for label, result in results.items():
+                    if result.kernel is None and size != study.sizes[0]:
+                        continue  # exact FL once per seed
+                    m = tracking_metrics(result.t, result.error, result.tau)
+                    worst = max((x for x in m["max_error_after"] if x is not None), default=float("nan"))
+                    rows.append({"size": None if result.kernel is None else size, "seed": seed, "experiment": experiment, "label": label,
+                                 "failed": m["failed"], "failure_time": m["failure_time"], "max_error_after_deg": float(np.degrees(worst)),
+                                 "realtime_factor": result.realtime_factor})
+    return {"study": asdict(study), "seeds": list(seeds), "duration": base.duration, "rows": rows, "library_version": __version__}
+
+
+def tracking_markdown(result: dict) -> str:
+    """Per model size and controller, per experiment: failed runs and the worst seed's max |e| [°] for t > 1 s."""
+    groups: dict[tuple, list] = {}
+    for r in result["rows"]:
+        groups.setdefault((r["size"] or 0, r["label"], r["experiment"]), []).append(r)
+    experiments = list(dict.fromkeys(r["experiment"] for r in result["rows"]))
+    lines = ["| N | controller | " + " | ".join(f"{e}: failed / worst max \\|e\\| [°]" for e in experiments) + " |",
+             "|---|---|" + "---|" * len(experiments)]
+    for size, label in sorted({(k[0], k[1]) for k in groups}):
+        cells = []
+        for e in experiments:
+            runs = groups.get((size, label, e), [])
+            cells.append(f"{sum(r['failed'] for r in runs)} of {len(runs)} / {max(r['max_error_after_deg'] for r in runs):.3f}")
+        lines.append(f"| {f'{size:,}' if size else '–'} | {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def lip_markdown(result: dict) -> str:
     """The study's table: nMSE per joint, then the inertia and gravity scores, per size and kernel."""
     rows = result["rows"]
@@ -180,12 +227,19 @@ def lip_figure(result: dict, path) -> Path:
     return save(fig, path)
 
 
-def write_lip_report(out: Path, result: dict, figure_path: Path | None = None) -> list[Path]:
-    """``lip.json``, ``lip.md`` and the figure (``lip.png`` in ``out`` unless ``figure_path``)."""
+def write_lip_report(out: Path, result: dict | None = None, figure_path: Path | None = None, tracking: dict | None = None) -> list[Path]:
+    """``lip.json``, ``lip.md`` and the figure (``lip.png`` in ``out`` unless ``figure_path``) of the
+    comparison; ``lip_tracking.json`` and ``lip_tracking.md`` of the tracking runs."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "lip.json", out / "lip.md", Path(figure_path) if figure_path else out / "lip.png"]
-    paths[0].write_text(json.dumps(result, indent=1))
-    paths[1].write_text("## LIP against GIP, default data\n\n" + lip_markdown(result) + "\n")
-    lip_figure(result, paths[2])
+    paths = []
+    if result is not None:
+        paths += [out / "lip.json", out / "lip.md", Path(figure_path) if figure_path else out / "lip.png"]
+        paths[0].write_text(json.dumps(result, indent=1))
+        paths[1].write_text("## LIP against GIP, default data\n\n" + lip_markdown(result) + "\n")
+        lip_figure(result, paths[2])
+    if tracking is not None:
+        paths += [out / "lip_tracking.json", out / "lip_tracking.md"]
+        paths[-2].write_text(json.dumps(tracking, indent=1))
+        paths[-1].write_text("## Tracking with LIP and GIP models\n\n" + tracking_markdown(tracking) + "\n")
     return paths
