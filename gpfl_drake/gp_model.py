@@ -406,8 +406,9 @@ def train_inverse_dynamics(
     Parameters
     ----------
     kernel : "se", "gip" or "lip"
-        ``"lip"``: one GP over all joints with the LIP kernel (:mod:`gpfl_drake.lip_model`; the
-        search runs on one subset, without the selection step).
+        ``"lip"``: one GP over all joints with the LIP kernel (:mod:`gpfl_drake.lip_model`; one
+        search on one subset, without the selection step: ``options`` must say
+        ``selection_size=0``, and its ``subset_size`` sets a Gram matrix ``n · subset_size`` square).
     joint_types : sequence of "revolute"/"prismatic"
         Needed by GIP; default the data set's :attr:`~gpfl_drake.data.InverseDynamicsDataset.joint_types`,
         else (None there) all revolute.

@@ -237,7 +237,9 @@ def _initial_scale(kernel: LIPKernel, X: torch.Tensor, Y: torch.Tensor) -> None:
 def train_lip(X, Y, joint_types, options: TrainingOptions = TrainingOptions(), friction: bool = True,
               progress=None) -> tuple[LIPPosterior, dict]:
     """Fit a LIP kernel and the noise by L-BFGS on the exact marginal likelihood of the joint GP on
-    a random subset of ``options.subset_size`` points (drawn with ``options.seed``), for
+    a random subset of ``options.subset_size`` points (drawn with ``options.seed``; the Gram matrix
+    is ``n · subset_size`` square, with automatic derivatives through the kernel: 200 points for
+    7 joints take minutes on two cores), for
     ``options.max_iterations`` iterations; each joint's noise variance is at least
     ``options.noise_floor`` times its torques' mean square. The posterior is formed on all points.
 
@@ -250,8 +252,10 @@ def train_lip(X, Y, joint_types, options: TrainingOptions = TrainingOptions(), f
     N = X.shape[0]
     if Y.shape != (n, N):
         raise ValueError(f"Y must be [{n}, {N}] (a row of torques per joint), got {tuple(Y.shape)}")
-    if options.candidates > 1:
-        raise ValueError("LIP training runs one search (TrainingOptions.candidates must be 1)")
+    if options.candidates != 1 or options.selection_size != 0:
+        raise ValueError("LIP training is one search on one subset, without the selection step: give TrainingOptions("
+                         f"candidates=1, selection_size=0) (got candidates={options.candidates}, selection_size={options.selection_size}); "
+                         f"its subset's Gram matrix is {n} × subset_size square (subset_size=200 for 7 joints: 1,400)")
     size = N if options.subset_size is None else min(options.subset_size, N)
     idx = np.sort(np.random.default_rng(options.seed).choice(N, size, replace=False)) if size < N else np.arange(N)
     Xs, Ys = X[idx], Y[:, idx]

@@ -42,7 +42,8 @@ def model(rail):
     data = InverseDynamicsDataset(q, v, a, tau, 1e-3, rail["names"], joint_types=rail["types"],
                                   plant_fingerprint=plant_fingerprint(rail["plant"]))
     with one_thread():
-        return train_inverse_dynamics(data, "lip", options=TrainingOptions(subset_size=None, max_iterations=40, verbose=False))
+        return train_inverse_dynamics(data, "lip", options=TrainingOptions(subset_size=None, max_iterations=40, verbose=False,
+                                                                            selection_size=0))
 
 
 def test_lip_learns_the_rail_arms_inverse_dynamics_and_its_inertia_and_gravity(rail, model):
@@ -128,3 +129,5 @@ def test_bad_training_input_is_refused_by_name(rail):
         train_lip(np.zeros((5, 9)), np.zeros((4, 5)), rail["types"])
     with pytest.raises(ValueError, match=r"Y must be \[4, 5\]"):
         train_lip(X, np.zeros((5, 4)), rail["types"])
+    with pytest.raises(ValueError, match="without the selection step"):
+        train_lip(X, np.ones((4, 5)), rail["types"], TrainingOptions())  # the per-joint GPs' default selection_size
