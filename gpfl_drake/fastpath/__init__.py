@@ -340,15 +340,16 @@ class LIPEvaluator(StepEvaluator):
         n = kernel.num_joints
         q = X[:, :n]
         self._prismatic = np.array([t == "prismatic" for t in kernel.joint_types])
-        self._S = np.ascontiguousarray(np.where(self._prismatic, q, np.sin(q)))
-        self._C = np.ascontiguousarray(np.where(self._prismatic, 0.0, np.cos(q)))
-        self._Qd = np.ascontiguousarray(X[:, n : 2 * n])
-        self._Qdd = np.ascontiguousarray(X[:, 2 * n :])
-        self._A = np.ascontiguousarray(np.asarray(alpha, dtype=float).T)
+        # the training points by joint ([n, N]): the pass's inner loops run over points
+        self._S = np.ascontiguousarray(np.where(self._prismatic, q, np.sin(q)).T)
+        self._C = np.ascontiguousarray(np.where(self._prismatic, 0.0, np.cos(q)).T)
+        self._Qd = np.ascontiguousarray(X[:, n : 2 * n].T)
+        self._Qdd = np.ascontiguousarray(X[:, 2 * n :].T)
+        self._A = np.ascontiguousarray(np.asarray(alpha, dtype=float))
         sigma = {k: torch.exp(v).detach().numpy().copy() for k, v in kernel.named_parameters().items()}
         self._a, self._kpos, self._pot = sigma["kinetic_velocity"], sigma["kinetic_position"], sigma["potential"]
         # Σ_i α_ia Σ_d W_ad q̇*_d q̇_id = (W ⊙ αᵀ Q̇)_a · q̇*
-        self._friction = sigma["friction"] * (self._A.T @ self._Qd) if "friction" in sigma else np.zeros((n, n))
+        self._friction = sigma["friction"] * (self._A @ self._Qd.T) if "friction" in sigma else np.zeros((n, n))
         self.n = n
         try:
             self.inverse_dynamics(np.zeros(n), np.zeros(n), np.zeros(n))  # compiles now, not in a control step

@@ -6,7 +6,9 @@ enters through ``P``, ``∂P/∂q*_a``, ``∂P/∂q_ib`` and the contractions ``
 with ``c = α_i`` and ``c = q̇_i``: each is an exclusive product or an exclusive directional
 derivative, from prefix and suffix products in ``O(m)`` (no division: a factor may be 0). The
 kinetic blocks' contraction with ``α_i`` then takes ``O(m)``; the potential's likewise over all
-joints. Friction is a constant matrix times ``q̇*``, added by the caller.
+joints. Friction is a constant matrix times ``q̇*``, added by the caller. The loops run over blocks
+of training points (the arrays by joint), so that they vectorise; the sums over a block are
+reassociated, a round-off-level change.
 """
 
 from __future__ import annotations
@@ -14,138 +16,163 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+#: numba's fast-math flags of the pass: reassociation and fused multiply-adds only (no assumptions
+#: about NaN or infinities), so that the sums over a block's points vectorise.
+FASTMATH = {"reassoc", "contract"}
+#: Training points per block: the inner loops run over a block's points.
+BLOCK = 64
 
-@numba.njit(cache=False, fastmath=False, nogil=True)
-def _exclusive(f, c1, c2, m, excl_p, excl_d1, excl_d2, pre_p, pre_d1, pre_d2, suf_p, suf_d1, suf_d2):
-    """``excl_p[a] = Π_{k≠a} f_k`` and ``excl_dX[a] = Σ_{b≠a} cX_b Π_{k≠a,b} f_k`` for ``a < m``."""
-    pre_p[0], pre_d1[0], pre_d2[0] = 1.0, 0.0, 0.0
+
+@numba.njit(fastmath=FASTMATH, nogil=True, inline="always")
+def _factors(s0, c0, prismatic, S, C, i0, B, theta, k, squared, f, df, dfp, ddf):
+    """Row ``k`` of ``f, ∂f/∂q*, ∂f/∂q_i, ∂²f/∂q*∂q_i`` over the block's points: joint ``k``'s factor
+    ``p`` (``f = p²`` when ``squared``)."""
+    if prismatic:
+        l, o = theta[0], theta[2]
+        for b in range(B):
+            si = S[k, i0 + b]
+            p = l * s0 * si + o
+            dp = l * si
+            dpp = l * s0
+            ddp = l
+            if squared:
+                f[k, b] = p * p
+                df[k, b] = 2.0 * p * dp
+                dfp[k, b] = 2.0 * p * dpp
+                ddf[k, b] = 2.0 * (dp * dpp + p * ddp)
+            else:
+                f[k, b] = p
+                df[k, b] = dp
+                dfp[k, b] = dpp
+                ddf[k, b] = ddp
+    else:
+        sa, ca, o = theta[0], theta[1], theta[2]
+        for b in range(B):
+            si = S[k, i0 + b]
+            ci = C[k, i0 + b]
+            p = sa * s0 * si + ca * c0 * ci + o
+            dp = sa * c0 * si - ca * s0 * ci
+            dpp = sa * s0 * ci - ca * c0 * si
+            ddp = sa * c0 * ci + ca * s0 * si
+            if squared:
+                f[k, b] = p * p
+                df[k, b] = 2.0 * p * dp
+                dfp[k, b] = 2.0 * p * dpp
+                ddf[k, b] = 2.0 * (dp * dpp + p * ddp)
+            else:
+                f[k, b] = p
+                df[k, b] = dp
+                dfp[k, b] = dpp
+                ddf[k, b] = ddp
+
+
+@numba.njit(fastmath=FASTMATH, nogil=True, inline="always")
+def _exclusive(f, c1, c2, m, B, pre_p, pre_d1, pre_d2, suf_p, suf_d1, suf_d2):
+    """Prefix and suffix products of the rows ``k < m`` of ``f`` and their directional derivatives
+    along ``c1``, ``c2``: ``Π_{k≠a} f_k = pre_p[a] suf_p[a+1]``, ``Σ_{b≠a} c_b Π_{k≠a,b} f_k =
+    pre_d[a] suf_p[a+1] + pre_p[a] suf_d[a+1]``."""
+    for b in range(B):
+        pre_p[0, b] = 1.0
+        pre_d1[0, b] = 0.0
+        pre_d2[0, b] = 0.0
+        suf_p[m, b] = 1.0
+        suf_d1[m, b] = 0.0
+        suf_d2[m, b] = 0.0
     for k in range(m):
-        pre_p[k + 1] = pre_p[k] * f[k]
-        pre_d1[k + 1] = pre_d1[k] * f[k] + pre_p[k] * c1[k]
-        pre_d2[k + 1] = pre_d2[k] * f[k] + pre_p[k] * c2[k]
-    suf_p[m], suf_d1[m], suf_d2[m] = 1.0, 0.0, 0.0
+        for b in range(B):
+            pre_p[k + 1, b] = pre_p[k, b] * f[k, b]
+            pre_d1[k + 1, b] = pre_d1[k, b] * f[k, b] + pre_p[k, b] * c1[k, b]
+            pre_d2[k + 1, b] = pre_d2[k, b] * f[k, b] + pre_p[k, b] * c2[k, b]
     for k in range(m - 1, -1, -1):
-        suf_p[k] = f[k] * suf_p[k + 1]
-        suf_d1[k] = f[k] * suf_d1[k + 1] + c1[k] * suf_p[k + 1]
-        suf_d2[k] = f[k] * suf_d2[k + 1] + c2[k] * suf_p[k + 1]
-    for a in range(m):
-        excl_p[a] = pre_p[a] * suf_p[a + 1]
-        excl_d1[a] = pre_d1[a] * suf_p[a + 1] + pre_p[a] * suf_d1[a + 1]
-        excl_d2[a] = pre_d2[a] * suf_p[a + 1] + pre_p[a] * suf_d2[a + 1]
+        for b in range(B):
+            suf_p[k, b] = f[k, b] * suf_p[k + 1, b]
+            suf_d1[k, b] = f[k, b] * suf_d1[k + 1, b] + c1[k, b] * suf_p[k + 1, b]
+            suf_d2[k, b] = f[k, b] * suf_d2[k + 1, b] + c2[k, b] * suf_p[k + 1, b]
 
 
-@numba.njit(cache=False, fastmath=False, nogil=True)
+@numba.njit(fastmath=FASTMATH, nogil=True)
 def lip_torque(q, dq, ddq, prismatic, S, C, Qd, Qdd, A, a_flat, kpos, pot, out):
     """Add ``Σ_i Σ_b K_ab(x*, x_i) α_ib`` (kinetic and potential, no friction) to ``out`` [n].
 
-    ``q, dq, ddq`` [n]: the point; ``prismatic`` [n] bool; the training points' ``S, C`` [N, n]
-    (``sin q, cos q``; a prismatic joint's ``q`` in ``S``), ``Qd, Qdd`` [N, n] (``q̇, q̈``), ``A`` [N, n]
-    (``α``); positive hyperparameters ``a_flat`` [P], ``kpos`` [P, 3], ``pot`` [n, 3].
+    ``q, dq, ddq`` [n]: the point; ``prismatic`` [n] bool; the training points by joint: ``S, C``
+    [n, N] (``sin q, cos q``; a prismatic joint's ``q`` in ``S``), ``Qd, Qdd`` [n, N] (``q̇, q̈``),
+    ``A`` [n, N] (``α``); positive hyperparameters ``a_flat`` [P], ``kpos`` [P, 3], ``pot`` [n, 3].
+    ``acc`` rows: u, ũ, s, s̃, vᵀα, rᵀα, D, D', P'ᵀα, q̇*ᵀ(P_qq'α), H and the diagonal term.
     """
-    N, n = S.shape
-    s0 = np.empty(n)
-    c0 = np.empty(n)
+    n, N = S.shape
+    s0 = np.empty(n); c0 = np.empty(n)
     for k in range(n):
         if prismatic[k]:
-            s0[k], c0[k] = q[k], 0.0
+            s0[k] = q[k]; c0[k] = 0.0
         else:
-            s0[k], c0[k] = np.sin(q[k]), np.cos(q[k])
-    f = np.empty(n)
-    df = np.empty(n)
-    dfp = np.empty(n)
-    ddf = np.empty(n)
-    c1 = np.empty(n)
-    c2 = np.empty(n)
-    excl_p = np.empty(n)
-    excl_d1 = np.empty(n)
-    excl_d2 = np.empty(n)
-    pre_p = np.empty(n + 1)
-    pre_d1 = np.empty(n + 1)
-    pre_d2 = np.empty(n + 1)
-    suf_p = np.empty(n + 1)
-    suf_d1 = np.empty(n + 1)
-    suf_d2 = np.empty(n + 1)
-    for i in range(N):
-        # the potential: P_U = Π_k π_k over all joints, degree 1
+            s0[k] = np.sin(q[k]); c0[k] = np.cos(q[k])
+    f = np.empty((n, BLOCK)); df = np.empty((n, BLOCK)); dfp = np.empty((n, BLOCK)); ddf = np.empty((n, BLOCK))
+    c1 = np.zeros((n, BLOCK)); c2 = np.zeros((n, BLOCK))
+    pre_p = np.empty((n + 1, BLOCK)); pre_d1 = np.empty((n + 1, BLOCK)); pre_d2 = np.empty((n + 1, BLOCK))
+    suf_p = np.empty((n + 1, BLOCK)); suf_d1 = np.empty((n + 1, BLOCK)); suf_d2 = np.empty((n + 1, BLOCK))
+    G = np.empty((n, BLOCK)); E = np.empty((n, BLOCK))
+    acc = np.empty((12, BLOCK))
+    for i0 in range(0, N, BLOCK):
+        B = min(BLOCK, N - i0)
         for k in range(n):
-            si, ci = S[i, k], C[i, k]
-            if prismatic[k]:
-                l, o = pot[k, 0], pot[k, 2]
-                f[k] = l * s0[k] * si + o
-                df[k] = l * si
-                dfp[k] = l * s0[k]
-                ddf[k] = l
-            else:
-                sa, ca, o = pot[k, 0], pot[k, 1], pot[k, 2]
-                f[k] = sa * s0[k] * si + ca * c0[k] * ci + o
-                df[k] = sa * c0[k] * si - ca * s0[k] * ci
-                dfp[k] = sa * s0[k] * ci - ca * c0[k] * si
-                ddf[k] = sa * c0[k] * ci + ca * s0[k] * si
-            c1[k] = dfp[k] * A[i, k]
-            c2[k] = 0.0
-        _exclusive(f, c1, c2, n, excl_p, excl_d1, excl_d2, pre_p, pre_d1, pre_d2, suf_p, suf_d1, suf_d2)
+            _factors(s0[k], c0[k], prismatic[k], S, C, i0, B, pot[k], k, False, f, df, dfp, ddf)
+            for b in range(B):
+                c1[k, b] = dfp[k, b] * A[k, i0 + b]
+                c2[k, b] = 0.0
+        _exclusive(f, c1, c2, n, B, pre_p, pre_d1, pre_d2, suf_p, suf_d1, suf_d2)
         for a in range(n):
-            out[a] += df[a] * excl_d1[a] + excl_p[a] * ddf[a] * A[i, a]
-        # the kinetic energy, link by link
+            total = 0.0
+            for b in range(B):
+                total += (df[a, b] * (pre_d1[a, b] * suf_p[a + 1, b] + pre_p[a, b] * suf_d1[a + 1, b])
+                          + pre_p[a, b] * suf_p[a + 1, b] * ddf[a, b] * A[a, i0 + b])
+            out[a] += total
         offset = 0
         for j in range(n):
             m = j + 1
             for k in range(m):
-                si, ci = S[i, k], C[i, k]
-                if prismatic[k]:
-                    l, o = kpos[offset + k, 0], kpos[offset + k, 2]
-                    p = l * s0[k] * si + o
-                    dp = l * si
-                    dpp = l * s0[k]
-                    ddp = l
-                else:
-                    sa, ca, o = kpos[offset + k, 0], kpos[offset + k, 1], kpos[offset + k, 2]
-                    p = sa * s0[k] * si + ca * c0[k] * ci + o
-                    dp = sa * c0[k] * si - ca * s0[k] * ci
-                    dpp = sa * s0[k] * ci - ca * c0[k] * si
-                    ddp = sa * c0[k] * ci + ca * s0[k] * si
-                f[k] = p * p
-                df[k] = 2.0 * p * dp
-                dfp[k] = 2.0 * p * dpp
-                ddf[k] = 2.0 * (dp * dpp + p * ddp)
-                c1[k] = dfp[k] * A[i, k]
-                c2[k] = dfp[k] * Qd[i, k]
-            _exclusive(f, c1, c2, m, excl_p, excl_d1, excl_d2, pre_p, pre_d1, pre_d2, suf_p, suf_d1, suf_d2)
-            P = pre_p[m]
-            u = 0.0
-            ut = 0.0
-            s = 0.0
-            st = 0.0
-            D = 0.0
-            Dp = 0.0
-            H = 0.0
-            va = 0.0
-            ra = 0.0
-            Qa = 0.0
-            Pb_alpha = 0.0
+                _factors(s0[k], c0[k], prismatic[k], S, C, i0, B, kpos[offset + k], k, True, f, df, dfp, ddf)
+                for b in range(B):
+                    c1[k, b] = dfp[k, b] * A[k, i0 + b]
+                    c2[k, b] = dfp[k, b] * Qd[k, i0 + b]
+            _exclusive(f, c1, c2, m, B, pre_p, pre_d1, pre_d2, suf_p, suf_d1, suf_d2)
+            for r in range(11):
+                for b in range(B):
+                    acc[r, b] = 0.0
             for k in range(m):
                 ak = a_flat[offset + k]
-                v, r = ak * dq[k], ak * ddq[k]
-                u += v * Qd[i, k]
-                ut += v * Qdd[i, k]
-                s += r * Qd[i, k]
-                st += r * Qdd[i, k]
-                va += v * A[i, k]
-                ra += r * A[i, k]
-                D += excl_p[k] * df[k] * dq[k]
-                Dp += excl_p[k] * dfp[k] * Qd[i, k]
-                Pb_alpha += excl_p[k] * dfp[k] * A[i, k]
-                G = df[k] * excl_d1[k] + excl_p[k] * ddf[k] * A[i, k]  # (P_qq' α)_k
-                E = df[k] * excl_d2[k] + excl_p[k] * ddf[k] * Qd[i, k]  # (P_qq' q̇_i)_k
-                Qa += dq[k] * G
-                H += dq[k] * E
-                c1[k] = G  # kept for the output loop
-                c2[k] = E
-            diag = ut * D + u * H + Dp * s + P * st
+                v = ak * dq[k]; rr = ak * ddq[k]; dqk = dq[k]
+                for b in range(B):
+                    i = i0 + b
+                    ex = pre_p[k, b] * suf_p[k + 1, b]
+                    qd = Qd[k, i]; qdd = Qdd[k, i]; al = A[k, i]
+                    acc[0, b] += v * qd
+                    acc[1, b] += v * qdd
+                    acc[2, b] += rr * qd
+                    acc[3, b] += rr * qdd
+                    acc[4, b] += v * al
+                    acc[5, b] += rr * al
+                    acc[6, b] += ex * df[k, b] * dqk
+                    acc[7, b] += ex * dfp[k, b] * qd
+                    acc[8, b] += ex * dfp[k, b] * al
+                    g = df[k, b] * (pre_d1[k, b] * suf_p[k + 1, b] + pre_p[k, b] * suf_d1[k + 1, b]) + ex * ddf[k, b] * al
+                    e = df[k, b] * (pre_d2[k, b] * suf_p[k + 1, b] + pre_p[k, b] * suf_d2[k + 1, b]) + ex * ddf[k, b] * qd
+                    G[k, b] = g
+                    E[k, b] = e
+                    acc[9, b] += dqk * g
+                    acc[10, b] += dqk * e
+            for b in range(B):
+                acc[11, b] = acc[1, b] * acc[6, b] + acc[0, b] * acc[10, b] + acc[7, b] * acc[2, b] + pre_p[m, b] * acc[3, b]
             for k in range(m):
                 ak = a_flat[offset + k]
-                w, wt = ak * Qd[i, k], ak * Qdd[i, k]
-                Pk = excl_p[k] * df[k]
-                out[k] += (2.0 * ak * A[i, k] * diag + 2.0 * wt * (D * va + P * ra) + 2.0 * w * (H * va + Dp * ra)
-                           - 2.0 * ut * va * Pk - 2.0 * u * va * c2[k] - 2.0 * w * (u * Qa + s * Pb_alpha) + u * u * c1[k])
+                total = 0.0
+                for b in range(B):
+                    i = i0 + b
+                    u = acc[0, b]; ut = acc[1, b]; s = acc[2, b]; va = acc[4, b]; ra = acc[5, b]
+                    D = acc[6, b]; Dp = acc[7, b]; Pba = acc[8, b]; Qa = acc[9, b]; H = acc[10, b]
+                    w = ak * Qd[k, i]; wt = ak * Qdd[k, i]
+                    P = pre_p[m, b]
+                    Pk = pre_p[k, b] * suf_p[k + 1, b] * df[k, b]
+                    total += (2.0 * ak * A[k, i] * acc[11, b] + 2.0 * wt * (D * va + P * ra) + 2.0 * w * (H * va + Dp * ra)
+                              - 2.0 * ut * va * Pk - 2.0 * u * va * E[k, b] - 2.0 * w * (u * Qa + s * Pba) + u * u * G[k, b])
+                out[k] += total
             offset += m
