@@ -27,43 +27,31 @@ BLOCK = 64
 def _factors(s0, c0, prismatic, S, C, i0, B, theta, k, squared, f, df, dfp, ddf):
     """Row ``k`` of ``f, ∂f/∂q*, ∂f/∂q_i, ∂²f/∂q*∂q_i`` over the block's points: joint ``k``'s factor
     ``p`` (``f = p²`` when ``squared``)."""
-    if prismatic:
-        l, o = theta[0], theta[2]
-        for b in range(B):
-            si = S[k, i0 + b]
-            p = l * s0 * si + o
+    for b in range(B):
+        si = S[k, i0 + b]
+        if prismatic:
+            l = theta[0]
+            p = l * s0 * si + theta[2]
             dp = l * si
             dpp = l * s0
             ddp = l
-            if squared:
-                f[k, b] = p * p
-                df[k, b] = 2.0 * p * dp
-                dfp[k, b] = 2.0 * p * dpp
-                ddf[k, b] = 2.0 * (dp * dpp + p * ddp)
-            else:
-                f[k, b] = p
-                df[k, b] = dp
-                dfp[k, b] = dpp
-                ddf[k, b] = ddp
-    else:
-        sa, ca, o = theta[0], theta[1], theta[2]
-        for b in range(B):
-            si = S[k, i0 + b]
+        else:
+            sa, ca = theta[0], theta[1]
             ci = C[k, i0 + b]
-            p = sa * s0 * si + ca * c0 * ci + o
+            p = sa * s0 * si + ca * c0 * ci + theta[2]
             dp = sa * c0 * si - ca * s0 * ci
             dpp = sa * s0 * ci - ca * c0 * si
             ddp = sa * c0 * ci + ca * s0 * si
-            if squared:
-                f[k, b] = p * p
-                df[k, b] = 2.0 * p * dp
-                dfp[k, b] = 2.0 * p * dpp
-                ddf[k, b] = 2.0 * (dp * dpp + p * ddp)
-            else:
-                f[k, b] = p
-                df[k, b] = dp
-                dfp[k, b] = dpp
-                ddf[k, b] = ddp
+        if squared:
+            f[k, b] = p * p
+            df[k, b] = 2.0 * p * dp
+            dfp[k, b] = 2.0 * p * dpp
+            ddf[k, b] = 2.0 * (dp * dpp + p * ddp)
+        else:
+            f[k, b] = p
+            df[k, b] = dp
+            dfp[k, b] = dpp
+            ddf[k, b] = ddp
 
 
 @numba.njit(fastmath=FASTMATH, nogil=True, inline="always")
