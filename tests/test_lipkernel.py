@@ -25,9 +25,11 @@ def random_model(types, N=40, seed=0):
     return LIPInverseDynamics(posterior, [f"j{k}" for k in range(n)], types)
 
 
-@pytest.mark.parametrize("types", [("prismatic", "revolute", "revolute", "revolute"), ("revolute",) * 7, ("revolute", "prismatic")])
-def test_the_compiled_pass_is_the_posterior_mean(types):
-    model = random_model(types)
+@pytest.mark.parametrize("types,N", [(("prismatic", "revolute", "revolute", "revolute"), 40), (("revolute",) * 7, 150),
+                                     (("revolute", "prismatic"), 64)])
+def test_the_compiled_pass_is_the_posterior_mean(types, N):
+    """N = 150: two whole blocks of the pass's 64 points and a partial one; 64: exactly one."""
+    model = random_model(types, N=N)
     evaluator = model.evaluator()
     assert isinstance(evaluator, LIPEvaluator)
     n = len(types)
