@@ -502,7 +502,9 @@ from hypothesis import strategies as st  # noqa: E402
 
 from gpfl_drake import gp_model  # noqa: E402
 from gpfl_drake.gp import GPPosterior  # noqa: E402
-from gpfl_drake.gp_model import KERNELS, make_kernel  # noqa: E402
+from gpfl_drake.gp_model import FILE_KERNELS, KERNELS, make_kernel  # noqa: E402
+from gpfl_drake.lip import LIPKernel  # noqa: E402
+from gpfl_drake.lip_model import LIPInverseDynamics, LIPPosterior  # noqa: E402
 from helpers import MemoryProbe, Outcomes, apply_bytes, build_npz, byte_operations, fuzz_settings, npz_operations  # noqa: E402
 
 #: The cap on a fuzzed file's declared arrays [bytes] ($GPFL_DRAKE_MAX_FILE_BYTES for the fuzz test;
@@ -523,7 +525,7 @@ FUZZ_FINGERPRINT = "fedcba9876543210" * 4
 def _fuzz_models(folder):
     """Valid model files of 2 joints (revolute, prismatic) and 16 training points, with the posterior
     solved directly (no training): ``{name: (header, arrays)}`` for an SE model, a GIP model with
-    friction, and that GIP model as format 1 wrote it (friction inside GIP)."""
+    friction, that GIP model as format 1 wrote it (friction inside GIP), and a LIP model."""
     rng = np.random.default_rng(11)
     types, names = ("revolute", "prismatic"), ("shoulder", "slide")
     X = rng.uniform(-1.0, 1.0, (16, 6))
@@ -543,6 +545,9 @@ def _fuzz_models(folder):
         elif name.startswith("param:1."):
             legacy[f"param:{2 + len(types)}." + name[len("param:1."):]] = value
     bases["gip, format 1"] = (dict(header, format_version=1, kernel_spec=dict(gip, friction=True)), legacy)
+    lip = LIPInverseDynamics(LIPPosterior(LIPKernel(types), X, Y, np.full(2, 1e-2)), names, types, FUZZ_FINGERPRINT, {"num_points": 16})
+    arrays = npz_arrays(lip.save(folder / "lip.npz"))
+    bases["lip"] = (json.loads(str(arrays.pop("header"))), arrays)
     return bases
 
 
@@ -551,7 +556,7 @@ def _check_model(model: GPInverseDynamics) -> None:
     a dict of info, and finite torques and standard deviations at its own training inputs."""
     n = model.num_joints
     assert n >= 1 and len(model.joint_names) == len(model.joint_types) == n
-    assert set(model.joint_types) <= {"revolute", "prismatic"} and model.kernel_name in KERNELS
+    assert set(model.joint_types) <= {"revolute", "prismatic"} and model.kernel_name in FILE_KERNELS
     assert isinstance(model.fingerprint, str) and isinstance(model.info, dict)
     X = model.training_inputs[:8]
     mean, std = model.predict(X[:, :n], X[:, n : 2 * n], X[:, 2 * n :], return_std=True)
