@@ -20,6 +20,11 @@
   (``LcmController.poll``) on the same statuses. Statuses come at the status period's pace, the
   loop sleeping in between; ``parts-spin``: spinning in between. Medians, p99 and max [µs].
 
+Tracking: each mode's worst joint's max |e| for t > 1 s (the controller's measured error) beside that
+of the same controller and true robot in the LCM loop stepped in one process on simulated time
+(``gpfl_drake.lcm.learning.run_in_process``: no latency, drake-iiwa-driver's one cycle of delay),
+and their ratio.
+
 Reported per mode: the controller's status-to-command time (from the status's delivery to the
 return of ``Publish``: median, p99, max, how many over 0.5 ms and over one status period), and the
 arm's counts: statuses answered in time, late answers, missed statuses, overruns (the simulation fell
@@ -58,7 +63,7 @@ from drake import lcmt_iiwa_status
 
 from gpfl_drake.lcm.arm import ArmGravity
 from gpfl_drake.lcm.controller import ControllerSettings, LcmController, rt_runtime_us, spin_refusal
-from gpfl_drake.lcm.learning import fl_controller, nominal_model
+from gpfl_drake.lcm.learning import fl_controller, nominal_model, run_in_process, steady_state_error
 from gpfl_drake.lcm.messages import COMMAND_CHANNEL, STATUS_CHANNEL, read_status, torque_command
 from gpfl_drake.lcm.safety import TorqueLimiter
 from gpfl_drake.trajectories import PaperReference
@@ -106,7 +111,8 @@ def run_inproc(args, spin: bool = False) -> dict:
     finally:
         gc.unfreeze()
     run = controller.result()
-    return {"controller": label, "model": model, "latency": latency_stats(run.latency, args.status_period),
+    tracking = steady_state_error(run.result.t, run.result.error)
+    return {"controller": label, "model": model, "latency": latency_stats(run.latency, args.status_period), "tracking": tracking,
             "controller_counters": run.counters, "saturated_steps": run.saturation["saturated_steps"],
             "watchdog": [e["state"] for e in run.watchdog],
             "arm": {k: report[k] for k in ("statuses", "answered", "late", "missed", "overruns", "realtime_factor", "round_trip")}}
@@ -189,6 +195,17 @@ def run_parts(args, spin: bool = False) -> dict:
             "answer_saturated_steps": run.saturation["saturated_steps"]}
 
 
+def reference_tracking(args) -> dict:
+    """The steady-state error of the LCM loop on simulated time (no latency) with the same
+    controller, true robot, reference and duration."""
+    options = PlantOptions()
+    config = TrackingConfig(duration=args.duration, omega=args.omega, plant=options)
+    system, label, _ = controller_system(args.residual, config)
+    run = run_in_process(system, config, scenario_world(args.true_robot), amplitude_rate=args.amplitude_rate, label=label)
+    r = run.run.result
+    return {"controller": label, **steady_state_error(r.t, r.error), "true_state_deg": run.steady_state()["error_deg"]}
+
+
 def _namespace_reason() -> str | None:
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         return "needs unshare and ip (util-linux, iproute2)"
@@ -218,8 +235,10 @@ def run_twoproc(args, spin: bool = False) -> dict:
             return {"failed": f"rc {done.returncode}: {done.stderr[-2000:]}\n{logs}"}
         metrics = json.loads((Path(tmp) / "out" / "metrics.json").read_text())
         report = json.loads((Path(tmp) / "robot.json").read_text())
-        latency = np.load(Path(tmp) / "out" / "run.npz")["latency"] if (Path(tmp) / "out" / "run.npz").is_file() else None
-    out = {"controller": metrics["controller"], "latency": metrics["latency"], "controller_counters": metrics["counters"],
+        recorded = np.load(Path(tmp) / "out" / "run.npz") if (Path(tmp) / "out" / "run.npz").is_file() else None
+        latency = recorded["latency"] if recorded is not None else None
+        tracking = steady_state_error(recorded["t"], recorded["r"] - recorded["q"]) if recorded is not None else None
+    out = {"controller": metrics["controller"], "latency": metrics["latency"], "tracking": tracking, "controller_counters": metrics["counters"],
            "saturated_steps": metrics["safety"]["saturation"]["saturated_steps"],
            "arm": {k: report[k] for k in ("statuses", "answered", "late", "missed", "overruns", "realtime_factor", "round_trip")}}
     if latency is not None:
@@ -254,6 +273,12 @@ def main(argv=None) -> int:
     if args.fifo:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
     with limited_threads(1):
+        if any(m in ("inproc", "twoproc", "twoproc-spin") for m in args.modes):
+            start = time.perf_counter()
+            record["reference_tracking"] = reference_tracking(args)
+            record["reference_tracking"]["wall_s"] = time.perf_counter() - start
+            print(f"reference: {record['reference_tracking']['controller']} in the LCM loop on simulated time: "
+                  f"{record['reference_tracking']['error_deg']:.3f} deg (joint {record['reference_tracking']['joint']})")
         for mode in args.modes:
             start = time.perf_counter()
             spin = mode.endswith("-spin")
@@ -273,10 +298,14 @@ def main(argv=None) -> int:
                         f"(p99 {entry['answer']['p99_us']:.1f})")
             elif "latency" in entry:
                 lat, arm = entry["latency"], entry["arm"]
+                if entry.get("tracking") and "reference_tracking" in record:
+                    entry["tracking"]["ratio_to_reference"] = entry["tracking"]["error_deg"] / record["reference_tracking"]["error_deg"]
                 print(f"{mode}: {entry['controller']}: status → command median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, "
                       f"max {lat['max_ms']:.3f} ms, {lat.get('over_0.5ms', '?')} over 0.5 ms of {lat['count']}; arm: "
                       f"{arm['answered']} of {arm['statuses']} answered in time, {arm['late']} late, {arm['missed']} missed, "
-                      f"{arm['overruns']} overruns, real-time factor {arm['realtime_factor']:.3f}")
+                      f"{arm['overruns']} overruns, real-time factor {arm['realtime_factor']:.3f}"
+                      + (f"; tracking {entry['tracking']['error_deg']:.3f} deg, {entry['tracking'].get('ratio_to_reference', float('nan')):.2f}× "
+                         "the simulated-time loop's" if entry.get("tracking") else ""))
             else:
                 print(f"{mode}: {entry}")
     record["load_average_after"] = list(os.getloadavg())

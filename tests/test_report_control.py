@@ -115,10 +115,11 @@ def test_the_results_folder_holds_one_current_file_per_benchmark():
     """One file per kept script's command, each written by that command and named by benchmarks/README.md."""
     files = sorted(p.name for p in RESULTS.iterdir())
     assert files == ["bounds.json", "control.json", "control_fifo.json", "control_load.json", "episodes_control.json", "lcm.json",
-                     "lip_control.json", "mismatch_control.json", "novelty.json", "training.json"]
+                     "lcm_tracking.json", "lip_control.json", "mismatch_control.json", "novelty.json", "training.json"]
     readme = (RESULTS.parent / "README.md").read_text()
     scripts = {"bounds.json": "bench_bounds.py", "control.json": "bench_control.py", "control_fifo.json": "bench_control.py",
-               "control_load.json": "bench_control.py", "episodes_control.json": "bench_mismatch.py", "lcm.json": "bench_lcm.py", "lip_control.json": "bench_mismatch.py",
+               "control_load.json": "bench_control.py", "episodes_control.json": "bench_mismatch.py", "lcm.json": "bench_lcm.py", "lcm_tracking.json": "bench_lcm.py",
+               "lip_control.json": "bench_mismatch.py",
                "mismatch_control.json": "bench_mismatch.py",
                "novelty.json": "bench_novelty.py", "training.json": "bench_training.py"}
     for name in files:
