@@ -7,6 +7,8 @@ The controllers query the posterior mean at points that share structure:
   per step and the ``q̇ = 0``, ``q̈ ∈ {0, 1_j}`` factors are constants of the training set.
 - The GIP posterior mean is affine in ``q̈`` and its velocity part is a quadratic form, so ĝ, M̂
   and n̂ come from one pass over the training points.
+- The LIP posterior mean (:class:`LIPEvaluator`) is exactly ``M̂(q) q̈ + n̂(q, q̇)``: GP-FL-DCE's
+  torque is the mean at the commanded acceleration, one pass (:mod:`gpfl_drake.fastpath._lipkernel`).
 
 Nothing here is approximate: results equal the plain kernel evaluation to round-off. Training
 inputs are centred, scaled and combined with α once, at construction. A step is one or two
