@@ -328,8 +328,9 @@ def model_inputs(q, v, vdot, n: int) -> tuple[np.ndarray, bool]:
 
 class FittedModel:
     """What a model fitted to data holds beside its posterior (``self.posterior``, whose ``X`` are
-    the training inputs): the robot's joints, its fingerprint and the training record; and the
-    checked conversion of its arguments to input rows."""
+    the training inputs): the robot's joints, its fingerprint and the training record; the checked
+    conversion of its arguments to input rows; and the one-point calls routed through its step
+    evaluator (``evaluator()``, which the model provides with ``predict``)."""
 
     def _identify(self, joint_names, joint_types, fingerprint: str, info) -> None:
         self.joint_names = tuple(joint_names)
@@ -347,6 +348,24 @@ class FittedModel:
 
     def _inputs(self, q, v, vdot) -> tuple[np.ndarray, bool]:
         return model_inputs(q, v, vdot, self.num_joints)
+
+    def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
+        """Posterior mean ``f̂(q, q̇, q̈)``; one point goes through the step evaluator
+        (``self.evaluator()``), a batch through ``self.predict``."""
+        if np.ndim(q) == 1:
+            n = self.num_joints
+            return self.evaluator().inverse_dynamics(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
+        return self.predict(q, v, vdot)
+
+    def components(self, q, v) -> DynamicsComponents:
+        """ĝ, M̂, n̂ of eq. 8-10 at ``(q, q̇)`` [n] each, through the step evaluator."""
+        n = self.num_joints
+        return self.evaluator().components(check_vector(q, n, "q"), check_vector(v, n, "v"))
+
+    def components_torque(self, q, v, vdot) -> np.ndarray:
+        """``M̂(q) vdot + n̂(q, q̇)`` [n] (GP-FL-DCE's torque) through the step evaluator's own pass."""
+        n = self.num_joints
+        return self.evaluator().components_torque(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
 
 
 def component_queries(q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -294,23 +294,6 @@ class GPInverseDynamics(FittedModel, LearnedInverseDynamicsModel, ProbabilisticI
             self._fast = make_fast_evaluator(self.posterior, self.num_joints, plain=self)
         return self._fast
 
-    def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
-        """Posterior mean ``f̂(q, q̇, q̈)``; one point goes through the step evaluator, a batch through :meth:`predict`."""
-        if np.ndim(q) == 1:
-            n = self.num_joints
-            return self.evaluator().inverse_dynamics(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
-        return self.predict(q, v, vdot)
-
-    def components(self, q, v) -> DynamicsComponents:
-        """ĝ, M̂, n̂ of eq. 8-10 at ``(q, q̇)`` [n] each, through the step evaluator."""
-        n = self.num_joints
-        return self.evaluator().components(check_vector(q, n, "q"), check_vector(v, n, "v"))
-
-    def components_torque(self, q, v, vdot) -> np.ndarray:
-        """``M̂(q) vdot + n̂(q, q̇)`` [n] (GP-FL-DCE's torque) through the step evaluator's own pass."""
-        n = self.num_joints
-        return self.evaluator().components_torque(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
-
     def components_plain(self, q, v) -> DynamicsComponents:
         """ĝ, M̂, n̂ from the n + 2 plain GP queries of eq. 8-10."""
         n = self.num_joints

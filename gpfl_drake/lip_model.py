@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 
 import numpy as np
 import torch
@@ -27,15 +26,12 @@ from scipy import optimize
 
 from gpfl_drake import npzfile
 from gpfl_drake.dynamics import (
-    DynamicsComponents,
     IncompatibleModelError,
     check_compatible,
-    check_vector,
     FittedModel,
-    estimate_components,
     model_inputs,
 )
-from gpfl_drake.fastpath import CompileError, FastPathWarning, LIPEvaluator, PlainEvaluator
+from gpfl_drake.fastpath import make_fast_evaluator
 from gpfl_drake.gp import NotPositiveDefiniteError, TrainingOptions, cholesky_with_jitter
 from gpfl_drake.lip import DTYPE, LIPKernel
 from gpfl_drake.model_file import header as model_header
@@ -344,34 +340,14 @@ class LIPInverseDynamics(FittedModel):
         self.posterior.factor()
 
     def evaluator(self):
-        """The step evaluator for the control loop: the compiled pass
-        (:class:`~gpfl_drake.fastpath.LIPEvaluator`, built once, on first call), or the plain batched
-        posterior with a :class:`~gpfl_drake.fastpath.FastPathWarning` where it does not compile."""
+        """The step evaluator for the control loop (:func:`~gpfl_drake.fastpath.make_fast_evaluator`:
+        the compiled :class:`~gpfl_drake.fastpath.LIPEvaluator`, built once, on first call; the plain
+        batched posterior, with a :class:`~gpfl_drake.fastpath.FastPathWarning`, where it does not
+        compile). ``components`` takes its ``n + 2`` passes (eq. 8-10, exact for LIP: its mean is
+        affine in q̈); ``components_torque`` one, the mean at the commanded acceleration."""
         if self._fast is None:
-            try:
-                self._fast = LIPEvaluator(self.posterior.kernel, self.posterior.X, self.posterior.alpha)
-            except CompileError as exc:
-                warnings.warn(f"gpfl_drake: the compiled LIP pass is unavailable ({exc}); using the plain evaluation, "
-                              "the same posterior mean, slower", FastPathWarning, stacklevel=2)
-                self._fast = PlainEvaluator(self)
+            self._fast = make_fast_evaluator(self.posterior, self.num_joints, plain=self)
         return self._fast
-
-    def inverse_dynamics(self, q, v, vdot) -> np.ndarray:
-        """Posterior mean ``f̂(q, q̇, q̈)``; one point goes through the step evaluator, a batch through :meth:`predict`."""
-        if np.ndim(q) == 1:
-            n = self.num_joints
-            return self.evaluator().inverse_dynamics(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
-        return self.predict(q, v, vdot)
-
-    def components(self, q, v) -> DynamicsComponents:
-        """ĝ, M̂, n̂ of eq. 8-10 at ``(q, q̇)`` [n] each (exact for LIP: its mean is affine in q̈)."""
-        n = self.num_joints
-        return estimate_components(self.predict, check_vector(q, n, "q"), check_vector(v, n, "v"))
-
-    def components_torque(self, q, v, vdot) -> np.ndarray:
-        """``M̂(q) vdot + n̂(q, q̇)`` [n], the mean at ``(q, q̇, vdot)`` through the step evaluator."""
-        n = self.num_joints
-        return self.evaluator().components_torque(check_vector(q, n, "q"), check_vector(v, n, "v"), check_vector(vdot, n, "vdot"))
 
     def energies(self, q, v) -> tuple[np.ndarray, np.ndarray]:
         """Posterior kinetic and potential energy at ``(q, q̇)`` (one point: floats; a batch [B]: arrays).

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from gpfl_drake.dynamics import estimate_components
 from gpfl_drake.fastpath import LIPEvaluator
 from gpfl_drake.lip import LIPKernel
 from gpfl_drake.lip_model import LIPInverseDynamics, LIPPosterior
@@ -39,7 +40,7 @@ def test_the_compiled_pass_is_the_posterior_mean(types, N):
         want = model.predict(q, v, a)
         np.testing.assert_allclose(evaluator.inverse_dynamics(q, v, a), want, rtol=1e-11, atol=1e-11 * np.abs(want).max())
         np.testing.assert_array_equal(evaluator.components_torque(q, v, a), evaluator.inverse_dynamics(q, v, a))
-        c, plain = evaluator.components(q, v), model.components(q, v)
+        c, plain = evaluator.components(q, v), estimate_components(model.predict, q, v)  # eq. 8-10 on the torch mean
         for name in ("M", "n", "g"):
             np.testing.assert_allclose(getattr(c, name), getattr(plain, name), rtol=1e-9, atol=1e-9 * np.abs(want).max())
 

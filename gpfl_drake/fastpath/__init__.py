@@ -44,6 +44,7 @@ from gpfl_drake.fastpath._gipkernel import compiled_pass
 from gpfl_drake.fastpath._lipkernel import lip_torque
 from gpfl_drake.fastpath._sekernel import compiled_passes, foldable
 from gpfl_drake.dynamics import DynamicsComponents, StepEvaluator, estimate_components
+from gpfl_drake.lip import LIPKernel
 from gpfl_drake.kernels import (Linear, PrismaticFactor, Quadratic, RevoluteFactor, SquaredExponential, ViscousFriction,
                                 acceleration_dims, gip_terms, velocity_dims)
 
@@ -377,8 +378,9 @@ class LIPEvaluator(StepEvaluator):
 
 
 def make_fast_evaluator(posterior, num_joints: int, plain=None, threads: int = 1):
-    """The structured evaluator of ``posterior`` (a :class:`~gpfl_drake.gp.GPPosterior` over
-    ``x = (q, q̇, q̈)`` of ``num_joints`` joints): :class:`GIPEvaluator` for the paper's GIP (alone or
+    """The structured evaluator of ``posterior`` (a :class:`~gpfl_drake.gp.GPPosterior` or a
+    :class:`~gpfl_drake.lip_model.LIPPosterior` over ``x = (q, q̇, q̈)`` of ``num_joints`` joints):
+    :class:`LIPEvaluator` for LIP (one thread), :class:`GIPEvaluator` for the paper's GIP (alone or
     ``+ ViscousFriction``), :class:`SEEvaluator` for an SE kernel over all inputs, else
     :class:`PlainEvaluator` over ``plain`` (an object with ``predict(q, v, vdot)``, the model's plain
     batched evaluation).
@@ -393,6 +395,8 @@ def make_fast_evaluator(posterior, num_joints: int, plain=None, threads: int = 1
     kernel, X, alpha, n = posterior.kernel, posterior.X, posterior.alpha, num_joints
     threads = check_threads(threads)
     try:
+        if isinstance(kernel, LIPKernel):
+            return LIPEvaluator(kernel, X, alpha).with_threads(threads)
         if _fast_gip_terms(kernel, n) is not None:
             return GIPEvaluator(kernel, X, alpha, n, threads)
         if isinstance(kernel, SquaredExponential) and kernel.dims == list(range(3 * n)):
