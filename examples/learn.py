@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from gpfl_drake.app.cli import add_robot_argument, configure_logging, plant_from_args
+from gpfl_drake.gp_model import FILE_KERNELS, KERNELS
 from gpfl_drake.app.learning import add_learning_arguments, learning_from_args, run_learning
 from gpfl_drake.paper.report import nmse_table, write_learning_report
 from gpfl_drake.paper.study import coverage_report
@@ -21,7 +22,8 @@ from gpfl_drake.validation import writable_folder
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
+    p.add_argument("--kernels", nargs="+", default=list(KERNELS), choices=list(FILE_KERNELS),
+                   help="GP kernels (default %(default)s; lip: the LIP model, LearningConfig's lip_* settings)")
     add_robot_argument(p)
     add_learning_arguments(p)
     p.add_argument("--cache", type=Path, default=Path("cache"))

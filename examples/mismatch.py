@@ -14,6 +14,7 @@ of its rated payload unless --payload says otherwise; gpfl_drake.mismatch.payloa
     python examples/mismatch.py --robot panda --scenario payload   # 1 kg on the Panda's flange
     python examples/mismatch.py --payload-sweep     # also: against payload mass, 0 to the rated payload (longer)
     python examples/mismatch.py --ablation --targets  # the levers one at a time; the chosen model on both iiwa 14 scenarios
+    python examples/mismatch.py --targets --target-variant lip   # the same with a LIP residual
 """
 
 import argparse
@@ -24,7 +25,8 @@ from pathlib import Path
 
 from gpfl_drake.app.cli import add_robot_argument, configure_logging, plant_from_args
 from gpfl_drake.experiments import check_fits_in_memory
-from gpfl_drake.mismatch.ablation import check_scenarios, run_ablation, run_targets
+from gpfl_drake.gp_model import FILE_KERNELS, KERNELS
+from gpfl_drake.mismatch.ablation import TARGET_VARIANTS, check_scenarios, run_ablation, run_targets
 from gpfl_drake.mismatch.options import PAYLOAD_FRACTION, PAYLOAD_LIMIT_FACTOR, default_robot, payload_robot
 from gpfl_drake.mismatch.report import write_ablation_report, write_payload_report, write_study_report, write_target_report
 from gpfl_drake.mismatch.study import MismatchConfig, payload_sweep, run_mismatch_study, sweep_masses, with_payload_mass
@@ -63,7 +65,8 @@ def main(argv=None) -> int:
                    help="ω of the FL gains [rad/s] (must hold 100); each at most what the 1 ms loop realises, half the ω at which "
                         "the sampled loop goes unstable (ω·dt = 2/(ζ + √(ζ² + 1))): 236 rad/s at ζ = 2")
     p.add_argument("--low-omega", type=float, default=10.0, help="the compliant ω of the summary table")
-    p.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
+    p.add_argument("--kernels", nargs="+", default=list(KERNELS), choices=list(FILE_KERNELS),
+                   help="GP kernels of the study (default %(default)s; lip: one LIP GP, its search on --subset points)")
     p.add_argument("--train-duration", type=float, default=15.0, help="seconds of training data (100 samples per s)")
     p.add_argument("--test-duration", type=float, default=10.0)
     p.add_argument("--subset", type=int, default=250, help="points for the hyperparameter search")
@@ -76,6 +79,9 @@ def main(argv=None) -> int:
                         "rated payload: 0 to 14 kg on the iiwa 14)")
     p.add_argument("--ablation", action="store_true", help="only the ablation of the levers (ablation.json, mismatch_ablation.png)")
     p.add_argument("--targets", action="store_true", help="only the chosen model against nominal FL on both scenarios (targets.json)")
+    p.add_argument("--target-variant", choices=list(TARGET_VARIANTS), default="chosen",
+                   help="--targets with the chosen model (GIP residual; targets.json) or a LIP residual on the same data "
+                        "(targets-lip.json, mismatch_targets-lip.png)")
     p.add_argument("--cache", type=Path, default=Path("cache/mismatch"), help="data sets and models of --ablation/--targets")
     p.add_argument("--out", type=Path, default=Path("out/mismatch"))
     p.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
@@ -127,7 +133,9 @@ def main(argv=None) -> int:
         if args.ablation:
             print(write_ablation_report(run_ablation(args.out, args.cache, plant=plant_options, progress=progress), args.out))
         if args.targets:
-            print(write_target_report(run_targets(args.out, args.cache, plant=plant_options, progress=progress), args.out))
+            name = "targets" if args.target_variant == "chosen" else f"targets-{args.target_variant}"
+            record = run_targets(args.out, args.cache, TARGET_VARIANTS[args.target_variant], plant=plant_options, progress=progress, name=name)
+            print(write_target_report(record, args.out, name))
         return 0
     print(write_study_report(run_mismatch_study(config, progress), args.out))
     if args.payload_sweep:

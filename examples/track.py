@@ -21,6 +21,7 @@ from pydrake.geometry import StartMeshcat
 
 from gpfl_drake.app.cli import add_robot_argument, configure_logging, plant_from_args
 from gpfl_drake.app.controllers import EXPERIMENTS, GP_CONTROLLERS, OPT_IN_CONTROLLERS
+from gpfl_drake.gp_model import FILE_KERNELS, KERNELS
 from gpfl_drake.app.learning import add_learning_arguments, learning_from_args, load_or_collect, load_or_train
 from gpfl_drake.experiments import TrackingConfig, check_fits_in_memory
 from gpfl_drake.paper.report import write_tracking_report
@@ -31,7 +32,8 @@ from gpfl_drake.validation import writable_folder
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--kernels", nargs="+", default=["se", "gip"], choices=["se", "gip"])
+    p.add_argument("--kernels", nargs="+", default=list(KERNELS), choices=list(FILE_KERNELS),
+                   help="GP kernels (default %(default)s; lip: the LIP model, LearningConfig's lip_* settings)")
     p.add_argument("--controllers", nargs="+", default=list(GP_CONTROLLERS), choices=[*GP_CONTROLLERS, *OPT_IN_CONTROLLERS])
     p.add_argument("--experiments", nargs="+", default=list(EXPERIMENTS), choices=list(EXPERIMENTS))
     p.add_argument("--exact-only", action="store_true", help="run only the exact-model baseline (no GP training)")

@@ -36,6 +36,12 @@ def test_keys_change_with_what_changes_the_result():
     # a model depends on everything, and on the robot
     assert base.model_key("gip", "fp") != LearningConfig(duration=1.0, subset_size=80, max_iterations=3).model_key("gip", "fp")
     assert base.model_key("gip", "fp") != base.model_key("se", "fp") != base.model_key("se", "other")
+    # the LIP model's settings make the LIP model only; the per-joint search's do not make it
+    lip = LearningConfig(duration=1.0, subset_size=40, max_iterations=3, lip_points=300)
+    assert lip.model_key("gip", "fp") == base.model_key("gip", "fp") and lip.model_key("se", "fp") == base.model_key("se", "fp")
+    assert lip.model_key("lip", "fp") != base.model_key("lip", "fp")
+    assert LearningConfig(duration=1.0, subset_size=80, max_iterations=9).model_key("lip", "fp") == base.model_key("lip", "fp")
+    assert LearningConfig(duration=1.0, subset_size=40, max_iterations=3, friction=False).model_key("lip", "fp") != base.model_key("lip", "fp")
 
 
 def test_data_set_is_cached_reused_and_recollected_when_unusable(tmp_path, monkeypatch, caplog):
@@ -98,6 +104,29 @@ def test_model_is_cached_reused_and_retrained_when_unusable(tmp_path, monkeypatc
         load_or_train(SMALL, "rbf", train, tmp_path)
 
 
+def test_the_lip_model_trains_on_its_share_of_the_data_with_its_own_search_and_is_cached(tmp_path, monkeypatch):
+    config = LearningConfig(duration=1.0, subset_size=40, max_iterations=3, lip_points=30, lip_subset=12, lip_iterations=2)
+    train = load_or_collect(config, "train", tmp_path)
+    assert len(train) > config.lip_points
+    model = load_or_train(config, "lip", train, tmp_path, progress=False)
+    (path,) = tmp_path.glob("model-lip-*.npz")
+    assert model.kernel_name == "lip" and model.info["num_points"] == 30
+    assert model.info["options"]["subset_size"] == 12 and model.info["options"]["max_iterations"] == 2
+    assert model.info["options"]["selection_size"] == 0
+    rows = [np.flatnonzero(np.all(train.X == x, axis=1)) for x in model.posterior.X]  # every point is one of the training set's
+    assert all(len(r) == 1 for r in rows) and len({int(r[0]) for r in rows}) == 30
+    with monkeypatch.context() as m:
+        forbid(m, "train_inverse_dynamics")
+        cached = load_or_train(config, "lip", train, tmp_path)
+    np.testing.assert_array_equal(cached.posterior.alpha, model.posterior.alpha)
+    # a LIP file in this place trained on another number of points is not used
+    fewer = LearningConfig(duration=1.0, subset_size=40, max_iterations=3, lip_points=20, lip_subset=12, lip_iterations=2)
+    path.write_bytes(load_or_train(fewer, "lip", train, None, progress=False).save(tmp_path / "other.npz").read_bytes())
+    with pytest.warns(RuntimeWarning, match="trained on 20 points, asked 30"):
+        again = load_or_train(config, "lip", train, tmp_path, progress=False)
+    assert again.info["num_points"] == 30
+
+
 def test_evaluate_model_scores_the_test_set(tmp_path):
     train = load_or_collect(SMALL, "train", None)
     test = load_or_collect(SMALL, "test", None)
@@ -120,7 +149,8 @@ def test_command_line_defaults_are_learning_config_defaults_and_bad_values_name_
     assert learning.learning_from_args(given) == LearningConfig(amplitude=0.3, amplitude_measure="std", limit_margin=0.2, friction=False)
     for argv, flag in ((["--limit-margin", "-0.1"], "--limit-margin"), (["--train-amplitude", "0"], "--train-amplitude"),
                        (["--subset", "1"], "--subset"), (["--candidates", "0"], "--candidates"),
-                       (["--selection-size", "1"], "--selection-size")):
+                       (["--selection-size", "1"], "--selection-size"), (["--lip-points", "1"], "--lip-points"),
+                       (["--lip-iterations", "0"], "--lip-iterations")):
         with pytest.raises(ValueError, match=f"^{flag} "):
             learning.learning_from_args(parser.parse_args(argv))
     # settings valid together but not alone: one search needs no selection set

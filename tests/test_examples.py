@@ -39,13 +39,15 @@ def test_track_runs_every_controller_and_writes_its_outputs(tmp_path, capsys):
     assert report["config"]["duration"] == 0.05 and len(report["config"]["frequencies"]) == N
 
 
-def test_learn_scores_both_kernels_and_writes_its_outputs(tmp_path, capsys):
+def test_learn_scores_every_kernel_and_writes_its_outputs(tmp_path, capsys):
     out = tmp_path / "learn"
-    assert load("learn").main(["--out", str(out), *QUICK]) == 0
+    lip = ["--lip-points", "40", "--lip-subset", "12", "--lip-iterations", "2"]
+    assert load("learn").main(["--out", str(out), "--kernels", "se", "gip", "lip", *lip, *QUICK]) == 0
     printed = capsys.readouterr().out
-    assert "| SE (ours) |" in printed and "| GIP (paper) |" in printed
+    assert "| SE (ours) |" in printed and "| GIP (paper) |" in printed and "| LIP (ours) |" in printed
+    assert "LIP (paper)" not in printed  # the paper has no LIP
     report = json.loads((out / "nmse.json").read_text())
-    assert set(report["models"]) == {"se", "gip"}
+    assert set(report["models"]) == {"se", "gip", "lip"} and "paper_nmse_percent" not in report["models"]["lip"]
     assert all(len(m["nmse_percent"]) == N for m in report["models"].values())
     assert (out / "abs_errors_boxplot.png").stat().st_size > 10_000
 

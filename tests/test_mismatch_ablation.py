@@ -54,7 +54,8 @@ def test_matched_noise_has_the_reference_familys_spread():
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"protocol": "chirp"}, "Variant.protocol must be one of"),
-    ({"kernel": "rbf"}, "kernel must be 'se' or 'gip'"),
+    ({"kernel": "rbf"}, r"kernel must be one of \('se', 'gip', 'lip'\)"),
+    ({"samples": 200, "points": 201}, "points must be None or an integer from 2 to samples"),
     ({"law": "ff_pd"}, "law 'fl' or 'fl_dce'"),
     ({"protocol": "reference", "samples": 1200}, "multiple of 500"),
     ({"samples": 0}, "positive multiple of 1"),
@@ -96,6 +97,21 @@ def test_other_training_defaults_give_another_model_key(monkeypatch):
     assert {k: v for k, v in after.items() if k != "training"} == {k: v for k, v in before.items() if k != "training"}
     monkeypatch.setattr(ablation, "SEARCH_REVISION", ablation.SEARCH_REVISION + 1)  # a change of the search the fields do not show
     assert variant.model_key()["training"]["revision"] == after["training"]["revision"] + 1
+
+
+def test_a_lip_residual_trains_on_its_points_with_one_search_and_is_served_from_the_cache(tmp_path, monkeypatch):
+    variant = Variant("tiny lip", "test", protocol="paper", samples=200, kernel="lip", residual=True, subset=16, iterations=2, points=50)
+    assert variant.training_options().selection_size == 0 and variant.model_key()["points"] == 50
+    assert "points" not in CHOSEN.model_key()  # the variants without it keep their keys
+    cache = Cache(tmp_path)
+    robot = TrueRobot(payload=Payload.solid_cylinder(2.0, 0.05, 0.15, com=(0.0, 0.0, 0.12)))
+    model, fingerprint = cache.model(variant, robot)
+    assert model.residual.kernel_name == "lip" and model.residual.info["num_points"] == 50
+    data = cache.data(variant, robot)
+    assert len(data) == 200 and fingerprint == data.plant_fingerprint
+    monkeypatch.setattr(ablation, "train_inverse_dynamics", lambda *a, **k: pytest.fail("the cached LIP model was trained again"))
+    again, _ = cache.model(variant, robot)
+    np.testing.assert_array_equal(again.residual.posterior.alpha, model.residual.posterior.alpha)
 
 
 def test_the_cache_keys_carry_the_robot_and_the_iiwa14_scenarios_are_refused_elsewhere(tmp_path):

@@ -12,7 +12,8 @@ import pytest
 
 from gpfl_drake.mismatch.options import Payload, TrueRobot, default_robot, payload_cylinder, payload_robot
 from gpfl_drake.mismatch.report import write_payload_report
-from gpfl_drake.mismatch.study import FF_PD, NOMINAL, ORACLE, MismatchConfig, payload_sweep, sweep_masses, with_payload_mass
+from gpfl_drake.mismatch.study import FF_PD, NOMINAL, ORACLE, MismatchConfig, collect, learn, payload_sweep, sweep_masses, with_payload_mass
+from gpfl_drake.mismatch.world import nominal_model
 from gpfl_drake.plant import PlantOptions
 from gpfl_drake.robot import load_robot
 from helpers import assert_png
@@ -48,6 +49,21 @@ def test_example_runs_every_controller_and_writes_its_tables_and_figure(tmp_path
     assert report["config"]["robot"] == json.loads(json.dumps(default_robot().to_dict()))
     assert PlantOptions.from_dict(report["config"]["plant"]) == PlantOptions()  # the robot is in the record
     assert_png(out / "steady_state_vs_omega.png")
+
+
+def test_the_study_learns_lip_black_box_and_residual_with_one_search():
+    config = MismatchConfig(**{**TINY, "kernels": ("lip",), "subset_size": 12})
+    train, _ = collect(config, progress=False)
+    models = learn(config, train, nominal_model(config.plant))
+    assert set(models) == {("lip", "black-box"), ("lip", "residual")}
+    black_box, residual = models["lip", "black-box"], models["lip", "residual"].residual
+    for gp in (black_box, residual):
+        assert gp.kernel_name == "lip" and gp.info["num_points"] == len(train)
+        assert gp.info["options"]["selection_size"] == 0 and gp.info["options"]["subset_size"] == 12
+    # the residual GP learned τ − τ_nom, not τ: its targets are the data's torques less the nominal model's
+    nominal = nominal_model(config.plant)
+    expected = train.tau - np.array([nominal.inverse_dynamics(q, v, a) for q, v, a in zip(train.q, train.v, train.vdot)])
+    np.testing.assert_allclose(residual.posterior.Y.T, expected, rtol=1e-9, atol=1e-9)
 
 
 def test_payload_sweep_learns_and_tracks_on_each_robot(tmp_path):

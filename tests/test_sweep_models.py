@@ -10,7 +10,7 @@ import pytest
 from gpfl_drake.plant import make_controller_plant, plant_fingerprint
 from gpfl_drake.sweep import models
 from gpfl_drake.sweep.models import kernel_compilations, load_model, model_path, prepare_models
-from gpfl_drake.sweep.spec import load_spec
+from gpfl_drake.sweep.spec import load_spec, parse_spec
 from gpfl_drake.sweep.tasks import expand
 
 TINY = Path(__file__).resolve().parents[1] / "sweeps" / "tiny.toml"
@@ -36,6 +36,16 @@ def test_each_model_is_trained_once_and_then_found_in_the_cache(cache, monkeypat
     assert {p: Path(p).stat().st_mtime_ns for p in paths.values()} == stamps  # reused, not written again
     for (kernel, learning), path in paths.items():
         assert Path(path) == model_path(learning, kernel, cache)
+
+
+def test_a_lip_task_gets_a_lip_model_trained_with_the_lip_settings(tmp_path):
+    spec = parse_spec({"name": "lip", "learning": {"duration": 1.0, "lip_points": 40, "lip_subset": 12, "lip_iterations": 2},
+                       "tracking": {"duration": 0.2, "transient": 0.1},
+                       "grid": {"controllers": ["GP-FL"], "kernels": ["lip"], "experiments": ["no_error"]}})
+    ((kernel, learning), path), = prepare_models(expand(spec), tmp_path, progress=False).items()
+    model = load_model(path, plant_fingerprint(make_controller_plant(learning.plant)))
+    assert kernel == "lip" and model.kernel_name == "lip" and model.info["num_points"] == 40
+    assert (model.info["options"]["subset_size"], model.info["options"]["max_iterations"]) == (12, 2)
 
 
 def test_a_model_is_loaded_once_per_process_and_again_when_its_file_changes(cache, tmp_path):

@@ -42,6 +42,12 @@ def test_ids_are_stable_and_follow_every_setting():
     changed = [replace(task, reference_seed=7), replace(task, omega=50.0), replace(task, mismatch="other"),
                replace(task, learning=replace(task.learning, amplitude=0.6)), replace(task, transient=0.2)]
     assert len({task.task_id, *(t.task_id for t in changed)}) == 6
+    # a setting that does not make the task's model does not change its id, and the config it records omits it
+    assert replace(task, learning=replace(task.learning, lip_points=123)).task_id == task.task_id
+    assert "lip_points" not in task.config()["learning"]
+    lip = replace(task, kernel="lip")
+    assert replace(lip, learning=replace(lip.learning, lip_points=123)).task_id != lip.task_id
+    assert replace(lip, learning=replace(lip.learning, subset_size=77)).task_id == lip.task_id
 
 
 def test_overlapping_grids_share_their_tasks():

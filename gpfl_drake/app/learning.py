@@ -21,10 +21,11 @@ from gpfl_drake import __version__
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.data import DataFileError, InverseDynamicsDataset
 from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
-from gpfl_drake.gp_model import KERNELS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
+from gpfl_drake.gp_model import FILE_KERNELS, KERNELS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
 from gpfl_drake.kernels import gip_terms
 from gpfl_drake.metrics import nmse_percent
 from gpfl_drake.plant import PlantOptions, joint_names, make_controller_plant, plant_fingerprint
+from gpfl_drake.validation import integer
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +84,17 @@ class LearningConfig:
         points (default 1000) on which each joint's noise is chosen by marginal likelihood (and the
         search, with several), :class:`~gpfl_drake.gp.TrainingOptions`; docs/fidelity.md.
     friction : bool
-        GIP with the linear viscous-friction term.
+        GIP and LIP with the linear viscous-friction term.
+    lip_points, lip_subset, lip_iterations : int
+        The LIP model (:mod:`gpfl_drake.lip_model`, one GP over all joints): its posterior on
+        ``lip_points`` training points drawn at random with the training seed (all of them when the
+        set is smaller), its hyperparameters by ``lip_iterations`` L-BFGS iterations on a
+        ``lip_subset``-point subset of those. LIP's Gram matrix is ``n · lip_points`` square (the
+        whole 5,000-point set: 9.8 GB for 7 joints) and its control step grows with the points
+        (benchmarks/README.md, LIP on the control step: 500 keep the 1 kHz step's p99 under 0.5 ms,
+        5,000 do not). The per-joint search fields above (``subset_size`` to
+        ``select_noise``) do not apply to LIP. Default 500, 200, 100 (docs/fidelity.md, LIP against
+        GIP).
     plant : PlantOptions
         The robot (``plant.robot``) and its modelling options.
     """
@@ -102,6 +113,9 @@ class LearningConfig:
     selection_size: int = TrainingOptions.selection_size
     select_noise: bool = TrainingOptions.select_noise
     friction: bool = True
+    lip_points: int = 500
+    lip_subset: int = 200
+    lip_iterations: int = 100
     plant: PlantOptions = PlantOptions()
 
     def __post_init__(self):
@@ -114,10 +128,18 @@ class LearningConfig:
         for seed in (self.train_seed, self.test_seed):
             self.collection(seed)
         self.training_options()
+        integer(self.lip_points, "LearningConfig.lip_points", minimum=2)
+        integer(self.lip_subset, "LearningConfig.lip_subset", minimum=2)
+        integer(self.lip_iterations, "LearningConfig.lip_iterations", minimum=1)
         if not isinstance(self.friction, bool):
             raise TypeError(f"LearningConfig.friction must be True or False, got {self.friction!r}")
 
-    def training_options(self) -> TrainingOptions:
+    def training_options(self, kernel: str = "gip") -> TrainingOptions:
+        """The hyperparameter search of ``kernel``'s model: the per-joint search fields for SE and
+        GIP, the ``lip_*`` fields for LIP (one search, no selection step)."""
+        if kernel == "lip":
+            return TrainingOptions(subset_size=min(self.lip_subset, self.lip_points), max_iterations=self.lip_iterations,
+                                   seed=self.train_seed, selection_size=0)
         return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed,
                                per_output=self.per_output, candidates=self.candidates, selection_size=self.selection_size,
                                select_noise=self.select_noise)
@@ -132,10 +154,35 @@ class LearningConfig:
         seed = {"train": self.train_seed, "test": self.test_seed}[which]
         return digest({"collection": self.collection(seed).to_meta(), "which": which, "version": __version__, "excitation": EXCITATION})
 
+    def settings(self, kernel: str | None) -> dict:
+        """The configuration as plain values, less the fields that do not make ``kernel``'s model
+        (the ``lip_*`` fields for SE, GIP and None, the per-joint search fields for LIP): what the
+        cache keys and sweep task ids hash."""
+        out = {**asdict(self), "plant": self.plant.to_dict()}
+        return {k: v for k, v in out.items() if k not in self.fields_not_of(kernel)}
+
+    @staticmethod
+    def fields_not_of(kernel: str | None) -> tuple:
+        """The fields that do not make ``kernel``'s model (see :meth:`settings`)."""
+        return SEARCH_FIELDS if kernel == "lip" else LIP_FIELDS
+
     def model_key(self, kernel: str, fingerprint: str) -> str:
-        """Cache key of a fitted model: the whole configuration, the robot and the library version."""
-        return digest({"config": {**asdict(self), "plant": self.plant.to_dict()}, "kernel": kernel, "fingerprint": fingerprint,
+        """Cache key of a fitted model: the configuration that makes it (:meth:`settings`), the
+        robot and the library version."""
+        return digest({"config": self.settings(kernel), "kernel": kernel, "fingerprint": fingerprint,
                        "version": __version__, "excitation": EXCITATION, "training": SEARCH_REVISION})
+
+    def training_set(self, kernel: str, train: InverseDynamicsDataset) -> InverseDynamicsDataset:
+        """The points ``kernel``'s model is trained on: all of ``train`` for SE and GIP; for LIP
+        ``lip_points`` of them drawn at random with the training seed (in time order)."""
+        if kernel != "lip" or len(train) <= self.lip_points:
+            return train
+        return train.subset(np.sort(np.random.default_rng(self.train_seed).choice(len(train), self.lip_points, replace=False)))
+
+
+#: LearningConfig fields of the LIP model only, and of the per-joint (SE, GIP) search only.
+LIP_FIELDS = ("lip_points", "lip_subset", "lip_iterations")
+SEARCH_FIELDS = ("subset_size", "max_iterations", "per_output", "candidates", "selection_size", "select_noise")
 
 
 #: The learning settings on the command line (``examples/track.py``, ``examples/learn.py``): flag →
@@ -152,6 +199,9 @@ OPTIONS = {
     "--iterations": ("max_iterations", int, "iterations of the hyperparameter search"),
     "--candidates": ("candidates", int, "hyperparameter searches per joint, each on its own subset"),
     "--selection-size": ("selection_size", int, "other training points on which each joint's search and noise are chosen"),
+    "--lip-points": ("lip_points", int, "training points of the LIP model's posterior"),
+    "--lip-subset": ("lip_subset", int, "points for the LIP model's hyperparameter search"),
+    "--lip-iterations": ("lip_iterations", int, "iterations of the LIP model's hyperparameter search"),
 }
 
 
@@ -232,9 +282,13 @@ def _model_mismatch(model: GPInverseDynamics, config: LearningConfig, kernel: st
     if model.kernel_name != kernel:
         return f"kernel {model.kernel_name!r}, asked {kernel!r}"
     gip = gip_terms(model.posterior.kernel)
-    if gip is not None and (gip[1] is not None) != config.friction:
-        return "with the friction term" if gip[1] is not None else "without the friction term"
-    asked = {k: v for k, v in vars(config.training_options()).items() if k != "verbose"}
+    friction = gip[1] is not None if gip is not None else getattr(model.posterior.kernel, "friction", None)
+    if friction is not None and friction != config.friction:
+        return "with the friction term" if friction else "without the friction term"
+    points, asked_points = model.info.get("num_points"), len(config.training_set(kernel, train))
+    if points is not None and points != asked_points:
+        return f"trained on {points} points, asked {asked_points}"
+    asked = {k: v for k, v in vars(config.training_options(kernel)).items() if k != "verbose"}
     recorded = {k: v for k, v in dict(model.info.get("options") or {}).items() if k != "verbose"}
     if _json(recorded) != _json(asked):
         differ = sorted(k for k in set(asked) | set(recorded) if _json(asked.get(k)) != _json(recorded.get(k)))
@@ -248,9 +302,10 @@ def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDat
                   progress: bool | None = None) -> GPInverseDynamics:
     """A fitted model for ``kernel``, from ``cache_dir`` when present: checked against the plant's
     fingerprint and against the training configuration the file records (another kernel, friction
-    term, training options or data collection is trained anew, with a warning)."""
-    if kernel not in KERNELS:
-        raise ValueError(f"unknown kernel {kernel!r}; choose from {KERNELS}")
+    term, number of points, training options or data collection is trained anew, with a warning).
+    LIP trains on :meth:`LearningConfig.training_set`'s ``lip_points`` of ``train``."""
+    if kernel not in FILE_KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose from {FILE_KERNELS}")
     fingerprint = plant_fingerprint(make_controller_plant(config.plant))
     path = Path(cache_dir) / f"model-{kernel}-{config.model_key(kernel, fingerprint)}.npz" if cache_dir else None
     if path is not None and path.is_file():
@@ -263,10 +318,12 @@ def load_or_train(config: LearningConfig, kernel: str, train: InverseDynamicsDat
                           RuntimeWarning, stacklevel=2)
         except ModelFileError as exc:
             log.info(f"cached model unusable, training anew: {exc}")
-    log.info(f"training the {kernel.upper()} model ({len(train)} points; hyperparameters on {config.subset_size})")
+    data, options = config.training_set(kernel, train), config.training_options(kernel)
+    log.info(f"training the {kernel.upper()} model ({len(data)} points; hyperparameters on {min(options.subset_size, len(data))})")
     start = time.perf_counter()
-    options = config.training_options() if progress is not False else replace(config.training_options(), verbose=False)
-    model = train_inverse_dynamics(train, kernel, options=options, friction=config.friction)
+    if progress is False:
+        options = replace(options, verbose=False)
+    model = train_inverse_dynamics(data, kernel, options=options, friction=config.friction)
     model.info["train_seconds"] = time.perf_counter() - start
     log.info(f"  {kernel.upper()} trained in {model.info['train_seconds']:.1f} s")
     if path is not None:
@@ -281,14 +338,16 @@ def evaluate_model(model: GPInverseDynamics, test: InverseDynamicsDataset) -> di
 
 
 def run_learning(config: LearningConfig, kernels=KERNELS, cache_dir: Path | None = None, progress: bool | None = None):
-    """The whole experiment: training and test sets, one model per kernel, their evaluation.
+    """The whole experiment: training and test sets, one model per kernel (``"se"``, ``"gip"``,
+    ``"lip"``), their evaluation.
 
-    Returns ``(models, evaluations, train)``: ``{kernel: GPInverseDynamics}``, ``{kernel:
-    evaluate_model(...)}`` and the training set.
+    Returns ``(models, evaluations, train)``: ``{kernel: GPInverseDynamics}`` (LIP: a
+    :class:`~gpfl_drake.lip_model.LIPInverseDynamics`), ``{kernel: evaluate_model(...)}`` and the
+    training set.
     """
-    unknown = [k for k in kernels if k not in KERNELS]
+    unknown = [k for k in kernels if k not in FILE_KERNELS]
     if isinstance(kernels, str) or unknown:
-        raise ValueError(f"kernels must be a sequence from {KERNELS}, got {kernels!r}")
+        raise ValueError(f"kernels must be a sequence from {FILE_KERNELS}, got {kernels!r}")
     train = load_or_collect(config, "train", cache_dir, progress)
     test = load_or_collect(config, "test", cache_dir, progress)
     models = {k: load_or_train(config, k, train, cache_dir, progress) for k in kernels}

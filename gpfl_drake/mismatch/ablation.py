@@ -30,7 +30,7 @@ from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.data import InverseDynamicsDataset
 from gpfl_drake.experiments import TrackingConfig, run_tracking
 from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
-from gpfl_drake.gp_model import GPInverseDynamics, train_inverse_dynamics
+from gpfl_drake.gp_model import FILE_KERNELS, GPInverseDynamics, train_inverse_dynamics
 from gpfl_drake.mismatch.coverage import EXCITATION_SEEDS, ReferenceExcitation, collect_on_references, distance_to_task, task_states
 from gpfl_drake.mismatch.options import SCENARIOS, TrueRobot
 from gpfl_drake.mismatch.study import NOMINAL, ORACLE, steady_state
@@ -81,12 +81,17 @@ class Variant:
         One of :data:`PROTOCOLS`.
     samples : int
         Training samples (``samples / 100`` s of PD data; or ``samples / 500`` references of 5 s).
-    kernel : {"se", "gip"}
+    kernel : {"se", "gip", "lip"}
+        ``"lip"``: one LIP GP over all joints (:mod:`gpfl_drake.lip_model`: one search on
+        ``subset`` points, no selection step).
     residual : bool
         GP on ``τ − τ_nom`` over the URDF's model (:mod:`gpfl_drake.residual`), else on ``τ``.
     law : {"fl", "fl_dce"}
     subset, iterations : int
         Points and L-BFGS iterations of the hyperparameter search.
+    points : int or None
+        The posterior's points: that many of the ``samples`` drawn at random with the training seed
+        (LIP's Gram matrix is ``n · points`` square); None: all of them.
     """
 
     name: str
@@ -98,12 +103,15 @@ class Variant:
     law: str = "fl_dce"
     subset: int = 250
     iterations: int = 50
+    points: int | None = None
 
     def __post_init__(self):
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"Variant.protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
-        if self.kernel not in ("se", "gip") or self.law not in ("fl", "fl_dce"):
-            raise ValueError(f"Variant {self.name!r}: kernel must be 'se' or 'gip', law 'fl' or 'fl_dce'")
+        if self.kernel not in FILE_KERNELS or self.law not in ("fl", "fl_dce"):
+            raise ValueError(f"Variant {self.name!r}: kernel must be one of {FILE_KERNELS}, law 'fl' or 'fl_dce'")
+        if self.points is not None and not (isinstance(self.points, int) and 2 <= self.points <= self.samples):
+            raise ValueError(f"Variant {self.name!r}: points must be None or an integer from 2 to samples ({self.samples}), got {self.points!r}")
         per = 5 * RATE if self.protocol == "reference" else 1
         if self.samples < per or self.samples % per:
             raise ValueError(f"Variant {self.name!r}: samples must be a positive multiple of {per} for protocol {self.protocol!r}")
@@ -116,14 +124,28 @@ class Variant:
     def data_key(self) -> dict:
         return {"protocol": self.protocol, "samples": self.samples}
 
+    def to_dict(self) -> dict:
+        """The fields as the records hold them (``points`` only when set, so that the records of
+        variants without it keep their settings)."""
+        return {k: v for k, v in asdict(self).items() if not (k == "points" and v is None)}
+
     def training_options(self) -> TrainingOptions:
-        """The hyperparameter search: the variant's subset and iterations, the library's other defaults."""
-        return TrainingOptions(subset_size=self.subset, max_iterations=self.iterations, seed=TRAIN_SEED, verbose=False)
+        """The hyperparameter search: the variant's subset and iterations, the library's other defaults
+        (for LIP: one search, no selection step)."""
+        lip = {"selection_size": 0} if self.kernel == "lip" else {}
+        return TrainingOptions(subset_size=self.subset, max_iterations=self.iterations, seed=TRAIN_SEED, verbose=False, **lip)
 
     def model_key(self) -> dict:
         """What the variant's model depends on, the whole search included: a change of the library's
         training defaults gives another key (a model trained before is not reused)."""
-        return {**self.data_key(), "kernel": self.kernel, "residual": self.residual, "training": training_key(self.training_options())}
+        points = {} if self.points is None else {"points": self.points}
+        return {**self.data_key(), "kernel": self.kernel, "residual": self.residual, "training": training_key(self.training_options()), **points}
+
+    def training_set(self, data: InverseDynamicsDataset) -> InverseDynamicsDataset:
+        """The points the variant's GP is trained on (:attr:`points` of ``data``, in time order)."""
+        if self.points is None or self.points >= len(data):
+            return data
+        return data.subset(np.sort(np.random.default_rng(TRAIN_SEED).choice(len(data), self.points, replace=False)))
 
 
 def training_key(options: TrainingOptions) -> dict:
@@ -150,6 +172,12 @@ ABLATION = (
 
 #: The variant :func:`run_targets` runs (chosen on the default scenario's ablation, docs/mismatch.md).
 CHOSEN = ABLATION[7]
+#: The chosen variant's data with a LIP residual: its posterior on 1,000 of the 5,000 samples (LIP's
+#: Gram matrix is 7 × 1,000 square), the search of the LIP study (200 points, 100 iterations).
+LIP_RESIDUAL = Variant("reference-like, LIP residual, 1,000 points", "kernel", protocol="reference", samples=5000, kernel="lip",
+                       subset=200, iterations=100, points=1000)
+#: The variants ``examples/mismatch.py --targets`` can run, by the name of ``--target-variant``.
+TARGET_VARIANTS = {"chosen": CHOSEN, "lip": LIP_RESIDUAL}
 
 
 def _digest(*parts) -> str:
@@ -196,6 +224,7 @@ class Cache:
             gp = GPInverseDynamics.load(path, expected_fingerprint=fingerprint)
         else:
             options = variant.training_options()
+            data = variant.training_set(data)
             target = residual_dataset(data, self.nominal) if variant.residual else data
             gp = train_inverse_dynamics(target, variant.kernel, options=options)
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -296,7 +325,7 @@ def run_ablation(out, cache_folder, variants=ABLATION, seeds=SEEDS, horizon: flo
             learned = time.perf_counter() - start
             runs = evaluate(controller_factory(model, variant.law, fingerprint, variant.label), robot, OMEGAS, ("no_error",), seeds,
                             horizon, cache.plant, shown)
-            record["rows"][variant.name] = {"variant": asdict(variant), "label": variant.label, "runs": runs,
+            record["rows"][variant.name] = {"variant": variant.to_dict(), "label": variant.label, "runs": runs,
                                             "learning_seconds": learned, "num_train": variant.samples}
             _save(path, record)
     states = task_states(seeds, horizon, plant=cache.plant)
@@ -309,15 +338,17 @@ def run_ablation(out, cache_folder, variants=ABLATION, seeds=SEEDS, horizon: flo
 
 
 def run_targets(out, cache_folder, variant: Variant = CHOSEN, seeds=SEEDS, horizon: float = 5.0, plant: PlantOptions = PlantOptions(),
-                progress=None) -> dict:
-    """The chosen variant and nominal FL (and the oracle), learned anew on each scenario's robot, in
-    both experiments at ω = 10 and 25 on ``seeds``, on the robot of ``plant`` (:func:`check_scenarios`);
-    written (and resumed from) ``out/targets.json``."""
+                progress=None, name: str = "targets") -> dict:
+    """The chosen variant (or another, such as :data:`LIP_RESIDUAL`) and nominal FL (and the oracle),
+    learned anew on each scenario's robot, in both experiments at ω = 10 and 25 on ``seeds``, on the
+    robot of ``plant`` (:func:`check_scenarios`); written (and resumed from) ``out/<name>.json``."""
     check_scenarios(plant)
-    settings = {"variant": asdict(variant), "training": training_key(variant.training_options()),
+    if not name or "/" in name or name.startswith("."):
+        raise ValueError(f"run_targets: name must be a plain file stem, got {name!r}")
+    settings = {"variant": variant.to_dict(), "training": training_key(variant.training_options()),
                 "scenarios": {k: f().to_dict() for k, f in SCENARIOS.items()}, "plant": plant.to_dict(), "omegas": list(OMEGAS),
                 "seeds": list(seeds), "horizon": horizon, "experiments": list(EXPERIMENTS)}
-    path = Path(out) / "targets.json"
+    path = Path(out) / f"{name}.json"
     record = _load(path, settings)
     cache = Cache(cache_folder, plant, progress=progress)
     todo = [name for name in SCENARIOS if name not in record["rows"]]

@@ -279,9 +279,10 @@ def write_ablation_report(record: dict, out) -> str:
         coverage_table(record)
 
 
-def write_target_report(record: dict, out) -> str:
+def write_target_report(record: dict, out, name: str = "targets") -> str:
+    """The per-seed figure ``out/mismatch_<name>.png`` and the table (returned)."""
     out = Path(out)
-    target_figure(record, out / "mismatch_targets.png")
+    target_figure(record, out / f"mismatch_{name}.png")
     return "Targets (worst over seeds " + ", ".join(map(str, record["settings"]["seeds"])) + "): max |e| for t > 1 s [deg]\n" + \
         target_table(record)
 

@@ -34,7 +34,7 @@ from gpfl_drake.app.threads import limited_threads
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.experiments import TrackingConfig, run_tracking
 from gpfl_drake.gp import TrainingOptions
-from gpfl_drake.gp_model import KERNELS, train_inverse_dynamics
+from gpfl_drake.gp_model import FILE_KERNELS, KERNELS, train_inverse_dynamics
 from gpfl_drake.metrics import nmse_percent, tracking_metrics
 from gpfl_drake.mismatch.options import Payload, TrueRobot, default_robot, payload_cylinder
 from gpfl_drake.mismatch.world import TrueWorld, check_fits, nominal_model, oracle_model
@@ -74,8 +74,10 @@ class MismatchConfig:
         the joint limits [rad]: the narrow ±0.3 rad data, 0.2 rad clear of the limits (the study's
         own protocol, not the library's default data rule).
     subset_size, max_iterations : int
-        Points and L-BFGS iterations of the hyperparameter search (the paper's job: 500, 200).
+        Points and L-BFGS iterations of the hyperparameter search (the paper's job: 500, 200); for
+        LIP, of its one search (no selection step; its Gram matrix is ``n · subset_size`` square).
     kernels : tuple of str
+        Of ``"se"``, ``"gip"`` (default both) and ``"lip"``; the posterior on all training points.
     omegas : tuple of float
         The ``ω`` of ``Kp = ω² I``, ``Kd = 2ζω I`` at which both experiments run; must hold 100.
     low_omega : float
@@ -115,8 +117,8 @@ class MismatchConfig:
         self.collection(self.test_seed, self.test_duration)
         self.training_options()
         kernels = tuple(self.kernels) if not isinstance(self.kernels, str) else None
-        if not kernels or any(k not in KERNELS for k in kernels):
-            raise ValueError(f"MismatchConfig.kernels must be a sequence from {KERNELS}, got {self.kernels!r}")
+        if not kernels or any(k not in FILE_KERNELS for k in kernels):
+            raise ValueError(f"MismatchConfig.kernels must be a sequence from {FILE_KERNELS}, got {self.kernels!r}")
         object.__setattr__(self, "kernels", kernels)
         omegas = tuple(sorted({real(w, "MismatchConfig.omegas", positive=True) for w in np.atleast_1d(self.omegas)}))
         if 100.0 not in omegas:
@@ -131,8 +133,10 @@ class MismatchConfig:
     def collection(self, seed: int, duration: float) -> CollectionConfig:
         return CollectionConfig(duration=duration, seed=seed, amplitude=self.amplitude, limit_margin=self.limit_margin, plant=self.plant)
 
-    def training_options(self) -> TrainingOptions:
-        return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed, verbose=False)
+    def training_options(self, kernel: str = "gip") -> TrainingOptions:
+        """The hyperparameter search of ``kernel``'s models (LIP: one search, no selection step)."""
+        lip = {"selection_size": 0} if kernel == "lip" else {}
+        return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed, verbose=False, **lip)
 
     def tracking(self, omega: float, experiment: str = "no_error") -> TrackingConfig:
         return TrackingConfig(duration=self.horizon, initial_error=EXPERIMENTS[experiment], seed=self.reference_seed,
@@ -157,9 +161,9 @@ def collect(config: MismatchConfig, robot: TrueRobot | None = None, progress=Non
 
 def learn(config: MismatchConfig, train, nominal, progress=None) -> dict:
     """``{(kernel, form): model}``: every kernel fitted black-box (on ``τ``) and residual (on ``τ − τ_nom``)."""
-    options = config.training_options()
     models = {}
     for kernel in config.kernels:
+        options = config.training_options(kernel)
         for form in FORMS:
             start = time.perf_counter()
             if form == "black-box":

@@ -331,7 +331,7 @@ def nmse_table(evaluations: dict, robot) -> str:
         if len(nmse) != n:
             raise ValueError(f"nmse_table: {kernel} has {len(nmse)} entries, robot {robot.name!r} has {n} joints")
         lines.append(f"| {kernel.upper()} (ours) | " + " | ".join(f"{v:.4f}" for v in nmse) + " |")
-        if paper:
+        if paper and kernel in PAPER_NMSE:  # the paper has SE and GIP, not LIP
             lines.append(f"| {kernel.upper()} (paper) | " + " | ".join(f"{v:.2f}" for v in PAPER_NMSE[kernel]) + " |")
     return "\n".join(lines)
 
@@ -348,7 +348,7 @@ def write_learning_report(config, evaluations: dict, models: dict, out: Path, se
     robot = config.plant.robot
     paper = is_paper_robot(robot)
     report = {"config": repr(config), "models": {
-        kernel: {"nmse_percent": ev["nmse"].tolist(), **({"paper_nmse_percent": list(PAPER_NMSE[kernel])} if paper else {}),
+        kernel: {"nmse_percent": ev["nmse"].tolist(), **({"paper_nmse_percent": list(PAPER_NMSE[kernel])} if paper and kernel in PAPER_NMSE else {}),
                  "train_seconds": models[kernel].info.get("train_seconds"), "iterations": models[kernel].info.get("iterations")}
         for kernel, ev in evaluations.items()}, "seconds": seconds}
     (out / "nmse.json").write_text(json.dumps(report, indent=2))

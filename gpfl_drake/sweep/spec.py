@@ -12,6 +12,7 @@ and the sweep is the union of its grids (``[grid]`` for one, ``[[grid]]`` repeat
     max_iterations = 200                 # L-BFGS iterations
     test_seed = 2
     friction = true                      # GIP with the viscous-friction term
+    lip_points = 500                     # the LIP model's posterior points (kernel "lip")
 
     [tracking]
     duration = 5.0                       # horizon [s]
@@ -30,7 +31,7 @@ and the sweep is the union of its grids (``[grid]`` for one, ``[[grid]]`` repeat
     mismatch = ["none"]                  # model-mismatch scenario (gpfl_drake.sweep.scenarios)
     omegas = [100.0]                     # Kp = ω² I
     controllers = ["exact FL", "GP-FL", "GP-FL-DCE", "FF-PD"]
-    kernels = ["se", "gip"]
+    kernels = ["se", "gip"]              # or "lip"
     experiments = ["no_error", "initial_error"]
 
 An axis left out takes the default shown in :data:`AXES`. The robot is an axis (``robots``), never a
@@ -64,7 +65,7 @@ from pydrake.systems.framework import DiagramBuilder
 from gpfl_drake.app.controllers import EXACT, EXPERIMENTS, GP_CONTROLLERS
 from gpfl_drake.app.learning import LearningConfig
 from gpfl_drake.experiments import TrackingConfig, _available_memory, check_fits_in_memory
-from gpfl_drake.gp_model import KERNELS
+from gpfl_drake.gp_model import FILE_KERNELS, KERNELS
 from gpfl_drake.plant import PlantOptions, joint_limits, make_controller_plant
 from gpfl_drake.robot import DEFAULT_ROBOT, RobotDescription, load_robot
 from gpfl_drake.sweep.scenarios import MISMATCH_SCENARIOS, scenario_world
@@ -137,7 +138,7 @@ AXES = {
     "mismatch": (_names(MISMATCH_SCENARIOS), ("none",)),
     "omegas": (_positive, (100.0,)),
     "controllers": (_names(CONTROLLERS), CONTROLLERS),
-    "kernels": (_names(KERNELS), tuple(KERNELS)),
+    "kernels": (_names(FILE_KERNELS), tuple(KERNELS)),
     "experiments": (_names(tuple(EXPERIMENTS)), tuple(EXPERIMENTS)),
 }
 #: Fixed settings: table → key → check. The gridded LearningConfig fields (train_seed, amplitude,
@@ -145,7 +146,9 @@ AXES = {
 FIXED = {
     "learning": {"duration": _positive, "subset_size": lambda v, n: integer(v, n, minimum=1),
                  "max_iterations": lambda v, n: integer(v, n, minimum=1), "test_seed": _integer, "friction": boolean,
-                 "amplitude_measure": _names(("peak", "std")), "limit_margin": _real},
+                 "amplitude_measure": _names(("peak", "std")), "limit_margin": _real,
+                 "lip_points": lambda v, n: integer(v, n, minimum=2), "lip_subset": lambda v, n: integer(v, n, minimum=2),
+                 "lip_iterations": lambda v, n: integer(v, n, minimum=1)},
     "tracking": {"duration": _positive, "zeta": _positive, "transient": _real},
 }
 _TOP = {"name", "description", "grid", "plant", *FIXED}

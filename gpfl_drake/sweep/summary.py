@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from gpfl_drake.app.controllers import EXPERIMENTS
-from gpfl_drake.gp_model import KERNELS
+from gpfl_drake.gp_model import FILE_KERNELS
 from gpfl_drake.plotting import figure, save
 from gpfl_drake.sweep.spec import CONTROLLERS
 
@@ -68,7 +68,7 @@ def _row_order(row) -> tuple:
     """Experiments, controllers and kernels in the library's order (whatever order the rows arrived in)."""
     c = row["config"]
     return (list(EXPERIMENTS).index(c["experiment"]), CONTROLLERS.index(c["controller"]),
-            -1 if c["kernel"] is None else list(KERNELS).index(c["kernel"]))
+            -1 if c["kernel"] is None else list(FILE_KERNELS).index(c["kernel"]))
 
 
 def _experiments(rows) -> list[str]:

@@ -66,7 +66,10 @@ class Task:
 
     @cached_property
     def _config_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
+        config = asdict(self)
+        if self.learning is not None:  # only the learning settings that make this task's model
+            config["learning"] = {k: v for k, v in config["learning"].items() if k not in LearningConfig.fields_not_of(self.kernel)}
+        return json.dumps(config, sort_keys=True)
 
     def config(self) -> dict:
         """The configuration as plain JSON values (what the id hashes and the row records); a new dict each call."""
