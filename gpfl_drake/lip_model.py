@@ -23,6 +23,7 @@ import time
 import numpy as np
 import torch
 from scipy import optimize
+from scipy.linalg import lapack
 
 from gpfl_drake import npzfile
 from gpfl_drake.dynamics import (
@@ -32,10 +33,14 @@ from gpfl_drake.dynamics import (
     model_inputs,
 )
 from gpfl_drake.fastpath import make_fast_evaluator
-from gpfl_drake.gp import NotPositiveDefiniteError, TrainingOptions, cholesky_with_jitter
+from gpfl_drake.gp import NotPositiveDefiniteError, TrainingOptions
 from gpfl_drake.lip import DTYPE, LIPKernel
 from gpfl_drake.model_file import header as model_header
 from gpfl_drake.progress import bar
+
+#: The largest Cholesky factor a posterior keeps for its covariance and likelihood [bytes]; a larger one
+#: is made again when asked for, so that a model of many points holds only its weights.
+KEEP_FACTOR_BYTES = 2**30
 
 #: Pairs of points whose covariance blocks are built at once (bounds the kernel's intermediates:
 #: about 3 KB per pair at 7 joints).
@@ -90,8 +95,12 @@ class LIPPosterior:
         self._L = None
         if alpha is None:
             L = self.factor()
-            y = torch.from_numpy(self.Y.reshape(-1, 1))
-            alpha = torch.cholesky_solve(y, L).reshape(n, -1).numpy()
+            solved, info = lapack.dpotrs(L.numpy(), self.Y.reshape(-1), lower=1)  # L is column-major: no copy
+            if info != 0:
+                raise np.linalg.LinAlgError(f"LIPPosterior: the solve with the factor of K + Σ failed (LAPACK info {info})")
+            alpha = solved.reshape(n, -1)
+            if L.numel() * 8 > KEEP_FACTOR_BYTES:
+                self._L = None  # a large factor is made again when the covariance or the likelihood needs it
         self.alpha = np.ascontiguousarray(np.asarray(alpha, dtype=float))
         if self.alpha.shape != self.Y.shape:
             raise ValueError(f"LIPPosterior: alpha has shape {self.alpha.shape}, expected {self.Y.shape}")
@@ -113,15 +122,39 @@ class LIPPosterior:
         return K
 
     def factor(self) -> torch.Tensor:
-        """The Cholesky factor of ``K + Σ`` (with the jitter it needed; computed once)."""
-        if self._L is None:
+        """The lower Cholesky factor of ``K + Σ`` (with the jitter it needed), kept when it is at most
+        :data:`KEEP_FACTOR_BYTES`.
+
+        Factored in place (LAPACK ``dpotrf`` on the Gram matrix's own memory), so that the largest
+        array is the Gram matrix itself (``n N`` square: 9.8 GB at N = 5,000 for 7 joints). Where it
+        is not numerically positive definite, the Gram matrix is built again with ``ε · mean(diag)``
+        on its diagonal, ``ε`` growing ×10 from 1e-10 to 1e-4; beyond that
+        :class:`~gpfl_drake.gp.NotPositiveDefiniteError`. The result is a column-major tensor.
+        """
+        if self._L is not None:
+            return self._L
+        extra, eps = 0.0, 1e-10
+        while True:
             K = self.gram()
-            if self.jitter:
-                K.diagonal().add_(self.jitter)
-            L, jitter = cholesky_with_jitter(K[None], what="the LIP Gram matrix K + Σ")
-            self._L = L[0]
-            self.jitter += float(jitter[0])
-        return self._L
+            if self.jitter + extra:
+                K.diagonal().add_(self.jitter + extra)
+            scale = float(K.diagonal().mean())
+            factor, info = lapack.dpotrf(K.numpy().T, lower=1, clean=1, overwrite_a=1)  # the transpose is column-major
+            if info < 0:
+                raise np.linalg.LinAlgError(f"LIPPosterior: LAPACK dpotrf refused argument {-info}")
+            if info == 0:
+                break
+            del K, factor
+            if eps > 1e-4 * (1 + 1e-12):
+                raise NotPositiveDefiniteError("the LIP Gram matrix K + Σ is not positive definite even with jitter 0.0001 × "
+                                               "mean diagonal; the data may contain duplicate inputs with a noise variance near "
+                                               "zero, or non-finite values")
+            extra, eps = eps * scale, eps * 10.0
+        self.jitter += extra
+        L = torch.from_numpy(factor)
+        if L.numel() * 8 <= KEEP_FACTOR_BYTES:
+            self._L = L
+        return L
 
     def mean(self, Xq) -> np.ndarray:
         """Posterior mean torque [M, n] at the rows of ``Xq`` [M, 3n]."""

@@ -89,6 +89,26 @@ def test_log_marginal_likelihood_is_the_gaussian_of_the_gram_matrix(rail):
     np.testing.assert_allclose(posterior.alpha.reshape(-1), np.linalg.solve(G, tau.T.reshape(-1)), rtol=1e-8)
 
 
+def test_a_factor_too_large_to_keep_is_made_again_and_duplicate_inputs_get_jitter(rail, monkeypatch):
+    import gpfl_drake.lip_model as lip_model
+    from gpfl_drake.lip import LIPKernel
+
+    q, v, a, tau = draw(rail, 12, seed=4)
+    X, Y = np.hstack([q, v, a]), tau.T
+    kept = LIPPosterior(LIPKernel(rail["types"]), X, Y, noise_var=np.full(4, 0.5))
+    monkeypatch.setattr(lip_model, "KEEP_FACTOR_BYTES", 0)
+    lean = LIPPosterior(LIPKernel(rail["types"]), X, Y, noise_var=np.full(4, 0.5))
+    assert lean._L is None and kept._L is not None
+    np.testing.assert_array_equal(lean.alpha, kept.alpha)
+    assert lean.log_marginal_likelihood() == kept.log_marginal_likelihood()  # its factor made again, the same
+    # every input twice, with a noise far below round-off: singular without the jitter, which is recorded
+    twice = LIPPosterior(LIPKernel(rail["types"]), np.vstack([X, X]), np.hstack([Y, Y]), noise_var=np.full(4, 1e-300))
+    G = twice.gram().numpy()
+    assert 0 < twice.jitter <= 1e-4 * np.diag(G).mean()
+    G[np.diag_indices_from(G)] += twice.jitter
+    np.testing.assert_allclose(G @ twice.alpha.reshape(-1), np.hstack([Y, Y]).reshape(-1), atol=1e-6 * np.abs(Y).max())
+
+
 def test_a_lip_model_file_loads_as_it_was_written(model, rail, tmp_path):
     path = model.save(tmp_path / "lip.npz")
     loaded = GPInverseDynamics.load(path, expected_fingerprint=model.fingerprint, joint_names=rail["names"])
