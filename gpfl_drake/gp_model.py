@@ -30,6 +30,7 @@ from gpfl_drake.dynamics import (
 from gpfl_drake.fastpath import make_fast_evaluator
 from gpfl_drake.gp import GPPosterior, TrainingOptions, train_posterior
 from gpfl_drake.kernels import GIP, Kernel, SquaredExponential, ViscousFriction, gip_terms, kernel_from_spec, upgrade_spec, velocity_dims
+from gpfl_drake.lip_model import DEFAULT_OPTIONS as LIP_OPTIONS
 from gpfl_drake.lip_model import LIPInverseDynamics, check_model_compatible, train_lip
 from gpfl_drake.model_file import FORMAT, FORMAT_VERSION, INPUT_ORDER, ModelFileError  # noqa: F401  (re-exported)
 from gpfl_drake.model_file import header as model_header
@@ -378,7 +379,7 @@ def train_inverse_dynamics(
     dataset: InverseDynamicsDataset,
     kernel: str = "gip",
     joint_types=None,
-    options: TrainingOptions = TrainingOptions(),
+    options: TrainingOptions | None = None,
     friction: bool = True,
     progress=None,
 ):
@@ -392,9 +393,13 @@ def train_inverse_dynamics(
         ``"lip"``: one GP over all joints with the LIP kernel (:mod:`gpfl_drake.lip_model`; one
         search on one subset, without the selection step: ``options`` must say
         ``selection_size=0``, and its ``subset_size`` sets a Gram matrix ``n · subset_size`` square).
+        Its posterior's Gram matrix is ``n N`` square: 9.8 GB at N = 5,000 for 7 joints.
     joint_types : sequence of "revolute"/"prismatic"
         Needed by GIP; default the data set's :attr:`~gpfl_drake.data.InverseDynamicsDataset.joint_types`,
         else (None there) all revolute.
+    options : TrainingOptions, optional
+        The search; default ``TrainingOptions()`` for SE and GIP,
+        :data:`gpfl_drake.lip_model.DEFAULT_OPTIONS` for LIP.
     friction : bool
         GIP and LIP: add the linear viscous-friction term (see :class:`~gpfl_drake.kernels.GIP`).
     """
@@ -402,6 +407,8 @@ def train_inverse_dynamics(
         raise ValueError(f"unknown kernel {kernel!r}; choose one of {FILE_KERNELS}")
     if not isinstance(dataset, InverseDynamicsDataset):
         raise TypeError(f"dataset must be an InverseDynamicsDataset, got {type(dataset).__name__}")
+    if options is None:
+        options = LIP_OPTIONS if kernel == "lip" else TrainingOptions()
     if not isinstance(options, TrainingOptions):
         raise TypeError(f"options must be a TrainingOptions, got {type(options).__name__}")
     boolean(friction, "friction")

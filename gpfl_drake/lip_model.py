@@ -263,7 +263,12 @@ def _initial_scale(kernel: LIPKernel, X: torch.Tensor, Y: torch.Tensor) -> None:
         kernel.load_parameters(raw)
 
 
-def train_lip(X, Y, joint_types, options: TrainingOptions = TrainingOptions(), friction: bool = True,
+#: LIP's default search: L-BFGS, 100 iterations, on a 200-point subset (a 1,400-square Gram matrix
+#: for 7 joints), no selection step (docs/fidelity.md, LIP against GIP).
+DEFAULT_OPTIONS = TrainingOptions(subset_size=200, max_iterations=100, selection_size=0)
+
+
+def train_lip(X, Y, joint_types, options: TrainingOptions = DEFAULT_OPTIONS, friction: bool = True,
               progress=None) -> tuple[LIPPosterior, dict]:
     """Fit a LIP kernel and the noise by L-BFGS on the exact marginal likelihood of the joint GP on
     a random subset of ``options.subset_size`` points (drawn with ``options.seed``; the Gram matrix

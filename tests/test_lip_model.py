@@ -151,3 +151,14 @@ def test_bad_training_input_is_refused_by_name(rail):
         train_lip(X, np.zeros((5, 4)), rail["types"])
     with pytest.raises(ValueError, match="without the selection step"):
         train_lip(X, np.ones((4, 5)), rail["types"], TrainingOptions())  # the per-joint GPs' default selection_size
+
+
+def test_without_options_lip_trains_with_its_own_default_search(rail):
+    from gpfl_drake.lip_model import DEFAULT_OPTIONS
+
+    q, v, a, tau = draw(rail, 10, seed=5)
+    data = InverseDynamicsDataset(q, v, a, tau, 1e-3, rail["names"], joint_types=rail["types"])
+    with one_thread():
+        model = train_inverse_dynamics(data, "lip", options=None)
+    assert model.info["options"] == dict(vars(DEFAULT_OPTIONS))
+    assert (DEFAULT_OPTIONS.subset_size, DEFAULT_OPTIONS.max_iterations, DEFAULT_OPTIONS.selection_size) == (200, 100, 0)

@@ -23,6 +23,7 @@ from gpfl_drake.data import DataFileError, InverseDynamicsDataset
 from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
 from gpfl_drake.gp_model import FILE_KERNELS, KERNELS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
 from gpfl_drake.kernels import gip_terms
+from gpfl_drake.lip_model import DEFAULT_OPTIONS as LIP_OPTIONS
 from gpfl_drake.metrics import nmse_percent
 from gpfl_drake.plant import PlantOptions, joint_names, make_controller_plant, plant_fingerprint
 from gpfl_drake.validation import integer
@@ -93,8 +94,8 @@ class LearningConfig:
         whole 5,000-point set: 9.8 GB for 7 joints) and its control step grows with the points
         (benchmarks/README.md, LIP on the control step: 500 keep the 1 kHz step's p99 under 0.5 ms,
         5,000 do not). The per-joint search fields above (``subset_size`` to
-        ``select_noise``) do not apply to LIP. Default 500, 200, 100 (docs/fidelity.md, LIP against
-        GIP).
+        ``select_noise``) do not apply to LIP. Default 500 points, and the search of
+        :data:`gpfl_drake.lip_model.DEFAULT_OPTIONS` (docs/fidelity.md, LIP against GIP).
     plant : PlantOptions
         The robot (``plant.robot``) and its modelling options.
     """
@@ -114,8 +115,8 @@ class LearningConfig:
     select_noise: bool = TrainingOptions.select_noise
     friction: bool = True
     lip_points: int = 500
-    lip_subset: int = 200
-    lip_iterations: int = 100
+    lip_subset: int = LIP_OPTIONS.subset_size
+    lip_iterations: int = LIP_OPTIONS.max_iterations
     plant: PlantOptions = PlantOptions()
 
     def __post_init__(self):
