@@ -10,6 +10,7 @@ ablation that shows what sets GIP's accuracy.
     python examples/fidelity.py --lip-only      # LIP against GIP on the default data, N = 500 and 1,000
     python examples/fidelity.py --lip-only --lip-sizes 500 1000 5000
     python examples/fidelity.py --lip-tracking --lip-sizes 500 1000   # and their GP-FL / GP-FL-DCE runs, seeds 0-3
+    python examples/fidelity.py --noise-rules [--peer-data DIR]   # each joint's noise: likelihood or held-out runs
 """
 
 import argparse
@@ -29,6 +30,7 @@ from gpfl_drake.paper.fidelity import (
     spread_markdown,
     write_fidelity_report,
 )
+from gpfl_drake.paper.noise_rule import AUTHORS_GIP_PEER, NOISE_SETS, noise_rule_markdown, peer_sets, run_noise_rules
 from gpfl_drake.paper.lip_study import LIPStudy, lip_markdown, run_lip_study, run_lip_tracking, tracking_markdown, write_lip_report
 from gpfl_drake.validation import writable_folder
 
@@ -50,6 +52,10 @@ def main(argv=None) -> int:
     p.add_argument("--lip-seeds", type=int, nargs="+", default=[0, 1, 2, 3], metavar="SEED", help="reference seeds of --lip-tracking")
     p.add_argument("--lip-sizes", type=int, nargs="+", default=list(LIPStudy.sizes), metavar="N", help="training-set sizes of the LIP study")
     p.add_argument("--lip-figure", type=Path, default=None, help="where the LIP study's figure goes (default: --out/lip.png)")
+    p.add_argument("--noise-rules", action="store_true",
+                   help="run only the noise rules' comparison (gpfl_drake.paper.noise_rule) on the wide and default data sets")
+    p.add_argument("--peer-data", type=Path, default=None,
+                   help="with --noise-rules: a folder with a peer's wide_train.npz and wide_test.npz (arrays q, v, vdot, tau, joint_names)")
     p.add_argument("--no-gpytorch", action="store_true", help="do not train GPyTorch's SE-ARD")
     p.add_argument("--cache", type=Path, default=Path("cache"))
     p.add_argument("--no-cache", action="store_true")
@@ -64,10 +70,21 @@ def main(argv=None) -> int:
         writable_folder(args.out, "--out")
         if not args.no_cache:
             writable_folder(args.cache, "--cache")
+        try:
+            peer = peer_sets(args.peer_data) if args.peer_data is not None else None
+        except ValueError as exc:
+            raise ValueError(f"--peer-data {args.peer_data}: {exc}") from None
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
     cache, progress = None if args.no_cache else args.cache, False if args.quiet else None
     start = time.perf_counter()
+    if args.noise_rules:
+        sets = {**NOISE_SETS, **({"peer": peer} if peer is not None else {})}
+        record = run_noise_rules(sets, args.out / "noise_rules.json", cache_dir=cache, progress=progress)
+        print("\nnMSE [%] on each set's test data: each joint's noise by marginal likelihood or by held-out runs")
+        print(noise_rule_markdown(record, {"peer": ("the authors' GIP + friction", AUTHORS_GIP_PEER)}))
+        print(f"wrote {args.out / 'noise_rules.json'} ({time.perf_counter() - start:.0f} s)")
+        return 0
     comparison = ablation = spread = None
     if args.lip_tracking:
         tracking = run_lip_tracking(study, tuple(args.lip_seeds), cache, progress)

@@ -114,6 +114,12 @@ def negative_log_marginal_likelihood(kernel: Kernel, X: torch.Tensor, Y: torch.T
 SEARCH_REVISION = 2
 
 
+#: The rules :class:`TrainingOptions` sets the final noise variances by.
+NOISE_RULES = ("likelihood", "blocks")
+#: ``noise_rule="blocks"``: the share of the points held out, in how many runs of consecutive rows.
+HELD_OUT_FRACTION, HELD_OUT_BLOCKS = 0.2, 10
+
+
 @dataclass(frozen=True)
 class TrainingOptions:
     """How hyperparameters are searched.
@@ -159,6 +165,14 @@ class TrainingOptions:
         Choose each output's noise variance by marginal likelihood on the selection set (kernel
         fixed), between ``noise_floor`` and mean(y²) (default). Without it the candidates are
         compared at the noise of their own search.
+    noise_rule : {"likelihood", "blocks"}
+        How each output's final noise variance is set. ``"likelihood"`` (default): as above.
+        ``"blocks"``: after the kernel is chosen, the noise that best predicts held-out stretches
+        of the data from the posterior on the rest (:func:`noise_by_held_out_blocks`): the rows
+        must be in time order (a logged trajectory), so that a held-out stretch is not
+        interpolated from its own neighbours. On noise-free, central-difference data the
+        likelihood's noise lets the posterior follow the differences' error, which is smooth in
+        time; held-out stretches measure it (docs/fidelity.md, the noise rule).
     """
 
     subset_size: int | None = 500
@@ -170,6 +184,11 @@ class TrainingOptions:
     candidates: int = 1
     selection_size: int | None = 1000
     select_noise: bool = True
+    noise_rule: str = "likelihood"
+
+    def key(self) -> dict:
+        """The options as cache keys hash them (:func:`options_key`)."""
+        return options_key(vars(self))
 
     def __post_init__(self):
         if self.subset_size is not None:
@@ -185,9 +204,19 @@ class TrainingOptions:
             if self.selection_size == 1:
                 raise ValueError("TrainingOptions.selection_size must be 0 (no selection), >= 2 or None (all points left), got 1")
         boolean(self.select_noise, "TrainingOptions.select_noise")
+        if self.noise_rule not in NOISE_RULES:
+            raise ValueError(f"TrainingOptions.noise_rule must be one of {NOISE_RULES}, got {self.noise_rule!r}")
         if self.candidates > 1 and self.selection_size == 0:
             raise ValueError(f"TrainingOptions.candidates={self.candidates} needs a selection set to choose among them; "
                              "selection_size is 0 (use candidates=1, or selection_size >= 2 or None)")
+
+
+def options_key(values: dict) -> dict:
+    """Training options (a :class:`TrainingOptions`' fields, or a model file's record of them) as
+    cache keys hash them and cached models are compared by: ``verbose`` left out (it changes
+    nothing), ``noise_rule`` only when it is not ``"likelihood"`` (so that the keys and records
+    made before it existed still match)."""
+    return {k: v for k, v in dict(values).items() if k != "verbose" and not (k == "noise_rule" and v == "likelihood")}
 
 
 class _Objective:
@@ -352,6 +381,67 @@ def select_candidates(kernels: list[Kernel], noise_vars: list[np.ndarray], X, Y,
     return {"chosen": np.argmax(lml, axis=0), "noise_var": noises, "lml_per_point": lml}
 
 
+def held_out_blocks(N: int, fraction: float = HELD_OUT_FRACTION, blocks: int = HELD_OUT_BLOCKS) -> np.ndarray:
+    """A mask of ``N`` rows: ``blocks`` runs of consecutive rows, ``fraction`` of them in all,
+    evenly spread from the first row to the last."""
+    length = max(1, int(fraction * N / blocks))
+    mask = np.zeros(N, dtype=bool)
+    for start in np.linspace(0, N - length, blocks).astype(int):
+        mask[start : start + length] = True
+    return mask
+
+
+def noise_by_held_out_blocks(kernel: Kernel, X, Y, floor, fraction: float = HELD_OUT_FRACTION,
+                             blocks: int = HELD_OUT_BLOCKS) -> tuple[np.ndarray, np.ndarray]:
+    """Per output, the noise variance ``σ² ∈ [floor, mean(y²)]`` whose posterior mean on the other
+    rows best predicts the held-out runs of :func:`held_out_blocks` (mean squared error), the
+    kernel fixed. Exact for every σ² through one eigendecomposition per output of the other rows'
+    Gram matrix ``K = U Λ Uᵀ``: the prediction is ``K_vf U (Λ + σ²)⁻¹ Uᵀ y_f``. A log-spaced grid
+    of 161 values brackets the best one, bounded Brent refines it. One output at a time: its Gram
+    matrix of ``(1 − fraction) N`` rows and their eigenvectors (2 × 128 MB at N = 5,000).
+
+    Returns ``(noise_var [J], held_out_nmse [J])``, the second the held-out error at the chosen
+    noise relative to the held-out torques' variance.
+    """
+    X = torch.as_tensor(np.asarray(X), dtype=DTYPE)
+    Y = np.asarray(Y, dtype=float)
+    J, N = Y.shape
+    held = held_out_blocks(N, fraction, blocks)
+    fit, val = np.flatnonzero(~held), np.flatnonzero(held)
+    if len(fit) < 2 or len(val) < 1:
+        raise ValueError(f"noise_by_held_out_blocks: {N} points do not split into held-out runs and a rest")
+    floor = np.broadcast_to(np.asarray(floor, dtype=float), (J,))
+    noise, error = np.zeros(J), np.zeros(J)
+    for j in range(J):
+        single = _output_copy(kernel, j) if J > 1 else kernel
+        with torch.no_grad():
+            K = gram_by_blocks(single, X[fit], 0.0)[0].numpy()
+            K_vf = single.forward(X[val], X[fit])[0].numpy()
+        lam, U = np.linalg.eigh(K)
+        del K
+        lam = np.maximum(lam, 0.0)
+        W, Uy, yv = K_vf @ U, U.T @ Y[j, fit], Y[j, val]
+        del U, K_vf
+
+        def mse(t):
+            return float(np.mean((W @ (Uy / (lam + math.exp(t))) - yv) ** 2))
+
+        upper = max(float(np.mean(Y[j] ** 2)), floor[j] * (1 + 1e-9))
+        lower = max(floor[j], 1e-12 * upper)
+        grid = np.linspace(math.log(lower), math.log(upper), 161)
+        values = [mse(t) for t in grid]
+        i = int(np.argmin(values))
+        best_t, best = grid[i], values[i]
+        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+        if hi > lo:
+            result = optimize.minimize_scalar(mse, bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
+            if result.fun < best:
+                best_t, best = float(result.x), float(result.fun)
+        noise[j] = float(np.clip(math.exp(best_t), lower, upper))
+        error[j] = best / max(float(np.var(yv)), 1e-300)
+    return noise, error
+
+
 @dataclass
 class _Search:
     """One hyperparameter search's end point: the kernel's raw hyperparameters (by name, leading
@@ -470,6 +560,11 @@ def fit_hyperparameters(
                  for c, idx in enumerate(subsets)]
     picked, chosen = _select(kernel, found, X, Y, selection, floor, options.select_noise)
     noise_var, search_noise, nll = _adopt(kernel, found, chosen, picked)
+    held_out = None
+    if options.noise_rule == "blocks":
+        likelihood_noise = noise_var
+        noise_var, held_out = noise_by_held_out_blocks(kernel, X, Y.numpy(), floor.numpy())
+        say(f"  noise from held-out runs of the data: {np.array2string(noise_var / likelihood_noise, precision=2)} × the likelihood's")
     results = [r for search in found for r in search.results]
     iterations = [int(r.nit) for r in results]
     evaluations = sum(search.evaluations for search in found)
@@ -483,6 +578,7 @@ def fit_hyperparameters(
         "chosen_candidate": [int(c) for c in chosen],
         "selection_lml_per_point": None if picked is None else picked["lml_per_point"].tolist(),
         "search_noise_var": search_noise.tolist(),
+        **({} if held_out is None else {"likelihood_noise_var": likelihood_noise.tolist(), "held_out_nmse": held_out.tolist()}),
         "nll_per_point": [float(v) for v in nll],
         "message": "; ".join(sorted({str(r.message) for r in results})),
         "converged": all(bool(r.success) for r in results),

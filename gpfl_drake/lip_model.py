@@ -290,6 +290,9 @@ def train_lip(X, Y, joint_types, options: TrainingOptions = DEFAULT_OPTIONS, fri
         raise ValueError("LIP training is one search on one subset, without the selection step: give TrainingOptions("
                          f"candidates=1, selection_size=0) (got candidates={options.candidates}, selection_size={options.selection_size}); "
                          f"its subset's Gram matrix is {n} × subset_size square (subset_size=200 for 7 joints: 1,400)")
+    if options.noise_rule != "likelihood":
+        raise ValueError(f"LIP training sets its noise by the search's marginal likelihood; noise_rule={options.noise_rule!r} "
+                         "is for the per-joint GPs (SE, GIP)")
     size = N if options.subset_size is None else min(options.subset_size, N)
     idx = np.sort(np.random.default_rng(options.seed).choice(N, size, replace=False)) if size < N else np.arange(N)
     Xs, Ys = X[idx], Y[:, idx]

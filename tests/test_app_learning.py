@@ -42,6 +42,11 @@ def test_keys_change_with_what_changes_the_result():
     assert lip.model_key("lip", "fp") != base.model_key("lip", "fp")
     assert LearningConfig(duration=1.0, subset_size=80, max_iterations=9).model_key("lip", "fp") == base.model_key("lip", "fp")
     assert LearningConfig(duration=1.0, subset_size=40, max_iterations=3, friction=False).model_key("lip", "fp") != base.model_key("lip", "fp")
+    # the noise rule makes SE and GIP models; at its default it is not hashed (keys made before it stay valid)
+    blocks = LearningConfig(duration=1.0, subset_size=40, max_iterations=3, noise_rule="blocks")
+    assert blocks.model_key("gip", "fp") != base.model_key("gip", "fp") and blocks.model_key("lip", "fp") == base.model_key("lip", "fp")
+    assert "noise_rule" not in base.settings("gip") and blocks.settings("gip")["noise_rule"] == "blocks"
+    assert blocks.training_options().noise_rule == "blocks" and blocks.training_options("lip").noise_rule == "likelihood"
 
 
 def test_data_set_is_cached_reused_and_recollected_when_unusable(tmp_path, monkeypatch, caplog):

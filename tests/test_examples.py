@@ -64,6 +64,8 @@ def test_learn_scores_every_kernel_and_writes_its_outputs(tmp_path, capsys):
     ("track", ["--limit-margin", "-0.1"], "--limit-margin -0.1: "),
     ("track", ["--limit-margin", "1.0"], "within limit_margin 1.0 of a joint limit"),
     ("learn", ["--train-amplitude", "0"], "--train-amplitude 0.0: "),
+    ("learn", ["--noise-rule", "cv"], "--noise-rule: invalid choice: 'cv'"),
+    ("fidelity", ["--noise-rules", "--peer-data", "/nonexistent"], "--peer-data /nonexistent: peer data: no file"),
 ])
 def test_bad_options_are_usage_errors_before_any_work(script, argv, message, capsys):
     with pytest.raises(SystemExit) as exit_:

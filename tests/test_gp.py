@@ -16,6 +16,7 @@ from gpfl_drake.gp import (
     cholesky_with_jitter,
     fit_hyperparameters,
     negative_log_marginal_likelihood,
+    options_key,
     select_candidates,
     train_posterior,
 )
@@ -376,6 +377,7 @@ TRAINING = [
     (dict(selection_size=10.5), TypeError, "selection_size"),
     (dict(select_noise="yes"), TypeError, "select_noise"),
     (dict(candidates=2, selection_size=0), ValueError, "needs a selection set"),
+    (dict(noise_rule="cv"), ValueError, r"noise_rule must be one of \('likelihood', 'blocks'\)"),
 ]
 
 
@@ -552,3 +554,57 @@ def test_default_search_chooses_the_noise_on_points_it_did_not_see():
         best = _sklearn_lml(ell[j], lam[j], noise_var[j], Xs, ys)
         assert best >= max(_sklearn_lml(ell[j], lam[j], s, Xs, ys) for s in grid) - 1e-6
         assert best > _sklearn_lml(ell[j], lam[j], own_noise[j], Xs, ys)  # the held-out points want another noise
+
+
+# -- the noise from held-out runs of the data ------------------------------------------------------
+def test_held_out_blocks_are_evenly_spread_runs_of_consecutive_rows():
+    from gpfl_drake.gp import held_out_blocks
+
+    mask = held_out_blocks(1000, 0.2, 10)
+    starts = np.flatnonzero(np.diff(np.r_[0, mask.astype(int)]) == 1)
+    ends = np.flatnonzero(np.diff(np.r_[mask.astype(int), 0]) == -1)
+    assert mask.sum() == 200 and len(starts) == 10 and np.all(ends - starts == 19)
+    assert starts[0] == 0 and ends[-1] == 999
+
+
+def test_the_held_out_noise_predicts_the_held_out_runs_best():
+    """Against scikit-learn's posterior mean on the other rows: the chosen noise's held-out error is
+    the least over a dense grid of noises, and the reported error is that error."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
+    from gpfl_drake.gp import held_out_blocks, noise_by_held_out_blocks
+
+    rng = np.random.default_rng(31)
+    t = np.sort(rng.uniform(0.0, 20.0, 200))[:, None]
+    # a smooth signal and a smooth error in time that the kernel can partly follow
+    Y = np.stack([np.sin(t[:, 0]) + 0.05 * np.sin(9.0 * t[:, 0]), np.cos(0.3 * t[:, 0]) + 0.02 * rng.normal(size=200)])
+    ell, lam = np.array([[0.4], [3.0]]), np.array([1.0, 1.0])
+    kernel = SquaredExponential([0], 2, lengthscale=ell, variance=lam)
+    noise, error = noise_by_held_out_blocks(kernel, t, Y, floor=np.full(2, 1e-10))
+    held = held_out_blocks(200)
+
+    def held_out_mse(j, s):
+        gp = GaussianProcessRegressor(ConstantKernel(lam[j], "fixed") * RBF(ell[j], "fixed"), alpha=s, optimizer=None)
+        return np.mean((gp.fit(t[~held], Y[j, ~held]).predict(t[held]) - Y[j, held]) ** 2)
+
+    for j in range(2):
+        at_choice = held_out_mse(j, noise[j])
+        assert at_choice <= min(held_out_mse(j, s) for s in np.geomspace(1e-8, 1.0, 120)) * (1 + 1e-6)
+        # the eigendecomposition and scikit-learn's Cholesky solve a nearly singular K (smooth kernel,
+        # small noise) that agree to about a percent, not to round-off
+        assert error[j] == pytest.approx(at_choice / np.var(Y[j, held]), rel=0.02)
+
+
+def test_the_blocks_rule_changes_the_noise_only():
+    rng = np.random.default_rng(37)
+    X = np.sort(rng.uniform(0.0, 10.0, 160))[:, None]
+    Y = np.stack([np.sin(X[:, 0]) + 0.05 * np.sin(11.0 * X[:, 0]), np.cos(0.5 * X[:, 0])])
+    opts = TrainingOptions(subset_size=50, max_iterations=20, verbose=False)
+    kernel, noise, info = fit_hyperparameters(SquaredExponential([0], 2), X, Y, [0.1, 0.1], replace(opts, noise_rule="blocks"))
+    plain, likelihood_noise, plain_info = fit_hyperparameters(SquaredExponential([0], 2), X, Y, [0.1, 0.1], opts)
+    torch.testing.assert_close(kernel.raw["lengthscale"], plain.raw["lengthscale"], rtol=0, atol=0)
+    np.testing.assert_array_equal(info["likelihood_noise_var"], likelihood_noise)
+    assert "held_out_nmse" in info and "held_out_nmse" not in plain_info and not np.allclose(noise, likelihood_noise)
+    assert TrainingOptions().key() == options_key(vars(TrainingOptions())) and "noise_rule" not in TrainingOptions().key()
+    assert TrainingOptions(noise_rule="blocks").key()["noise_rule"] == "blocks"

@@ -44,7 +44,8 @@ def test_ids_are_stable_and_follow_every_setting():
     assert len({task.task_id, *(t.task_id for t in changed)}) == 6
     # a setting that does not make the task's model does not change its id, and the config it records omits it
     assert replace(task, learning=replace(task.learning, lip_points=123)).task_id == task.task_id
-    assert "lip_points" not in task.config()["learning"]
+    assert "lip_points" not in task.config()["learning"] and "noise_rule" not in task.config()["learning"]
+    assert replace(task, learning=replace(task.learning, noise_rule="blocks")).task_id != task.task_id
     lip = replace(task, kernel="lip")
     assert replace(lip, learning=replace(lip.learning, lip_points=123)).task_id != lip.task_id
     assert replace(lip, learning=replace(lip.learning, subset_size=77)).task_id == lip.task_id

@@ -20,7 +20,7 @@ import numpy as np
 from gpfl_drake import __version__
 from gpfl_drake.collection import CollectionConfig, collect_dataset
 from gpfl_drake.data import DataFileError, InverseDynamicsDataset
-from gpfl_drake.gp import SEARCH_REVISION, TrainingOptions
+from gpfl_drake.gp import NOISE_RULES, SEARCH_REVISION, TrainingOptions, options_key
 from gpfl_drake.gp_model import FILE_KERNELS, KERNELS, GPInverseDynamics, ModelFileError, train_inverse_dynamics
 from gpfl_drake.kernels import gip_terms
 from gpfl_drake.lip_model import DEFAULT_OPTIONS as LIP_OPTIONS
@@ -80,10 +80,11 @@ class LearningConfig:
         L-BFGS iterations of the search (of each joint's search, with ``per_output``).
     per_output : bool
         One hyperparameter search per joint (:class:`~gpfl_drake.gp.TrainingOptions`).
-    candidates, selection_size, select_noise
+    candidates, selection_size, select_noise, noise_rule
         Searches per joint on disjoint subsets (default 1), the selection set of other training
         points (default 1000) on which each joint's noise is chosen by marginal likelihood (and the
-        search, with several), :class:`~gpfl_drake.gp.TrainingOptions`; docs/fidelity.md.
+        search, with several), or each joint's noise from held-out runs of the data
+        (``noise_rule="blocks"``), :class:`~gpfl_drake.gp.TrainingOptions`; docs/fidelity.md.
     friction : bool
         GIP and LIP with the linear viscous-friction term.
     lip_points, lip_subset, lip_iterations : int
@@ -113,6 +114,7 @@ class LearningConfig:
     candidates: int = TrainingOptions.candidates
     selection_size: int = TrainingOptions.selection_size
     select_noise: bool = TrainingOptions.select_noise
+    noise_rule: str = TrainingOptions.noise_rule
     friction: bool = True
     lip_points: int = 500
     lip_subset: int = LIP_OPTIONS.subset_size
@@ -143,7 +145,7 @@ class LearningConfig:
                                    seed=self.train_seed, selection_size=0)
         return TrainingOptions(subset_size=self.subset_size, max_iterations=self.max_iterations, seed=self.train_seed,
                                per_output=self.per_output, candidates=self.candidates, selection_size=self.selection_size,
-                               select_noise=self.select_noise)
+                               select_noise=self.select_noise, noise_rule=self.noise_rule)
 
     def collection(self, seed: int) -> CollectionConfig:
         return CollectionConfig(duration=self.duration, seed=seed, amplitude=self.amplitude,
@@ -162,10 +164,11 @@ class LearningConfig:
         out = {**asdict(self), "plant": self.plant.to_dict()}
         return {k: v for k, v in out.items() if k not in self.fields_not_of(kernel)}
 
-    @staticmethod
-    def fields_not_of(kernel: str | None) -> tuple:
-        """The fields that do not make ``kernel``'s model (see :meth:`settings`)."""
-        return SEARCH_FIELDS if kernel == "lip" else LIP_FIELDS
+    def fields_not_of(self, kernel: str | None) -> tuple:
+        """The fields that do not make ``kernel``'s model (see :meth:`settings`), and
+        ``noise_rule`` at its default (so that the keys made before it existed stay valid)."""
+        drop = SEARCH_FIELDS if kernel == "lip" else LIP_FIELDS
+        return drop + ("noise_rule",) if self.noise_rule == TrainingOptions.noise_rule and "noise_rule" not in drop else drop
 
     def model_key(self, kernel: str, fingerprint: str) -> str:
         """Cache key of a fitted model: the configuration that makes it (:meth:`settings`), the
@@ -183,7 +186,7 @@ class LearningConfig:
 
 #: LearningConfig fields of the LIP model only, and of the per-joint (SE, GIP) search only.
 LIP_FIELDS = ("lip_points", "lip_subset", "lip_iterations")
-SEARCH_FIELDS = ("subset_size", "max_iterations", "per_output", "candidates", "selection_size", "select_noise")
+SEARCH_FIELDS = ("subset_size", "max_iterations", "per_output", "candidates", "selection_size", "select_noise", "noise_rule")
 
 
 #: The learning settings on the command line (``examples/track.py``, ``examples/learn.py``): flag →
@@ -200,6 +203,7 @@ OPTIONS = {
     "--iterations": ("max_iterations", int, "iterations of the hyperparameter search"),
     "--candidates": ("candidates", int, "hyperparameter searches per joint, each on its own subset"),
     "--selection-size": ("selection_size", int, "other training points on which each joint's search and noise are chosen"),
+    "--noise-rule": ("noise_rule", str, "each joint's noise: by marginal likelihood on the selection set, or by predicting held-out runs of the data"),
     "--lip-points": ("lip_points", int, "training points of the LIP model's posterior"),
     "--lip-subset": ("lip_subset", int, "points for the LIP model's hyperparameter search"),
     "--lip-iterations": ("lip_iterations", int, "iterations of the LIP model's hyperparameter search"),
@@ -214,7 +218,7 @@ def add_learning_arguments(parser) -> None:
     for flag, (field, kind, text) in OPTIONS.items():
         default = defaults[field]
         group.add_argument(flag, dest=f"learning_{field}", type=kind, default=default, help=text + ("" if default is None else " (default %(default)s)"),
-                           choices=("peak", "std") if field == "amplitude_measure" else None)
+                           choices={"amplitude_measure": ("peak", "std"), "noise_rule": NOISE_RULES}.get(field))
     group.add_argument("--no-friction", dest="learning_friction", action="store_false", default=defaults["friction"],
                        help="GIP without the viscous-friction term")
 
@@ -289,8 +293,8 @@ def _model_mismatch(model: GPInverseDynamics, config: LearningConfig, kernel: st
     points, asked_points = model.info.get("num_points"), len(config.training_set(kernel, train))
     if points is not None and points != asked_points:
         return f"trained on {points} points, asked {asked_points}"
-    asked = {k: v for k, v in vars(config.training_options(kernel)).items() if k != "verbose"}
-    recorded = {k: v for k, v in dict(model.info.get("options") or {}).items() if k != "verbose"}
+    asked = config.training_options(kernel).key()
+    recorded = options_key(model.info.get("options") or {})
     if _json(recorded) != _json(asked):
         differ = sorted(k for k in set(asked) | set(recorded) if _json(asked.get(k)) != _json(recorded.get(k)))
         return f"training options {differ} differ"

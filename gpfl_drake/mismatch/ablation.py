@@ -151,7 +151,7 @@ class Variant:
 def training_key(options: TrainingOptions) -> dict:
     """``options`` as cache keys and the records' settings hold them (``verbose`` changes nothing),
     with the search's revision (:data:`~gpfl_drake.gp.SEARCH_REVISION`)."""
-    return {**{k: v for k, v in asdict(options).items() if k != "verbose"}, "revision": SEARCH_REVISION}
+    return {**options.key(), "revision": SEARCH_REVISION}
 
 
 #: The ablation's rows: the study's starting point, then one lever at a time (see docs/mismatch.md).

@@ -78,7 +78,7 @@ def _model(kernel: str, study: LIPStudy, config: LearningConfig, train, size: in
     idx = np.sort(np.random.default_rng(study.seed).choice(len(train), size, replace=False))
     data = train.subset(idx)
     options = _options(kernel, study, config, size, progress is not False)
-    key = _digest({"kernel": kernel, "size": size, "seed": study.seed, "options": {k: v for k, v in vars(options).items() if k != "verbose"},
+    key = _digest({"kernel": kernel, "size": size, "seed": study.seed, "options": options.key(),
                    "data": config.data_key("train"), "friction": config.friction, "search": SEARCH_REVISION, "version": __version__})
     path = Path(cache_dir) / "lip_study" / f"model-{kernel}-{size}-{key}.npz" if cache_dir else None
     if path is not None and path.is_file():

@@ -65,6 +65,7 @@ from pydrake.systems.framework import DiagramBuilder
 from gpfl_drake.app.controllers import EXACT, EXPERIMENTS, GP_CONTROLLERS
 from gpfl_drake.app.learning import LearningConfig
 from gpfl_drake.experiments import TrackingConfig, _available_memory, check_fits_in_memory
+from gpfl_drake.gp import NOISE_RULES
 from gpfl_drake.gp_model import FILE_KERNELS, KERNELS
 from gpfl_drake.plant import PlantOptions, joint_limits, make_controller_plant
 from gpfl_drake.robot import DEFAULT_ROBOT, RobotDescription, load_robot
@@ -148,7 +149,7 @@ FIXED = {
                  "max_iterations": lambda v, n: integer(v, n, minimum=1), "test_seed": _integer, "friction": boolean,
                  "amplitude_measure": _names(("peak", "std")), "limit_margin": _real,
                  "lip_points": lambda v, n: integer(v, n, minimum=2), "lip_subset": lambda v, n: integer(v, n, minimum=2),
-                 "lip_iterations": lambda v, n: integer(v, n, minimum=1)},
+                 "lip_iterations": lambda v, n: integer(v, n, minimum=1), "noise_rule": _names(NOISE_RULES)},
     "tracking": {"duration": _positive, "zeta": _positive, "transient": _real},
 }
 _TOP = {"name", "description", "grid", "plant", *FIXED}

@@ -68,7 +68,7 @@ class Task:
     def _config_json(self) -> str:
         config = asdict(self)
         if self.learning is not None:  # only the learning settings that make this task's model
-            config["learning"] = {k: v for k, v in config["learning"].items() if k not in LearningConfig.fields_not_of(self.kernel)}
+            config["learning"] = {k: v for k, v in config["learning"].items() if k not in self.learning.fields_not_of(self.kernel)}
         return json.dumps(config, sort_keys=True)
 
     def config(self) -> dict:
