@@ -9,6 +9,7 @@ ablation that shows what sets GIP's accuracy.
     python examples/fidelity.py --ablation-only --out out/fidelity
     python examples/fidelity.py --lip-only      # LIP against GIP on the default data, N = 500 and 1,000
     python examples/fidelity.py --lip-only --lip-sizes 500 1000 5000
+    python examples/fidelity.py --lip-only --lip-data wide    # LIP against GIP on the wide data
     python examples/fidelity.py --lip-tracking --lip-sizes 500 1000   # and their GP-FL / GP-FL-DCE runs, seeds 0-3
     python examples/fidelity.py --noise-rules [--peer-data DIR]   # each joint's noise: likelihood or held-out runs
 """
@@ -52,6 +53,9 @@ def main(argv=None) -> int:
     p.add_argument("--lip-seeds", type=int, nargs="+", default=[0, 1, 2, 3], metavar="SEED", help="reference seeds of --lip-tracking")
     p.add_argument("--lip-sizes", type=int, nargs="+", default=list(LIPStudy.sizes), metavar="N", help="training-set sizes of the LIP study")
     p.add_argument("--lip-figure", type=Path, default=None, help="where the LIP study's figure goes (default: --out/lip.png)")
+    p.add_argument("--lip-data", choices=("default", "wide"), default="default",
+                   help="the LIP study's data: the default learning table's, or the wide data of --train-seed/--test-seed "
+                        "(then lip-wide.json, lip-wide.md, lip-wide.png)")
     p.add_argument("--noise-rules", action="store_true",
                    help="run only the noise rules' comparison (gpfl_drake.paper.noise_rule) on the wide and default data sets")
     p.add_argument("--peer-data", type=Path, default=None,
@@ -94,10 +98,12 @@ def main(argv=None) -> int:
         print(f"wrote {', '.join(str(w) for w in written)} ({time.perf_counter() - start:.0f} s)")
         return 0
     if args.lip or args.lip_only:
-        result = run_lip_study(study, cache, progress)
-        print("\nLIP against GIP on the default data: test nMSE [%], inertia and gravity against Drake")
+        wide = args.lip_data == "wide"
+        result = run_lip_study(study, cache, progress, config=data.learning_config() if wide else None)
+        title = f"the wide data (seeds {data.train_seed}/{data.test_seed})" if wide else "the default data"
+        print(f"\nLIP against GIP on {title}: test nMSE [%], inertia and gravity against Drake")
         print(lip_markdown(result))
-        written = write_lip_report(args.out, result, args.lip_figure)
+        written = write_lip_report(args.out, result, args.lip_figure, name="lip-wide" if wide else "lip", data=title.replace("the ", "", 1))
         print(f"wrote {', '.join(str(w) for w in written)}")
         if args.lip_only:
             return 0

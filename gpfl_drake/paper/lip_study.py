@@ -227,16 +227,18 @@ def lip_figure(result: dict, path) -> Path:
     return save(fig, path)
 
 
-def write_lip_report(out: Path, result: dict | None = None, figure_path: Path | None = None, tracking: dict | None = None) -> list[Path]:
-    """``lip.json``, ``lip.md`` and the figure (``lip.png`` in ``out`` unless ``figure_path``) of the
-    comparison; ``lip_tracking.json`` and ``lip_tracking.md`` of the tracking runs."""
+def write_lip_report(out: Path, result: dict | None = None, figure_path: Path | None = None, tracking: dict | None = None,
+                     name: str = "lip", data: str = "default data") -> list[Path]:
+    """``<name>.json``, ``<name>.md`` and the figure (``<name>.png`` in ``out`` unless
+    ``figure_path``) of the comparison on ``data`` (its title); ``lip_tracking.json`` and
+    ``lip_tracking.md`` of the tracking runs."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     if result is not None:
-        paths += [out / "lip.json", out / "lip.md", Path(figure_path) if figure_path else out / "lip.png"]
+        paths += [out / f"{name}.json", out / f"{name}.md", Path(figure_path) if figure_path else out / f"{name}.png"]
         paths[0].write_text(json.dumps(result, indent=1))
-        paths[1].write_text("## LIP against GIP, default data\n\n" + lip_markdown(result) + "\n")
+        paths[1].write_text(f"## LIP against GIP, {data}\n\n" + lip_markdown(result) + "\n")
         lip_figure(result, paths[2])
     if tracking is not None:
         paths += [out / "lip_tracking.json", out / "lip_tracking.md"]
