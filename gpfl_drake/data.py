@@ -139,6 +139,13 @@ class InverseDynamicsDataset:
         """The samples ``index`` (an index or mask into the N samples), with this data set's provenance."""
         return dataclasses.replace(self, q=self.q[index], v=self.v[index], vdot=self.vdot[index], tau=self.tau[index], meta=dict(self.meta))
 
+    def sample(self, size: int, seed: int) -> "InverseDynamicsDataset":
+        """``size`` samples drawn at random without replacement by ``numpy.random.default_rng(seed)``,
+        kept in their order (:meth:`subset`); all of them when ``size`` is at least their number."""
+        if size >= len(self):
+            return self
+        return self.subset(np.sort(np.random.default_rng(seed).choice(len(self), size, replace=False)))
+
     def save(self, path) -> Path:
         """Write an npz file (arrays and a JSON header; nothing that executes on load)."""
         header = {"format": FORMAT, "format_version": FORMAT_VERSION, "dt": self.dt, "joint_names": list(self.joint_names),

@@ -336,17 +336,25 @@ def _noise_by_marginal_likelihood(lam: np.ndarray, proj2: np.ndarray, lower: flo
     """
     lam = np.maximum(lam, 0.0)
     M = lam.shape[0]
-    grid = np.linspace(math.log(lower), math.log(upper), 49)
-    values = _eigen_nll(lam, proj2, np.exp(grid))
+    noise, best = _least_noise(lambda grid: _eigen_nll(lam, proj2, np.exp(grid)), lambda t: float(_eigen_nll(lam, proj2, math.exp(t))),
+                               lower, upper, points=49, xatol=1e-6)
+    return noise, (best + 0.5 * M * math.log(2 * math.pi)) / M
+
+
+def _least_noise(on_grid, at, lower: float, upper: float, points: int, xatol: float) -> tuple[float, float]:
+    """The noise variance ``σ² ∈ [lower, upper]`` minimizing a function of ``t = log σ²`` and that
+    minimum: ``on_grid(t [points])`` on a log-spaced grid brackets the best value, bounded Brent
+    on ``at(t)`` refines it (to ``xatol`` in ``t``)."""
+    grid = np.linspace(math.log(lower), math.log(upper), points)
+    values = on_grid(grid)
     i = int(np.argmin(values))
     best_t, best = grid[i], values[i]
     lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
     if hi > lo:
-        result = optimize.minimize_scalar(lambda t: float(_eigen_nll(lam, proj2, math.exp(t))), bounds=(lo, hi), method="bounded",
-                                          options={"xatol": 1e-6})
+        result = optimize.minimize_scalar(at, bounds=(lo, hi), method="bounded", options={"xatol": xatol})
         if result.fun < best:
             best_t, best = float(result.x), float(result.fun)
-    return float(np.clip(math.exp(best_t), lower, upper)), (best + 0.5 * M * math.log(2 * math.pi)) / M
+    return float(np.clip(math.exp(best_t), lower, upper)), best
 
 
 def select_candidates(kernels: list[Kernel], noise_vars: list[np.ndarray], X, Y, floor, select_noise: bool = True) -> dict:
@@ -427,17 +435,7 @@ def noise_by_held_out_blocks(kernel: Kernel, X, Y, floor, fraction: float = HELD
             return float(np.mean((W @ (Uy / (lam + math.exp(t))) - yv) ** 2))
 
         upper = max(float(np.mean(Y[j] ** 2)), floor[j] * (1 + 1e-9))
-        lower = max(floor[j], 1e-12 * upper)
-        grid = np.linspace(math.log(lower), math.log(upper), 161)
-        values = [mse(t) for t in grid]
-        i = int(np.argmin(values))
-        best_t, best = grid[i], values[i]
-        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-        if hi > lo:
-            result = optimize.minimize_scalar(mse, bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
-            if result.fun < best:
-                best_t, best = float(result.x), float(result.fun)
-        noise[j] = float(np.clip(math.exp(best_t), lower, upper))
+        noise[j], best = _least_noise(lambda grid: [mse(t) for t in grid], mse, max(floor[j], 1e-12 * upper), upper, points=161, xatol=1e-4)
         error[j] = best / max(float(np.var(yv)), 1e-300)
     return noise, error
 

@@ -271,3 +271,15 @@ def test_fuzzed_dataset_files_load_consistently_or_raise_data_file_error(tmp_pat
             _check_dataset(InverseDynamicsDataset.load(path), tmp_path)
         run()
     outcomes.report()
+
+
+def test_sample_draws_distinct_samples_in_their_order_and_all_when_asked_for_more():
+    rng = np.random.default_rng(3)
+    q = np.arange(40.0)[:, None] * np.ones((1, 2))
+    data = InverseDynamicsDataset(q, rng.normal(size=(40, 2)), rng.normal(size=(40, 2)), rng.normal(size=(40, 2)), 0.01, ("a", "b"))
+    drawn = data.sample(10, seed=5)
+    rows = drawn.q[:, 0].astype(int)
+    assert len(set(rows)) == 10 and np.all(np.diff(rows) > 0)  # distinct rows, in time order
+    np.testing.assert_array_equal(rows, np.sort(np.random.default_rng(5).choice(40, 10, replace=False)))
+    np.testing.assert_array_equal(drawn.tau, data.tau[rows])
+    assert data.sample(40, seed=5) is data and data.sample(99, seed=5) is data

@@ -168,7 +168,9 @@ class LearningConfig:
         """The fields that do not make ``kernel``'s model (see :meth:`settings`), and
         ``noise_rule`` at its default (so that the keys made before it existed stay valid)."""
         drop = SEARCH_FIELDS if kernel == "lip" else LIP_FIELDS
-        return drop + ("noise_rule",) if self.noise_rule == TrainingOptions.noise_rule and "noise_rule" not in drop else drop
+        if self.noise_rule == TrainingOptions.noise_rule:
+            drop = (*drop, "noise_rule")
+        return drop
 
     def model_key(self, kernel: str, fingerprint: str) -> str:
         """Cache key of a fitted model: the configuration that makes it (:meth:`settings`), the
@@ -179,9 +181,7 @@ class LearningConfig:
     def training_set(self, kernel: str, train: InverseDynamicsDataset) -> InverseDynamicsDataset:
         """The points ``kernel``'s model is trained on: all of ``train`` for SE and GIP; for LIP
         ``lip_points`` of them drawn at random with the training seed (in time order)."""
-        if kernel != "lip" or len(train) <= self.lip_points:
-            return train
-        return train.subset(np.sort(np.random.default_rng(self.train_seed).choice(len(train), self.lip_points, replace=False)))
+        return train.sample(self.lip_points, self.train_seed) if kernel == "lip" else train
 
 
 #: LearningConfig fields of the LIP model only, and of the per-joint (SE, GIP) search only.

@@ -143,9 +143,7 @@ class Variant:
 
     def training_set(self, data: InverseDynamicsDataset) -> InverseDynamicsDataset:
         """The points the variant's GP is trained on (:attr:`points` of ``data``, in time order)."""
-        if self.points is None or self.points >= len(data):
-            return data
-        return data.subset(np.sort(np.random.default_rng(TRAIN_SEED).choice(len(data), self.points, replace=False)))
+        return data if self.points is None else data.sample(self.points, TRAIN_SEED)
 
 
 def training_key(options: TrainingOptions) -> dict:

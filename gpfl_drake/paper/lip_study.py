@@ -75,8 +75,7 @@ def _options(kernel: str, study: LIPStudy, config: LearningConfig, size: int, ve
 
 def _model(kernel: str, study: LIPStudy, config: LearningConfig, train, size: int, cache_dir, progress):
     """The ``kernel`` model of the study's ``size``-point subset, from the cache when there."""
-    idx = np.sort(np.random.default_rng(study.seed).choice(len(train), size, replace=False))
-    data = train.subset(idx)
+    data = train.sample(size, study.seed)
     options = _options(kernel, study, config, size, progress is not False)
     key = _digest({"kernel": kernel, "size": size, "seed": study.seed, "options": options.key(),
                    "data": config.data_key("train"), "friction": config.friction, "search": SEARCH_REVISION, "version": __version__})
